@@ -114,6 +114,8 @@ def run_streams(
     setup: Callable | None = None,
     vcd: str | None = None,
     progress: Callable[[int, int], None] | None = None,
+    extra_processes: Sequence[Callable] = (),
+    finish: Callable | None = None,
 ) -> StreamRun:
     """Simulate ``dut`` with streams ``inputs`` (port name -> payload ints) and collect
     ``outputs`` (port name -> expected item count).
@@ -123,6 +125,12 @@ def run_streams(
     ``setup(ctx)``: optional async function run first, e.g. to write configuration
     registers; it must leave the design ready to stream.
     ``progress(items_done, items_total)``: called now and then.
+    ``extra_processes``: async testbench functions run alongside as *background*
+    testbenches (they may loop forever), e.g. :meth:`sim.memory.MemoryModel.process`
+    playing a memory port, or a progress-bar updater.
+    ``finish(ctx)``: optional async testbench run as a *foreground* testbench: the run
+    lasts until it returns too (e.g. to wait until a block without output streams, such
+    as the pixel engine, has gone idle after its last input).
     """
     rng = random.Random(seed)
     total_in = sum(len(v) for v in inputs.values())
@@ -206,6 +214,10 @@ def run_streams(
         sim.add_testbench(make_feeder(name, list(items)))
     for name, count in outputs.items():
         sim.add_testbench(make_collector(name, count))
+    for proc in extra_processes:
+        sim.add_testbench(proc, background=True)
+    if finish is not None:
+        sim.add_testbench(finish)
 
     if vcd:
         with sim.write_vcd(vcd):

@@ -1,0 +1,420 @@
+"""Accumulation-buffer blender: jittered-pass accumulation, downsample, resolve and dither.
+
+One component, :class:`AccumBlender`, owns the accumulation buffer in external memory
+(one word per output pixel, three channel sums, see :mod:`model.accum_int`, which is its
+bit-exact model) and runs one whole-frame command at a time from its ``cmd`` stream.
+"""
+
+from __future__ import annotations
+
+from amaranth.hdl import Cat, Const, Module, Mux, Signal
+from amaranth.lib import data, stream, wiring
+from amaranth.lib.fifo import SyncFIFOBuffered
+from amaranth.lib.memory import Memory
+from amaranth.lib.wiring import In, Out
+
+from model.accum_int import (
+    DITHER_MATRIX,
+    NO_DITHER_TERM,
+    OP_ACCUMULATE,
+    OP_CLEAR,
+    OP_LOAD,
+    OP_RESOLVE,
+    AccumConfig,
+    AccumConfigError,
+    division_table,
+)
+
+from .memport import MemPortSignature
+from .pipe import PipeCtrl, delay
+
+#: an RGB888 pixel (also the resolved output; in RGB565 mode r, b hold 0..31 and g 0..63)
+RGB888 = data.StructLayout({"r": 8, "g": 8, "b": 8})
+
+# where an accumulate item's old sum comes from
+_SRC_MEM, _SRC_ZERO, _SRC_FWD = 0, 1, 2
+
+
+def command_layout(config: AccumConfig) -> data.StructLayout:
+    """``op`` (CLEAR 0, LOAD 1, ACCUMULATE 2, RESOLVE 3); ``weight`` 1..255 and ``scale``
+    1..max_scale for LOAD/ACCUMULATE; ``divisor`` 1..max_weight, ``rgb565`` and ``dither``
+    for RESOLVE. Fields an op does not use are ignored."""
+    return data.StructLayout(
+        {
+            "op": 2,
+            "weight": 8,
+            "scale": 3,
+            "divisor": config.divisor_bits,
+            "rgb565": 1,
+            "dither": 1,
+        }
+    )
+
+
+class AccumBlender(wiring.Component):
+    """Accumulation-buffer blender (3dfx T-buffer style) on a memory port.
+
+    Parameters: ``width x height`` buffer (= resolved frame), ``max_weight`` (largest
+    total weight, i.e. pass count at weight 1; channel width ``C = bits(255*max_weight)``),
+    ``max_scale`` (largest downsample factor), the memory port's ``addr_width`` /
+    ``data_width``, ``base_addr`` (word of pixel (0,0); raster order), ``outstanding``
+    (items in flight between memory read and write, a power of two 2..64: full rate needs
+    ``outstanding >= read latency + 3``). Impossible combinations raise
+    :class:`AccumConfigError` when the component is built.
+
+    Ports:
+
+    - ``cmd`` (in): :func:`command_layout`, one whole-frame command; accepted only when the
+      previous one has completely finished (every write accepted, every pixel out).
+    - ``pixels`` (in): ``RGB888`` ``{r, g, b}`` unsigned 8.0, raster order, exactly
+      ``(scale*width) * (scale*height)`` per LOAD/ACCUMULATE; pixel (X, Y) adds into word
+      ``(X // scale, Y // scale)`` (the k x k box downsample).
+    - ``resolved`` (out): ``RGB888`` per output pixel, raster order, ``width*height`` per
+      RESOLVE: ``min(255, round(sum / divisor))`` (ties up), or RGB565 channels through the
+      Voodoo formulas with the 4x4 ordered dither (or the constant term 8 when off).
+    - ``mem`` (out): :class:`hdl.memport.MemPortSignature`; word = R | G << C | B << 2C.
+    - ``busy`` (out): a command is running.
+
+    Operations: CLEAR writes 0 to every word (1 word/clock). LOAD writes
+    ``weight * pixel`` without reading where a word is first touched, ACCUMULATE
+    read-modify-writes ``sum += weight * pixel``: 1 pixel/clock when the memory takes a
+    read and a write per clock, with reads issued ahead (``outstanding`` deep). Consecutive
+    pixels of one word (downsample) take the previous result directly (no read); a read
+    of a word whose write is still in flight waits for it (address match against every
+    item in flight), so there is no read-after-write hazard. RESOLVE reads every word
+    (1 word/clock, ``outstanding`` reads ahead) into a 4-stage pipeline: ``t = s + D//2``;
+    ``t * M`` (a 17x17 multiply for max_weight 256: one 18x18 DSP per channel) or ``t``
+    when ``D`` is a power of two; ``>> S`` and saturation; RGB565/dither. ``(M, S)`` come
+    from a ROM indexed by the divisor, filled from :func:`model.accum_int.division_table`.
+
+    Latency: a pixel reaches memory ``read latency + 3`` clocks after it is accepted; a
+    resolved pixel leaves ``read latency + 5`` clocks after its read is issued. Each command
+    drains before the next (cycles per pass = pixels + about read latency + 5).
+    """
+
+    def __init__(
+        self,
+        width: int,
+        height: int,
+        *,
+        max_weight: int = 256,
+        max_scale: int = 2,
+        data_width: int = 64,
+        addr_width: int = 20,
+        base_addr: int = 0,
+        outstanding: int = 16,
+    ):
+        self.config = AccumConfig(
+            width=width,
+            height=height,
+            max_weight=max_weight,
+            max_scale=max_scale,
+            data_width=data_width,
+            addr_width=addr_width,
+            base_addr=base_addr,
+        )
+        if outstanding not in (2, 4, 8, 16, 32, 64):
+            raise AccumConfigError(
+                f"outstanding {outstanding}: allowed 2, 4, 8, 16, 32 or 64 (a power of two)"
+            )
+        self.outstanding = outstanding
+        self.cmd_layout = command_layout(self.config)
+        super().__init__(
+            {
+                "cmd": In(stream.Signature(self.cmd_layout)),
+                "pixels": In(stream.Signature(RGB888)),
+                "resolved": Out(stream.Signature(RGB888)),
+                "mem": Out(MemPortSignature(addr_width, data_width)),
+                "busy": Out(1),
+            }
+        )
+
+    def elaborate(self, platform):
+        m = Module()
+        cfg = self.config
+        C = cfg.channel_bits
+        F = self.outstanding
+        A = cfg.addr_width
+        words = cfg.words
+        mem = self.mem
+        full_mask = (1 << (cfg.data_width // 8)) - 1
+
+        # ---- command register and state -------------------------------------------------
+        op = Signal(2)
+        weight = Signal(8)
+        scale_m1 = Signal(3)  # scale - 1
+        half = Signal(cfg.divisor_bits)  # divisor // 2
+        rgb565 = Signal()
+        dither = Signal()
+        busy = Signal()
+        m.d.comb += [self.busy.eq(busy), self.cmd.ready.eq(~busy)]
+        cmd_fire = self.cmd.valid & self.cmd.ready
+        p = self.cmd.payload
+        in_clear = busy & (op == OP_CLEAR)
+        in_rmw = busy & ((op == OP_LOAD) | (op == OP_ACCUMULATE))
+        in_resolve = busy & (op == OP_RESOLVE)
+
+        # divisor -> (M, S, pow2) ROM, read once per command
+        mult, shift, pow2 = division_table(cfg.max_weight)
+        mbits, sbits = cfg.mult_bits, cfg.shift_bits
+        rom_init = [
+            int(mult[d]) | (int(shift[d]) << mbits) | (int(pow2[d]) << (mbits + sbits))
+            for d in range(cfg.max_weight + 1)
+        ]
+        m.submodules.recip_rom = rom = Memory(
+            shape=mbits + sbits + 1, depth=cfg.max_weight + 1, init=rom_init
+        )
+        rom_rd = rom.read_port()
+        m.d.comb += [rom_rd.addr.eq(p.divisor), rom_rd.en.eq(cmd_fire)]
+        r_mult = rom_rd.data[:mbits]
+        r_shift = rom_rd.data[mbits : mbits + sbits]
+        r_pow2 = rom_rd.data[mbits + sbits]
+
+        with m.If(cmd_fire):
+            m.d.sync += [
+                busy.eq(1),
+                op.eq(p.op),
+                weight.eq(p.weight),
+                scale_m1.eq(p.scale - 1),
+                half.eq(p.divisor >> 1),
+                rgb565.eq(p.rgb565),
+                dither.eq(p.dither),
+            ]
+        done = Signal()  # the running command finishes this cycle
+        with m.If(done):
+            m.d.sync += busy.eq(0)
+
+        def pack_word(r, g, b):
+            return Cat(r, g, b)
+
+        # ---- CLEAR: one zero word per clock ----------------------------------------------
+        clr_cnt = Signal(range(max(words, 2)))
+        clr_fire = in_clear & mem.write_req.ready
+        with m.If(cmd_fire):
+            m.d.sync += clr_cnt.eq(0)
+        with m.Elif(clr_fire):
+            m.d.sync += clr_cnt.eq(clr_cnt + 1)
+
+        # ---- LOAD / ACCUMULATE -----------------------------------------------------------
+        item = data.StructLayout(
+            {"addr": A, "src": 2, "r": C, "g": C, "b": C}
+        )  # one pixel in flight: its word and weighted colour
+        # input address generation: (sx, sy) inside the scale x scale block of word (ox, oy)
+        sx = Signal(3)
+        sy = Signal(3)
+        ox = Signal(range(cfg.width))
+        oy = Signal(range(cfg.height))
+        addr = Signal(A)  # word of the next pixel
+        row_start = Signal(A)  # word of (0, oy)
+        in_done = Signal()  # every pixel of the pass accepted
+
+        a_valid = Signal()
+        a = Signal(item)
+        inflight = Signal(range(F + 1))  # items issued whose write is not yet accepted
+        credit_ok = inflight != F
+
+        # address match against every item in flight (read-after-write hazard)
+        cam_addr = [Signal(A, name=f"cam_addr{i}") for i in range(F)]
+        cam_valid = [Signal(name=f"cam_valid{i}") for i in range(F)]
+        issue_ptr = Signal(range(F))
+        retire_ptr = Signal(range(F))
+        cam_hit = Signal()
+        m.d.comb += cam_hit.eq(
+            Cat(*[v & (ca == a.addr) for v, ca in zip(cam_valid, cam_addr)]).any()
+        )
+
+        a_is_mem = a.src == _SRC_MEM
+        rmw_read_valid = a_valid & a_is_mem & credit_ok & ~cam_hit
+        a_issue = Signal()
+        m.d.comb += a_issue.eq(
+            a_valid & credit_ok & Mux(a_is_mem, ~cam_hit & mem.read_req.ready, 1)
+        )
+        px_ready = in_rmw & ~in_done & (~a_valid | a_issue)
+        m.d.comb += self.pixels.ready.eq(px_ready)
+        px_fire = px_ready & self.pixels.valid
+        px = self.pixels.payload
+        first_touch = (sx == 0) & (sy == 0)
+
+        last_sx = sx == scale_m1
+        last_ox = ox == cfg.width - 1
+        last_sy = sy == scale_m1
+        last_oy = oy == cfg.height - 1
+        with m.If(cmd_fire):
+            m.d.sync += [
+                sx.eq(0),
+                sy.eq(0),
+                ox.eq(0),
+                oy.eq(0),
+                addr.eq(cfg.base_addr),
+                row_start.eq(cfg.base_addr),
+                in_done.eq(0),
+            ]
+        with m.Elif(px_fire):
+            with m.If(~last_sx):
+                m.d.sync += sx.eq(sx + 1)
+            with m.Else():
+                m.d.sync += sx.eq(0)
+                with m.If(~last_ox):
+                    m.d.sync += [ox.eq(ox + 1), addr.eq(addr + 1)]
+                with m.Else():
+                    m.d.sync += ox.eq(0)
+                    with m.If(~last_sy):
+                        m.d.sync += [sy.eq(sy + 1), addr.eq(row_start)]
+                    with m.Else():
+                        m.d.sync += [
+                            sy.eq(0),
+                            row_start.eq(row_start + cfg.width),
+                            addr.eq(row_start + cfg.width),
+                        ]
+                        with m.If(~last_oy):
+                            m.d.sync += oy.eq(oy + 1)
+                        with m.Else():
+                            m.d.sync += [oy.eq(0), in_done.eq(1)]
+
+        with m.If(px_fire):
+            m.d.sync += [
+                a_valid.eq(1),
+                a.addr.eq(addr),
+                a.src.eq(
+                    Mux(sx != 0, _SRC_FWD, Mux(first_touch & (op == OP_LOAD), _SRC_ZERO, _SRC_MEM))
+                ),
+                a.r.eq(px.r * weight),
+                a.g.eq(px.g * weight),
+                a.b.eq(px.b * weight),
+            ]
+        with m.Elif(a_issue):
+            m.d.sync += a_valid.eq(0)
+
+        # items wait here for their read data
+        m.submodules.inflight_fifo = fifo = SyncFIFOBuffered(width=item.size, depth=F)
+        m.d.comb += [fifo.w_data.eq(a.as_value()), fifo.w_en.eq(a_issue)]
+        head = data.View(item, fifo.r_data)
+
+        w_valid = Signal()
+        w_addr = Signal(A)
+        w_r, w_g, w_b = Signal(C), Signal(C), Signal(C)  # the last combined sums
+        write_fire = Signal()
+        w_free = ~w_valid | mem.write_req.ready
+        head_mem = head.src == _SRC_MEM
+        rmw_resp_ready = fifo.r_rdy & head_mem & w_free
+        combine = fifo.r_rdy & w_free & (~head_mem | mem.read_resp.valid)
+        m.d.comb += fifo.r_en.eq(combine)
+        rd = mem.read_resp.payload.data
+        old_r = Mux(head_mem, rd[0:C], Mux(head.src == _SRC_FWD, w_r, 0))
+        old_g = Mux(head_mem, rd[C : 2 * C], Mux(head.src == _SRC_FWD, w_g, 0))
+        old_b = Mux(head_mem, rd[2 * C : 3 * C], Mux(head.src == _SRC_FWD, w_b, 0))
+        with m.If(combine):
+            m.d.sync += [
+                w_valid.eq(1),
+                w_addr.eq(head.addr),
+                w_r.eq(old_r + head.r),
+                w_g.eq(old_g + head.g),
+                w_b.eq(old_b + head.b),
+            ]
+        with m.Elif(write_fire):
+            m.d.sync += w_valid.eq(0)
+
+        m.d.comb += write_fire.eq(in_rmw & w_valid & mem.write_req.ready)
+        m.d.sync += inflight.eq(inflight + a_issue - write_fire)
+        with m.If(a_issue):
+            m.d.sync += issue_ptr.eq(issue_ptr + 1)
+        with m.If(write_fire):
+            m.d.sync += retire_ptr.eq(retire_ptr + 1)
+        for i in range(F):
+            with m.If(a_issue & (issue_ptr == i)):
+                m.d.sync += [cam_valid[i].eq(1), cam_addr[i].eq(a.addr)]
+            with m.Elif(write_fire & (retire_ptr == i)):
+                m.d.sync += cam_valid[i].eq(0)
+
+        # ---- RESOLVE: read every word, divide, format --------------------------------
+        rs_cnt = Signal(range(words + 1))  # reads issued
+        rs_ahead = Signal(range(F + 1))  # reads issued whose pixel has not left yet
+        rs_read_valid = in_resolve & (rs_cnt != words) & (rs_ahead != F)
+        rs_read_fire = rs_read_valid & mem.read_req.ready
+        out_cnt = Signal(range(words + 1))
+        out_fire = self.resolved.valid & self.resolved.ready
+        with m.If(cmd_fire):
+            m.d.sync += [rs_cnt.eq(0), out_cnt.eq(0)]
+        with m.Else():
+            with m.If(rs_read_fire):
+                m.d.sync += rs_cnt.eq(rs_cnt + 1)
+            with m.If(out_fire):
+                m.d.sync += out_cnt.eq(out_cnt + 1)
+        m.d.sync += rs_ahead.eq(rs_ahead + rs_read_fire - out_fire)
+
+        # the response stream as the resolve pipeline sees it (only in RESOLVE)
+        res_in = stream.Signature(mem.read_resp.payload.shape()).flip().create()
+        m.d.comb += [
+            res_in.valid.eq(in_resolve & mem.read_resp.valid),
+            res_in.payload.eq(mem.read_resp.payload),
+        ]
+        ctl = PipeCtrl(m, res_in, self.resolved, depth=4, name="resolve")
+
+        # pixel coordinates for the dither matrix, counted as items enter the pipeline
+        dx = Signal(range(cfg.width))
+        dy = Signal(2)
+        take = ctl.en & res_in.valid
+        with m.If(cmd_fire):
+            m.d.sync += [dx.eq(0), dy.eq(0)]
+        with m.Elif(take):
+            with m.If(dx == cfg.width - 1):
+                m.d.sync += [dx.eq(0), dy.eq(dy + 1)]
+            with m.Else():
+                m.d.sync += dx.eq(dx + 1)
+        dpos = delay(m, ctl, Cat(dx[:2], dy), 3, "dither_pos")
+
+        sd = res_in.payload.data
+        t = [Signal(C + 1, name=f"t_{c}") for c in "rgb"]
+        prod = [Signal(C + 1 + mbits, name=f"prod_{c}") for c in "rgb"]
+        q = [Signal(8, name=f"q_{c}") for c in "rgb"]
+        with m.If(ctl.en):
+            for k in range(3):
+                # stage 1: rounding bias; stage 2: reciprocal multiply (or shift only)
+                m.d.sync += t[k].eq(sd[k * C : (k + 1) * C] + half)
+                m.d.sync += prod[k].eq(Mux(r_pow2, t[k], t[k] * r_mult))
+                # stage 3: shift and saturate to 8 bits
+                shifted = Signal(C + 1 + mbits, name=f"shifted_{'rgb'[k]}")
+                m.d.comb += shifted.eq(prod[k] >> r_shift)
+                m.d.sync += q[k].eq(Mux(shifted[8:].any(), 255, shifted[:8]))
+
+        # stage 4: RGB888, or RGB565 through the Voodoo dither formulas
+        matrix = Const(
+            sum(int(v) << (4 * i) for i, v in enumerate(DITHER_MATRIX.reshape(-1))), 64
+        )
+        dterm = Signal(4)
+        m.d.comb += dterm.eq(Mux(dither, matrix.word_select(Cat(dpos[:2], dpos[2:4]), 4),
+                                 NO_DITHER_TERM))
+        out = Signal(RGB888)
+        f565 = []
+        for k, (up, low) in enumerate(((1, 7), (2, 6), (1, 7))):
+            v = q[k]
+            s565 = Signal(10, name=f"f565_{'rgb'[k]}")
+            # (v << up) - (v >> 4) + (v >> low) + d, never negative, < 1024
+            m.d.comb += s565.eq((v << up) - (v >> 4) + (v >> low) + dterm)
+            f565.append(s565[4 : 4 + 4 + up])
+        with m.If(ctl.en):
+            m.d.sync += [
+                out.r.eq(Mux(rgb565, f565[0], q[0])),
+                out.g.eq(Mux(rgb565, f565[1], q[1])),
+                out.b.eq(Mux(rgb565, f565[2], q[2])),
+            ]
+        m.d.comb += self.resolved.payload.eq(out)
+
+        # ---- the shared memory channels ----------------------------------------------
+        m.d.comb += [
+            mem.read_req.valid.eq(Mux(in_resolve, rs_read_valid, rmw_read_valid)),
+            mem.read_req.payload.addr.eq(Mux(in_resolve, cfg.base_addr + rs_cnt, a.addr)),
+            mem.read_resp.ready.eq(Mux(in_resolve, res_in.ready, in_rmw & rmw_resp_ready)),
+            mem.write_req.valid.eq(in_clear | (in_rmw & w_valid)),
+            mem.write_req.payload.addr.eq(Mux(in_clear, cfg.base_addr + clr_cnt, w_addr)),
+            mem.write_req.payload.data.eq(Mux(in_clear, 0, pack_word(w_r, w_g, w_b))),
+            mem.write_req.payload.mask.eq(full_mask),
+        ]
+
+        # ---- end of a command ---------------------------------------------------------
+        m.d.comb += done.eq(
+            (in_clear & clr_fire & (clr_cnt == words - 1))
+            | (in_rmw & in_done & ~a_valid & (inflight == 0))
+            | (in_resolve & (out_cnt == words))
+        )
+        return m

@@ -1,0 +1,296 @@
+"""DXT1 (BC1) texel decoder: one block word + texel position in, one RGBA8888 texel out.
+
+Every decoder mode of :mod:`model.dxt1` is written here as three *linear forms* per
+channel width, ``((ka*p + kb*q) * km + kc) >> sh`` on either the raw 5/6-bit endpoint
+channels or their 8-bit bit-replicated expansions (``src``):
+
+- ``endpoint``: the colour of codes 0 and 1 (``p`` only),
+- ``four``: colour 2 of a 4-colour block (colour 3 is the same form with ``p``, ``q``
+  swapped, so one datapath serves both codes),
+- ``half``: colour 2 of a 3-colour block.
+
+The constants are the documented vendor formulas rearranged, with no divider: a ``/3`` is
+``*683 >> 11`` (exact for the numerators below 768 that occur), and NVIDIA's green
+``(256*ea + (eb-ea)/4 + 128 + 80*(eb-ea)) / 256`` is ``(703*ea + 321*eb + 512) >> 10``
+(``floor(floor(x/4)/256) == floor(x/1024)``; truncating and flooring ``/4`` agree on all
+4096 green pairs). ``tests/test_dxt1_forms.py`` checks every form against the model's
+formulas over every input, and the RTL against the model bit for bit.
+Constant multiplies are shift-and-add trees (canonical signed digits), so synthesis
+needs no DSP block.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from amaranth.hdl import Cat, Const, Module, Mux, Signal, unsigned
+from amaranth.lib import data, stream, wiring
+from amaranth.lib.wiring import In, Out
+
+from model.dxt1 import DXT1_MODES, DXT1Error
+
+from .pipe import PipeCtrl, delay
+
+#: one texel request: the block word (little-endian 64-bit, ``c0`` in bits 0..15) and the
+#: texel position inside the block
+TexelRequest = data.StructLayout({"block": 64, "x": 2, "y": 2})
+#: one decoded texel, red in the low byte
+RGBA8888 = data.StructLayout({"r": 8, "g": 8, "b": 8, "a": 8})
+
+
+@dataclass(frozen=True)
+class LinearForm:
+    """``((ka*p + kb*q) * km + kc) >> sh`` on raw (``src='raw'``) or expanded (``'E'``) values."""
+
+    ka: int
+    kb: int
+    km: int
+    kc: int
+    sh: int
+    src: str = "E"
+
+    def __call__(self, p: int, q: int, bits: int) -> int:
+        if self.src == "E":
+            p, q = _expand_int(p, bits), _expand_int(q, bits)
+        return ((self.ka * p + self.kb * q) * self.km + self.kc) >> self.sh
+
+
+def _expand_int(v: int, bits: int) -> int:
+    return (v << (8 - bits)) | (v >> (2 * bits - 8))
+
+
+_REPLICATE = LinearForm(1, 0, 1, 0, 0)
+_HALF = LinearForm(1, 1, 1, 0, 1)
+_HALF_UP = LinearForm(1, 1, 1, 1, 1)
+
+#: mode -> bits (5, 6) -> (endpoint, four, half)
+FORMS: dict[str, dict[int, tuple[LinearForm, LinearForm, LinearForm]]] = {
+    "ideal": {b: (_REPLICATE, LinearForm(2, 1, 683, 0, 11), _HALF) for b in (5, 6)},
+    "round4": {b: (_REPLICATE, LinearForm(2, 1, 683, 683, 11), _HALF) for b in (5, 6)},
+    "exact": {
+        5: (
+            LinearForm(1, 0, 527, 23, 6, "raw"),
+            LinearForm(2, 1, 351, 61, 7, "raw"),
+            LinearForm(1, 1, 1053, 125, 8, "raw"),
+        ),
+        6: (
+            LinearForm(1, 0, 259, 33, 6, "raw"),
+            LinearForm(2, 1, 2763, 1039, 11, "raw"),
+            LinearForm(1, 1, 4145, 1019, 11, "raw"),
+        ),
+    },
+    "nvidia": {
+        5: (_REPLICATE, LinearForm(2, 1, 22, 0, 3, "raw"), LinearForm(1, 1, 33, 0, 3, "raw")),
+        6: (_REPLICATE, LinearForm(703, 321, 1, 512, 10), LinearForm(511, 513, 1, 512, 10)),
+    },
+    "amd": {b: (_REPLICATE, LinearForm(43, 21, 1, 32, 6), _HALF_UP) for b in (5, 6)},
+    # intel's (128*ea + 128*eb + 128) >> 8 is the same function as (ea + eb + 1) >> 1
+    "intel": {b: (_REPLICATE, LinearForm(171, 85, 1, 128, 8), _HALF_UP) for b in (5, 6)},
+}
+
+
+def csd_digits(k: int) -> list[tuple[int, int]]:
+    """Canonical signed-digit form of ``k >= 0``: ``[(shift, +1 or -1), ...]``."""
+    out = []
+    s = 0
+    while k:
+        if k & 1:
+            d = 2 - (k & 3)  # +1 if k % 4 == 1, -1 if k % 4 == 3
+            out.append((s, d))
+            k -= d
+        k >>= 1
+        s += 1
+    return out
+
+
+def const_mul(value, k: int):
+    """``value * k`` (``value`` unsigned) as a balanced tree of shifted adds/subtracts."""
+    if k == 0:
+        return Const(0, 1)
+    pos = [value << s for s, d in csd_digits(k) if d > 0]
+    neg = [value << s for s, d in csd_digits(k) if d < 0]
+    total = _tree_sum(pos)
+    if neg:
+        total = (total - _tree_sum(neg)).as_unsigned()
+    # the true product is never negative; keep only the bits it needs
+    return total[: (max(int(value.shape().width), 1) + k.bit_length())]
+
+
+def _tree_sum(terms):
+    terms = list(terms)
+    while len(terms) > 1:
+        nxt = [terms[i] + terms[i + 1] for i in range(0, len(terms) - 1, 2)]
+        if len(terms) % 2:
+            nxt.append(terms[-1])
+        terms = nxt
+    return terms[0]
+
+
+class DXT1Decoder(wiring.Component):
+    """DXT1 texel decoder, ``lanes`` texels per clock, one decoder ``mode``.
+
+    Ports
+    -----
+    ``i``: stream of ``TexelRequest`` (``lanes == 1``) or ``ArrayLayout(TexelRequest, 4)``
+      (``lanes == 4``, lane 0 in the low bits): ``block`` unsigned 64 (little-endian block
+      word), ``x``, ``y`` unsigned 2 (texel in the block). The lanes are independent: the
+      same or different blocks.
+    ``o``: stream of ``RGBA8888`` (or 4 of them): ``r``, ``g``, ``b``, ``a`` unsigned 8.
+      ``a`` is 0 on the transparent code (3-colour block, code 3) unless ``alpha=False``
+      (opaque black), else 255.
+
+    Latency ``LATENCY`` = 4 clocks, throughput one request (``lanes`` texels) per clock,
+    globally stalled by ``o.ready`` (:class:`hdl.pipe.PipeCtrl`).
+
+    Stages: (1) select the texel's 2-bit code, compare ``c0 > c1`` (block mode), swap the
+    endpoints for codes 1 and 3 so that one datapath computes colours 0/1 and 2/3;
+    (2) each linear form's ``ka*p + kb*q`` (shift-add); (3) its ``* km + kc``;
+    (4) the shift (wiring) and the colour select (endpoint / four / half / black).
+    """
+
+    LATENCY = 4
+
+    def __init__(self, mode: str = "ideal", lanes: int = 1, alpha: bool = True):
+        if mode not in DXT1_MODES:
+            raise DXT1Error(f"DXT1Decoder: mode {mode!r} unknown; valid: {', '.join(DXT1_MODES)}")
+        if lanes not in (1, 4):
+            raise DXT1Error(f"DXT1Decoder: lanes must be 1 or 4, not {lanes!r}")
+        self.mode = mode
+        self.lanes = lanes
+        self.alpha = alpha
+        if lanes == 1:
+            req, out = TexelRequest, RGBA8888
+        else:
+            req, out = data.ArrayLayout(TexelRequest, lanes), data.ArrayLayout(RGBA8888, lanes)
+        self.request_layout = req
+        self.texel_layout = out
+        super().__init__({"i": In(stream.Signature(req)), "o": Out(stream.Signature(out))})
+
+    def elaborate(self, platform):
+        m = Module()
+        ctl = PipeCtrl(m, self.i, self.o, depth=self.LATENCY, name="dxt1")
+        if self.lanes == 1:
+            self._lane(m, ctl, self.i.payload, self.o.payload, "l0")
+        else:
+            for k in range(self.lanes):
+                self._lane(m, ctl, self.i.payload[k], self.o.payload[k], f"l{k}")
+        return m
+
+    def _lane(self, m: Module, ctl: PipeCtrl, req, texel, name: str):
+        block = req.block
+        c0, c1 = block[0:16], block[16:32]
+        index = Cat(req.x, req.y)  # 4*y + x
+        code_now = block[32:64].word_select(index, 2)
+
+        # stage 1: code, block mode, endpoints ordered so that codes 1 and 3 swap them
+        code = Signal(2, name=f"{name}_code")
+        four = Signal(name=f"{name}_four")
+        p = Signal(16, name=f"{name}_p")
+        q = Signal(16, name=f"{name}_q")
+        swap = code_now[0]
+        with m.If(ctl.en):
+            m.d.sync += [
+                code.eq(code_now),
+                four.eq(c0 > c1),
+                p.eq(Mux(swap, c1, c0)),
+                q.eq(Mux(swap, c0, c1)),
+            ]
+        code3 = delay(m, ctl, code, 2, f"{name}_code")
+        four3 = delay(m, ctl, four, 2, f"{name}_four")
+
+        # stages 2 to 4, per channel
+        outs = []
+        for ch, (lo, bits) in zip("rgb", ((11, 5), (5, 6), (0, 5))):
+            pv, qv = p[lo : lo + bits], q[lo : lo + bits]
+            forms = FORMS[self.mode][bits]
+            results = []
+            for f, form in enumerate(forms):
+                # stage 2: ka*p + kb*q; stage 3: * km + kc
+                lin = Signal(unsigned(_sum_width(form, bits)), name=f"{name}_{ch}_s{f}")
+                numer = Signal(unsigned(_numer_width(form, bits)), name=f"{name}_{ch}_n{f}")
+                with m.If(ctl.en):
+                    m.d.sync += [
+                        lin.eq(self._linear(form, pv, qv, bits)),
+                        numer.eq(const_mul(lin, form.km) + form.kc),
+                    ]
+                results.append(numer >> form.sh)
+            ep, fo, ha = results
+            # stage 4: the colour the code selects
+            value = Signal(8, name=f"{name}_{ch}")
+            with m.If(ctl.en):
+                with m.If(~code3[1]):
+                    m.d.sync += value.eq(ep)
+                with m.Elif(four3):
+                    m.d.sync += value.eq(fo)
+                with m.Elif(~code3[0]):
+                    m.d.sync += value.eq(ha)
+                with m.Else():
+                    m.d.sync += value.eq(0)
+            outs.append(value)
+        a = Signal(8, name=f"{name}_a")
+        with m.If(ctl.en):
+            if self.alpha:
+                m.d.sync += a.eq(Mux((code3 == 3) & ~four3, 0, 255))
+            else:
+                m.d.sync += a.eq(255)
+        m.d.comb += [texel.r.eq(outs[0]), texel.g.eq(outs[1]), texel.b.eq(outs[2]), texel.a.eq(a)]
+
+    @staticmethod
+    def _linear(form: LinearForm, pv, qv, bits: int):
+        if form.src == "E":
+            pv = Cat(pv[2 * bits - 8 : bits], pv)  # E(v) = v << (8-bits) | v >> (2*bits-8)
+            qv = Cat(qv[2 * bits - 8 : bits], qv)
+        terms = [const_mul(v, k) for v, k in ((pv, form.ka), (qv, form.kb)) if k]
+        return _tree_sum(terms)
+
+
+def _sum_width(form: LinearForm, bits: int) -> int:
+    vmax = 255 if form.src == "E" else (1 << bits) - 1
+    return ((form.ka + form.kb) * vmax).bit_length()
+
+
+def _numer_width(form: LinearForm, bits: int) -> int:
+    vmax = 255 if form.src == "E" else (1 << bits) - 1
+    return ((form.ka + form.kb) * vmax * form.km + form.kc).bit_length()
+
+
+# --------------------------------------------------------------------------------------
+# Stream payloads <-> NumPy (for tests, the command line and benchmarks)
+
+
+def request_words(blocks, x, y, lanes: int = 1) -> list[int]:
+    """Packed ``i`` payloads for texel requests (``n`` blocks words and texel positions).
+
+    With ``lanes == 4`` every 4 consecutive requests form one payload (lane 0 first);
+    ``n`` must then be a multiple of 4.
+    """
+    blocks = np.asarray(blocks, dtype=np.uint64).reshape(-1)
+    x = np.asarray(x, dtype=np.uint64).reshape(-1)
+    y = np.asarray(y, dtype=np.uint64).reshape(-1)
+    if len(blocks) % lanes:
+        raise DXT1Error(f"{len(blocks)} requests do not fill whole {lanes}-lane payloads")
+    lo = blocks  # bits 0..63
+    hi = x | (y << np.uint64(2))  # bits 64..67
+    req_bits = TexelRequest.size
+    items = [int(h) << 64 | int(v) for v, h in zip(lo.tolist(), hi.tolist())]
+    if lanes == 1:
+        return items
+    return [
+        sum(items[i + k] << (req_bits * k) for k in range(lanes))
+        for i in range(0, len(items), lanes)
+    ]
+
+
+def texels_from_words(words, lanes: int = 1) -> np.ndarray:
+    """``o`` payloads -> ``(n * lanes, 4)`` uint8 RGBA texels in request order."""
+    per = []
+    for w in words:
+        for k in range(lanes):
+            per.append((int(w) >> (32 * k)) & 0xFFFFFFFF)
+    arr = np.asarray(per, dtype=np.uint32)
+    return (
+        arr.view(np.uint8).reshape(-1, 4)
+        if arr.dtype.byteorder in "<="
+        else (arr.astype("<u4").view(np.uint8).reshape(-1, 4))
+    )

@@ -1,0 +1,395 @@
+"""The bump-mapping dot-product unit: DOT3 / height-map normals and per-pixel Phong lighting.
+
+Bit-exact integer model: :mod:`model.lighting_int` (formats and the arithmetic of every
+stage are documented there; this file mirrors it one register at a time).
+"""
+
+from __future__ import annotations
+
+from amaranth.hdl import Const, Module, Mux, Signal, signed, unsigned
+from amaranth.lib import data, stream, wiring
+from amaranth.lib.memory import Memory
+from amaranth.lib.wiring import In, Out
+
+from model import lighting_int as li
+
+from .pipe import PipeCtrl
+
+#: an interpolated vector as the iterator delivers it, signed 2.16 per component
+Vec = data.StructLayout({"x": signed(18), "y": signed(18), "z": signed(18)})
+#: unsigned 8-bit colour per channel
+Rgb8 = data.StructLayout({"r": 8, "g": 8, "b": 8})
+#: a DOT3 normal-map texel, unsigned 8 bits per channel (x, y, z of the normal)
+NormalTexel = data.StructLayout({"x": 8, "y": 8, "z": 8})
+#: the four height-map texels around the sample: h[x-1], h[x+1], h[y-1], h[y+1]
+HeightTexels = data.StructLayout({"left": 8, "right": 8, "up": 8, "down": 8})
+
+CHANNELS = ("r", "g", "b")
+
+
+def fragment_layout(n_lights: int, normal_source: str, tag_width: int = 0):
+    """Input payload: ``normal`` (:data:`NormalTexel` or :data:`HeightTexels`),
+    ``light`` (n_lights x :data:`Vec`), ``view`` (:data:`Vec`), optional ``tag``."""
+    fields = {
+        "normal": NormalTexel if normal_source == "map" else HeightTexels,
+        "light": data.ArrayLayout(Vec, n_lights),
+        "view": Vec,
+    }
+    if tag_width:
+        fields["tag"] = unsigned(tag_width)
+    return data.StructLayout(fields)
+
+
+def output_layout(tag_width: int = 0):
+    """Output payload: ``color`` (total), ``diffuse`` (rA*Iamb + diffuse) and
+    ``specular`` (specular sum), each :data:`Rgb8` saturated; optional ``tag``."""
+    fields = {"color": Rgb8, "diffuse": Rgb8, "specular": Rgb8}
+    if tag_width:
+        fields["tag"] = unsigned(tag_width)
+    return data.StructLayout(fields)
+
+
+def config_layout(n_lights: int):
+    """Configuration registers (raw, see :class:`model.lighting_int.LightingConfig`)."""
+    rgb_light = data.ArrayLayout(unsigned(li.LIGHT.width), 3)
+    rgb_mat = data.ArrayLayout(unsigned(li.MATERIAL.width), 3)
+    return data.StructLayout({
+        "ambient": rgb_light,
+        "light_rgb": data.ArrayLayout(rgb_light, n_lights),
+        "mat_ambient": rgb_mat,
+        "mat_diffuse": rgb_mat,
+        "mat_specular": rgb_mat,
+        "shininess": unsigned(8),
+        "strength": unsigned(li.STRENGTH.width),
+    })
+
+
+class _Staged:
+    """A value and the pipeline stage it belongs to (0 = the input payload)."""
+
+    __slots__ = ("value", "stage")
+
+    def __init__(self, value, stage: int):
+        self.value = value
+        self.stage = stage
+
+
+class _Stages:
+    """Builds a globally stalled pipeline as a data-flow graph: every :meth:`reg` is one
+    register stage after the latest of its operands, and operands from earlier stages
+    are delayed automatically (shared delay chains), so the model's arithmetic can be
+    written once per operation without counting stages by hand."""
+
+    def __init__(self, m: Module, en: Signal):
+        self.m = m
+        self.en = en
+        self._chains: dict[int, tuple[_Staged, list]] = {}
+
+    def at(self, x, stage: int):
+        if not isinstance(x, _Staged):
+            return x  # configuration or a constant: the same at every stage
+        if stage < x.stage:
+            raise AssertionError("operand from a later stage")
+        _, chain = self._chains.setdefault(id(x), (x, [x.value]))
+        while len(chain) <= stage - x.stage:
+            prev = chain[-1]
+            name = getattr(prev, "name", "v").split("_d")[0]
+            r = Signal(prev.shape(), name=f"{name}_d{len(chain)}")
+            with self.m.If(self.en):
+                self.m.d.sync += r.eq(prev)
+            chain.append(r)
+        return chain[stage - x.stage]
+
+    def reg(self, shape, fn, *args, name: str) -> _Staged:
+        stage = max((a.stage for a in args if isinstance(a, _Staged)), default=0)
+        sig = Signal(shape, name=name)
+        with self.m.If(self.en):
+            self.m.d.sync += sig.eq(fn(*(self.at(a, stage) for a in args)))
+        return _Staged(sig, stage + 1)
+
+    def rom(self, name: str, init, width: int, addr: _Staged) -> _Staged:
+        """A registered table read (one block RAM): data one stage after ``addr``."""
+        mem = Memory(shape=unsigned(width), depth=len(init), init=[int(v) for v in init])
+        self.m.submodules[name] = mem
+        port = mem.read_port(domain="sync")
+        self.m.d.comb += [port.addr.eq(addr.value), port.en.eq(self.en)]
+        return _Staged(port.data, addr.stage + 1)
+
+
+def _clip(x, lo: int, hi: int):
+    return Mux(x > hi, hi, Mux(x < lo, lo, x))
+
+
+class LightingUnit(wiring.Component):
+    """Per-pixel bump-mapped lighting, one fragment per clock.
+
+    Elaboration parameters: ``n_lights`` 1..4, ``specular`` ``phong`` (X = R.V),
+    ``blinn`` (X = N.H) or ``seed`` (X = V.L), ``normal_source`` ``map`` (DOT3 texel) or
+    ``height`` (four height texels and the ``strength`` register), ``tag_width`` bits
+    of a pass-through tag (0: none).
+
+    Ports
+    -----
+    ``i``: stream of :func:`fragment_layout`: ``normal`` unsigned 8-bit texel channels
+    (map: x, y, z; height: left, right, up, down texels, height h8/255), ``light[k]`` and
+    ``view`` tangent-space vectors signed 2.16 per component (any non-zero length below
+    2 per component; a zero vector switches off that specular term), ``tag``.
+
+    ``o``: stream of :func:`output_layout`: ``color``, ``diffuse``, ``specular`` unsigned
+    8-bit per channel (saturated), ``tag`` unchanged. In order, nothing dropped.
+
+    ``config``: :func:`config_layout`, held constant while fragments flow: ``ambient``
+    Iamb and ``light_rgb[k]`` IL_k unsigned 2.12; ``mat_ambient`` rA, ``mat_diffuse``
+    rd, ``mat_specular`` rs unsigned 1.12; ``shininess`` h 1..255; ``strength`` unsigned
+    8.8. The per-draw products rA*Iamb, rd*IL_k, rs*IL_k are formed in two free-running
+    register stages, so the registers must be stable 2 clocks before the first fragment
+    of a draw is accepted.
+
+    Latency :attr:`latency` clocks (``phong`` 41, ``seed`` 39, ``blinn`` 55 with the
+    map source; +3 with the height source), throughput one fragment per clock
+    (:class:`hdl.pipe.PipeCtrl`, globally stalled). Every multiply has its operands and
+    its product registered and is at most 18x18 (signed x signed or unsigned x
+    unsigned, an unsigned operand against a signed one at most 17 bits): one
+    MULT18X18D each on ECP5. Each renormalizer holds a 1024 x 17 rsqrt table (one block
+    RAM). Multiplier count: :attr:`multipliers`.
+    """
+
+    def __init__(self, n_lights: int = 2, specular: str = "phong", normal_source: str = "map",
+                 tag_width: int = 0):
+        li.check_params(n_lights, specular, normal_source)
+        if not isinstance(tag_width, int) or not 0 <= tag_width <= 64:
+            raise li.LightingConfigError(f"tag_width={tag_width!r} outside 0..64")
+        self.n_lights = n_lights
+        self.specular = specular
+        self.normal_source = normal_source
+        self.tag_width = tag_width
+        self.latency = None  # known after elaboration; see :func:`latency_of`
+        self.multipliers = 0
+        super().__init__({
+            "i": In(stream.Signature(fragment_layout(n_lights, normal_source, tag_width))),
+            "o": Out(stream.Signature(output_layout(tag_width))),
+            "config": In(config_layout(n_lights)),
+        })
+
+    # -- building blocks (each mirrors one function of model.lighting_int) ---------------
+
+    def _mul(self, st: _Stages, shape, a, b, name):
+        self.multipliers += 1
+        return st.reg(shape, lambda x, y: x * y, a, b, name=name)
+
+    def _renormalize(self, st: _Stages, v, name: str):
+        """:func:`model.lighting_int.renormalize`: 14 stages, 10 multipliers."""
+        sq = [self._mul(st, unsigned(35), c, c, f"{name}_sq{i}") for i, c in enumerate(v)]
+        s = st.reg(unsigned(36), lambda a, b, c: a + b + c, *sq, name=f"{name}_s")
+
+        def prio(s_):
+            k = Const(17, 5)
+            for j in range(16, -1, -1):  # the smallest j with s >= 2**(34 - 2j) wins
+                k = Mux(s_[34 - 2 * j:].any(), j, k)
+            return k
+
+        k = st.reg(unsigned(5), prio, s, name=f"{name}_k")
+        sn = st.reg(unsigned(36), lambda s_, k_: (s_ << (k_ * 2))[:36], s, k, name=f"{name}_sn")
+        t_hi = _Staged(sn.value[18:36], sn.stage)
+        t_lo = _Staged(sn.value[1:18], sn.stage)
+        g0 = st.rom(f"{name}_rsqrt", li.rsqrt_table(), 17,
+                    _Staged(sn.value[36 - li.RSQRT_INDEX_BITS:36], sn.stage))
+        g0sq = self._mul(st, unsigned(34), g0, g0, f"{name}_g0sq")
+        a = st.reg(unsigned(18), lambda p: (p + (1 << 15)) >> 16, g0sq, name=f"{name}_a")
+        bh = self._mul(st, unsigned(36), t_hi, a, f"{name}_bh")
+        bl = self._mul(st, unsigned(35), t_lo, a, f"{name}_bl")
+        c = st.reg(unsigned(18),
+                   lambda h, lo: (Const(3 << 52, 55) - (h << 18) - (lo << 1) + (1 << 35)) >> 36,
+                   bh, bl, name=f"{name}_c")
+        gc = self._mul(st, unsigned(35), g0, c, f"{name}_gc")
+        gm = st.reg(unsigned(17),
+                    lambda p: _clip((p - (1 << 33) + (1 << 15)) >> 16, 0, li.UNIT_MAX),
+                    gc, name=f"{name}_gm")
+        out = []
+        for i, comp in enumerate(v):
+            pv = self._mul(st, signed(36), comp, gm, f"{name}_pv{i}")
+            p = st.reg(signed(36), lambda x, y: (x << 17) + y, comp, pv, name=f"{name}_p{i}")
+            out.append(st.reg(
+                signed(18),
+                lambda p_, k_: _clip(((p_ << k_) + (1 << 17)) >> 18, -li.UNIT_MAX, li.UNIT_MAX),
+                p, k, name=f"{name}_u{i}"))
+        return out
+
+    def _dot(self, st: _Stages, a, b, name: str):
+        """:func:`model.lighting_int.dot`: 2 stages, 3 multipliers."""
+        prods = [self._mul(st, signed(36), x, y, f"{name}_m{i}")
+                 for i, (x, y) in enumerate(zip(a, b))]
+        return st.reg(
+            signed(18),
+            lambda p, q, r: _clip((p + q + r + (1 << 16)) >> 17, -li.UNIT_MAX, li.UNIT_MAX),
+            *prods, name=name)
+
+    def _power(self, st: _Stages, x, name: str):
+        """:func:`model.lighting_int.power`: 16 stages, 14 multipliers."""
+        h = self.config.shininess
+        a = st.reg(unsigned(18), lambda x_: Mux(h[0], x_, li.ONE), x, name=f"{name}_a0")
+        p = x
+        for j in range(1, 8):
+            pp = self._mul(st, unsigned(34), p, p, f"{name}_pp{j}")
+            p = st.reg(unsigned(17), lambda q: (q + (1 << 16)) >> 17, pp, name=f"{name}_p{j}")
+            ap = self._mul(st, unsigned(35), a, p, f"{name}_ap{j}")
+            a = st.reg(unsigned(18),
+                       lambda q, a_, j=j: Mux(h[j], (q + (1 << 16)) >> 17, a_),
+                       ap, a, name=f"{name}_a{j}")
+        return a
+
+    def _coefficients(self, m: Module):
+        """rA*Iamb, rd*IL_k, rs*IL_k, unsigned 3.15, two free-running register stages."""
+        cfg = self.config
+        shift = li.MATERIAL.frac_bits + li.LIGHT.frac_bits - li.COEF.frac_bits
+
+        def coef(rho, light, name):
+            prod = Signal(unsigned(li.MATERIAL.width + li.LIGHT.width), name=f"{name}_p")
+            out = Signal(unsigned(li.COEF.width), name=name)
+            m.d.sync += [prod.eq(rho * light),
+                         out.eq((prod + (1 << (shift - 1))) >> shift)]
+            self.multipliers += 1
+            return out
+
+        ka = [coef(cfg.mat_ambient[c], cfg.ambient[c], f"ka_{ch}")
+              for c, ch in enumerate(CHANNELS)]
+        kd = [[coef(cfg.mat_diffuse[c], cfg.light_rgb[k][c], f"kd{k}_{ch}")
+               for c, ch in enumerate(CHANNELS)] for k in range(self.n_lights)]
+        ks = [[coef(cfg.mat_specular[c], cfg.light_rgb[k][c], f"ks{k}_{ch}")
+               for c, ch in enumerate(CHANNELS)] for k in range(self.n_lights)]
+        return ka, kd, ks
+
+    # -- the unit --------------------------------------------------------------------------
+
+    def elaborate(self, platform):
+        m = Module()
+        en = Signal(name="lighting_en")
+        st = _Stages(m, en)
+        self.multipliers = 0
+        frag = self.i.payload
+        K = self.n_lights
+
+        def vec(view):
+            return [_Staged(view.x, 0), _Staged(view.y, 0), _Staged(view.z, 0)]
+
+        # the normal, signed 2.16 (unnormalized)
+        if self.normal_source == "map":
+            texel = [frag.normal.x, frag.normal.y, frag.normal.z]
+
+            def expand(t):
+                d = (t << 1) - 255  # signed: 2x - 255
+                return ((d << 16) + (d << 8) + d + 128) >> 8  # * 65793 / 256, rounded
+
+            raw_n = [st.reg(signed(18), expand, _Staged(t, 0), name=f"nexp{i}")
+                     for i, t in enumerate(texel)]
+        else:
+            hts = frag.normal
+            strength = self.config.strength
+            dx = st.reg(signed(9), lambda a, b: a - b, _Staged(hts.right, 0),
+                        _Staged(hts.left, 0), name="hdx")
+            dy = st.reg(signed(9), lambda a, b: a - b, _Staged(hts.down, 0),
+                        _Staged(hts.up, 0), name="hdy")
+            px = self._mul(st, signed(25), dx, strength, "hpx")
+            py = self._mul(st, signed(25), dy, strength, "hpy")
+
+            def shift_m1(a, b):
+                mag = abs(a) | abs(b) | li.HEIGHT_NZ
+                mm = Const(0, 3)  # m - 1, with m = bit_length(mag) - 16 in 1..8
+                for j in range(2, 9):
+                    mm = Mux(mag[15 + j:].any(), j - 1, mm)
+                return mm
+
+            m1 = st.reg(unsigned(3), shift_m1, px, py, name="hm1")
+
+            def rshift(c, m1_):
+                return ((c >> m1_) + 1) >> 1
+
+            raw_n = [
+                st.reg(signed(18), lambda c, m1_: rshift(-c, m1_), px, m1, name="hnx"),
+                st.reg(signed(18), lambda c, m1_: rshift(-c, m1_), py, m1, name="hny"),
+                st.reg(signed(18), lambda m1_: rshift(Const(li.HEIGHT_NZ, 18), m1_), m1,
+                       name="hnz"),
+            ]
+
+        N = self._renormalize(st, raw_n, "nrm_n")
+        V = self._renormalize(st, vec(frag.view), "nrm_v")
+        v_live = st.reg(1, lambda x, y, z: (x != 0) | (y != 0) | (z != 0), *vec(frag.view),
+                        name="v_live")
+        ndotl, spec = [], []
+        nv = self._dot(st, N, V, "nv") if self.specular == "phong" else None
+        for k in range(K):
+            Lraw = vec(frag.light[k])
+            live = st.reg(1, lambda x, y, z, vl: ((x != 0) | (y != 0) | (z != 0)) & vl,
+                          *Lraw, v_live, name=f"live{k}")
+            L = self._renormalize(st, Lraw, f"nrm_l{k}")
+            nl = self._dot(st, N, L, f"nl{k}")
+            ndotl.append(st.reg(unsigned(17), lambda d: Mux(d < 0, 0, d), nl, name=f"ndotl{k}"))
+            if self.specular == "phong":
+                lv = self._dot(st, L, V, f"lv{k}")
+                nlnv = self._mul(st, signed(36), nl, nv, f"nlnv{k}")
+                x = st.reg(
+                    unsigned(17),
+                    lambda p, q: _clip(((p << 1) - (q << 17) + (1 << 16)) >> 17, 0, li.UNIT_MAX),
+                    nlnv, lv, name=f"x{k}")
+            else:
+                if self.specular == "blinn":
+                    hin = [st.reg(signed(18), lambda a, b: (a + b + 1) >> 1, lc, vc,
+                                  name=f"hin{k}_{i}") for i, (lc, vc) in enumerate(zip(L, V))]
+                    other, partner = self._renormalize(st, hin, f"nrm_h{k}"), N
+                else:
+                    other, partner = L, V
+                d = self._dot(st, partner, other, f"xd{k}")
+                x = st.reg(unsigned(17), lambda d_: Mux(d_ < 0, 0, d_), d, name=f"x{k}")
+            pw = self._power(st, x, f"pow{k}")
+            spec.append(st.reg(unsigned(18), lambda a, lv_: Mux(lv_, a, 0), pw, live,
+                               name=f"spec{k}"))
+
+        ka, kd, ks = self._coefficients(m)
+        sh = li.UNIT_FRAC + li.COEF.frac_bits - li.TERM_FRAC
+        colours = {"color": [], "diffuse": [], "specular": []}
+        for c, ch in enumerate(CHANNELS):
+            pd = [self._mul(st, unsigned(35), ndotl[k], kd[k][c], f"pd{k}_{ch}")
+                  for k in range(K)]
+            ps = [self._mul(st, unsigned(36), spec[k], ks[k][c], f"ps{k}_{ch}")
+                  for k in range(K)]
+
+            def rsum(*ps_, base=None):
+                total = base if base is not None else Const(0, 1)
+                for p in ps_:
+                    total = total + ((p + (1 << (sh - 1))) >> sh)
+                return total
+
+            acc_d = st.reg(unsigned(32),
+                           lambda *ps_, c=c: rsum(*ps_, base=ka[c] << (li.TERM_FRAC
+                                                                         - li.COEF.frac_bits)),
+                           *pd, name=f"accd_{ch}")
+            acc_s = st.reg(unsigned(32), rsum, *ps, name=f"accs_{ch}")
+            acc = st.reg(unsigned(33), lambda a, b: a + b, acc_d, acc_s, name=f"acc_{ch}")
+
+            def colour(a):
+                v = ((a << 8) - a + (1 << (li.TERM_FRAC - 1))) >> li.TERM_FRAC
+                return Mux(v > 255, 255, v)
+
+            for key, src in (("color", acc), ("diffuse", acc_d), ("specular", acc_s)):
+                colours[key].append(st.reg(unsigned(8), colour, src, name=f"{key}_{ch}"))
+
+        outs = [v for vals in colours.values() for v in vals]
+        if self.tag_width:
+            outs.append(_Staged(frag.tag, 0))
+        depth = max(o.stage for o in outs)
+        ctl = PipeCtrl(m, self.i, self.o, depth=depth, name="lighting")
+        m.d.comb += en.eq(ctl.en)
+        self.latency = depth
+        for key, vals in colours.items():
+            for ch, val in zip(CHANNELS, vals):
+                m.d.comb += self.o.payload[key][ch].eq(st.at(val, depth))
+        if self.tag_width:
+            m.d.comb += self.o.payload.tag.eq(st.at(outs[-1], depth))
+        return m
+
+
+def latency_of(unit: LightingUnit) -> int:
+    """Elaborate ``unit`` (once) and return its latency in clocks."""
+    if unit.latency is None:
+        unit.elaborate(None)
+    return unit.latency

@@ -1,0 +1,455 @@
+"""The pixel engine: depth test and write, colour write with optional alpha blend.
+
+Reads and writes the depth and colour buffers through two :class:`hdl.memport.MemPortSignature`
+ports (32-bit words), pipelined so that one fragment per clock goes through while the memory
+keeps up, with read-after-write hazards between fragments of the same pixel resolved by
+holding the younger fragment (nothing lost, order kept). The arithmetic is specified, and
+modelled bit-exactly, by :mod:`model.pixel_int`.
+"""
+
+from __future__ import annotations
+
+from amaranth.hdl import Array, Cat, Const, Module, Mux, Signal
+from amaranth.lib import data, fifo, stream, wiring
+from amaranth.lib.wiring import In, Out
+
+from model.errors import ConfigError
+
+from .combine import pixel_fragment_layout
+from .memport import MemPortSignature
+from .pipe import PipeCtrl, delay
+
+WORD_BITS = 32
+STRIDE_BITS = 12
+
+
+def pixel_config_layout(addr_bits: int = 24) -> data.StructLayout:
+    """The per-draw registers; meanings in :class:`model.pixel_int.PixelConfig`."""
+    return data.StructLayout(
+        {
+            "depth_func": 3,
+            "depth_write": 1,
+            "color_write": 1,
+            "color_format": 1,
+            "dither": 1,
+            "blend": 1,
+            "depth_base": addr_bits,
+            "color_base": addr_bits,
+            "stride": STRIDE_BITS,
+        }
+    )
+
+
+#: free-running event counters (wrap at 2**32)
+PixelStatsLayout = data.StructLayout(
+    {
+        "fragments_in": 32,  # fragments accepted on ``i``
+        "depth_passed": 32,  # fragments that passed the depth test
+        "written": 32,  # colour writes issued
+        "busy_cycles": 32,  # cycles with any fragment inside the engine
+        "hazard_stall_cycles": 32,  # cycles the issue stage held a fragment for an older same pixel
+        "input_stall_cycles": 32,  # cycles ``i.valid`` was high and ``i.ready`` low
+    }
+)
+
+
+def _flag_layout():
+    return data.StructLayout(
+        {
+            "depth_func": 3,
+            "depth_write": 1,
+            "color_write": 1,
+            "color_format": 1,
+            "dither": 1,
+            "blend": 1,
+        }
+    )
+
+
+class _Handshake:
+    """The valid/ready pair between two internal pipeline sections (for PipeCtrl)."""
+
+    def __init__(self, name):
+        self.valid = Signal(name=f"{name}_valid")
+        self.ready = Signal(name=f"{name}_ready")
+
+
+class PixelEngine(wiring.Component):
+    """Depth test, depth write, colour write (RGB565 or RGB888) and alpha blend.
+
+    Ports
+    -----
+    ``cfg``: ``In(pixel_config_layout(addr_bits))``, the per-draw registers: ``depth_func``
+    3 bits (never, less, equal, lequal, greater, notequal, gequal, always), ``depth_write``,
+    ``color_write``, ``color_format`` (0 RGB565, 1 RGB888), ``dither`` (RGB565 only),
+    ``blend`` (``src*a + dst*(1-a)``), ``depth_base`` / ``color_base`` word addresses,
+    ``stride`` pixels per row (12 bits). Sampled with each fragment as it enters and carried
+    with it, so it may change as soon as the previous draw's last fragment is accepted.
+
+    ``i``: stream of :func:`hdl.combine.pixel_fragment_layout`: ``x``, ``y`` unsigned pixel
+    coordinates, ``z`` unsigned 0.z_bits, ``color`` RGBA8 (``a`` used by the blend only).
+
+    ``depth_mem``, ``color_mem``: :class:`hdl.memport.MemPortSignature` ``(addr_bits, 32)``.
+    Depth: Z24 one pixel per word (bits 0..23, mask ``0b0111``), Z16 two per word.
+    Colour: RGB888 ``0x00RRGGBB`` one per word, RGB565 two per word (pixel ``i`` in half
+    ``i & 1``). Pixel index ``i = y*stride + x``; words written with byte masks only.
+    A depth read is issued only for a test that needs it (not never/always); a colour read
+    only when blending.
+
+    ``stats``: ``Out(PixelStatsLayout)`` event counters. ``idle``: ``Out(1)``, no fragment
+    anywhere inside (the top waits for it before reading the buffers).
+
+    Timing: stages E1 (pixel index ``y*stride + x``, registered multiply), E2 (word
+    addresses), issue (reads requested; the fragment enters an in-flight queue of
+    ``queue_depth`` entries), then, once its read data is back (any memory latency),
+    R1 (depth compare, colour unpack), R2 (blend products, registered multiplies),
+    R3 (exact ``/255``), R4 (pack, dither) which presents the writes. With memory that
+    answers in ``L`` cycles: latency ``L + 7`` clocks from ``i`` to the write requests;
+    throughput one fragment per clock while the memory accepts one read and one write per
+    clock on each port and no fragment finds an older fragment of the same pixel in flight.
+    Up to ``queue_depth`` reads are outstanding per port, so ``queue_depth`` >= memory
+    latency keeps the rate. Hazard rule: a fragment that reads (depth test or blend) waits
+    at issue while any older fragment of the same (x, y) is between issue and its write
+    requests; its reads are therefore accepted on a later edge than the older writes, and
+    the memory port contract returns the new data. ``read_resp.ready`` is always high
+    (the response FIFOs have room for every outstanding read).
+    """
+
+    def __init__(
+        self,
+        x_bits: int = 11,
+        y_bits: int = 11,
+        z_bits: int = 24,
+        addr_bits: int = 24,
+        queue_depth: int = 16,
+    ):
+        if not 2 <= queue_depth <= 64 or queue_depth & (queue_depth - 1):
+            raise ConfigError(
+                f"pixel engine: queue_depth={queue_depth} must be a power of two in 2..64"
+            )
+        if not 8 <= addr_bits <= 32:
+            raise ConfigError(f"pixel engine: addr_bits={addr_bits} outside 8..32")
+        self.x_bits, self.y_bits, self.z_bits = x_bits, y_bits, z_bits
+        self.addr_bits = addr_bits
+        self.queue_depth = queue_depth
+        self.frag_layout = pixel_fragment_layout(x_bits, y_bits, z_bits)
+        self.cfg_layout = pixel_config_layout(addr_bits)
+        super().__init__(
+            {
+                "cfg": In(self.cfg_layout),
+                "i": In(stream.Signature(self.frag_layout)),
+                "depth_mem": Out(MemPortSignature(addr_bits, WORD_BITS)),
+                "color_mem": Out(MemPortSignature(addr_bits, WORD_BITS)),
+                "stats": Out(PixelStatsLayout),
+                "idle": Out(1),
+            }
+        )
+
+    def elaborate(self, platform):
+        m = Module()
+        zb, ab = self.z_bits, self.addr_bits
+        flags_layout = _flag_layout()
+        cfg = self.cfg
+        frag = self.i.payload
+
+        # ---- E1, E2: pixel index and word addresses -----------------------------------
+        e_out = _Handshake("issue")
+        ectl = PipeCtrl(m, self.i, e_out, depth=2, name="entry")
+        e1_idx = Signal(self.y_bits + STRIDE_BITS + 1)
+        e1_flags = Signal(flags_layout)
+        e1_zbase = Signal(ab)
+        e1_cbase = Signal(ab)
+        with m.If(ectl.en):
+            m.d.sync += [
+                e1_idx.eq(frag.y * cfg.stride + frag.x),
+                e1_zbase.eq(cfg.depth_base),
+                e1_cbase.eq(cfg.color_base),
+            ]
+            for name in (
+                "depth_func",
+                "depth_write",
+                "color_write",
+                "color_format",
+                "dither",
+                "blend",
+            ):
+                m.d.sync += e1_flags[name].eq(cfg[name])
+        e1_frag = delay(m, ectl, frag, 1, "e1_frag")
+
+        e2_frag = delay(m, ectl, e1_frag, 1, "e2_frag")
+        e2_flags = delay(m, ectl, e1_flags, 1, "e2_flags")
+        e2_zaddr = Signal(ab)
+        e2_zsel = Signal()
+        e2_caddr = Signal(ab)
+        e2_csel = Signal()
+        with m.If(ectl.en):
+            if zb == 16:
+                m.d.sync += [e2_zaddr.eq(e1_zbase + (e1_idx >> 1)), e2_zsel.eq(e1_idx[0])]
+            else:
+                m.d.sync += [e2_zaddr.eq(e1_zbase + e1_idx), e2_zsel.eq(0)]
+            with m.If(e1_flags.color_format == 0):
+                m.d.sync += [e2_caddr.eq(e1_cbase + (e1_idx >> 1)), e2_csel.eq(e1_idx[0])]
+            with m.Else():
+                m.d.sync += [e2_caddr.eq(e1_cbase + e1_idx), e2_csel.eq(0)]
+
+        # ---- issue: reads, hazard check, in-flight queue ----------------------------
+        entry_layout = data.StructLayout(
+            {
+                "z": zb,
+                "color": 32,
+                "flags": flags_layout,
+                "zaddr": ab,
+                "zsel": 1,
+                "caddr": ab,
+                "csel": 1,
+                "need_zr": 1,
+                "need_cr": 1,
+            }
+        )
+        n = self.queue_depth
+        queue = m.submodules.queue = fifo.SyncFIFO(width=entry_layout.size, depth=n)
+        zresp = m.submodules.zresp = fifo.SyncFIFO(width=WORD_BITS, depth=n)
+        cresp = m.submodules.cresp = fifo.SyncFIFO(width=WORD_BITS, depth=n)
+
+        # (x, y) of each queue entry, in the same ring order as the queue FIFO
+        cam_valid = Signal(n)
+        cam_x = Array(Signal(self.x_bits, name=f"cam_x{k}") for k in range(n))
+        cam_y = Array(Signal(self.y_bits, name=f"cam_y{k}") for k in range(n))
+        head = Signal(range(n))
+        tail = Signal(range(n))
+
+        func2 = e2_flags.depth_func
+        need_zr = (func2 != 0) & (func2 != 7)
+        need_cr = e2_flags.blend & e2_flags.color_write & (func2 != 0)
+
+        # the resolve pipeline R1..R4 (defined below) also holds in-flight fragments
+        r_in = _Handshake("resolve")
+        w_out = _Handshake("write")
+        rctl = PipeCtrl(m, r_in, w_out, depth=4, name="resolve")
+
+        head_entry = data.View(entry_layout, queue.r_data)
+        pop_x = cam_x[head]
+        pop_y = cam_y[head]
+        # (x, y) of the fragments in R1..R4, for the hazard check and the dither
+        r_x, r_y = [], []
+        for k in range(4):
+            r_x.append(delay(m, rctl, r_x[-1] if r_x else pop_x, 1, f"r{k + 1}_x"))
+            r_y.append(delay(m, rctl, r_y[-1] if r_y else pop_y, 1, f"r{k + 1}_y"))
+
+        matches = [
+            cam_valid[k] & (cam_x[k] == e2_frag.x) & (cam_y[k] == e2_frag.y) for k in range(n)
+        ]
+        matches += [rctl.valid[k] & (r_x[k] == e2_frag.x) & (r_y[k] == e2_frag.y) for k in range(4)]
+        hazard = Signal()
+        m.d.comb += hazard.eq(Cat(*matches).any() & (need_zr | need_cr))
+
+        zr_sent = Signal()
+        cr_sent = Signal()
+        can_issue = ectl.valid[-1] & ~hazard & queue.w_rdy
+        zr_req = self.depth_mem.read_req
+        cr_req = self.color_mem.read_req
+        m.d.comb += [
+            zr_req.valid.eq(can_issue & need_zr & ~zr_sent),
+            zr_req.payload.addr.eq(e2_zaddr),
+            cr_req.valid.eq(can_issue & need_cr & ~cr_sent),
+            cr_req.payload.addr.eq(e2_caddr),
+        ]
+        z_done = ~need_zr | zr_sent | zr_req.ready
+        c_done = ~need_cr | cr_sent | cr_req.ready
+        issue = Signal()
+        m.d.comb += [issue.eq(can_issue & z_done & c_done), e_out.ready.eq(issue)]
+        with m.If(issue):
+            m.d.sync += [zr_sent.eq(0), cr_sent.eq(0)]
+        with m.Else():
+            with m.If(zr_req.valid & zr_req.ready):
+                m.d.sync += zr_sent.eq(1)
+            with m.If(cr_req.valid & cr_req.ready):
+                m.d.sync += cr_sent.eq(1)
+
+        new_entry = Signal(entry_layout)
+        m.d.comb += [
+            new_entry.z.eq(e2_frag.z),
+            new_entry.color.eq(e2_frag.color),
+            new_entry.flags.eq(e2_flags),
+            new_entry.zaddr.eq(e2_zaddr),
+            new_entry.zsel.eq(e2_zsel),
+            new_entry.caddr.eq(e2_caddr),
+            new_entry.csel.eq(e2_csel),
+            new_entry.need_zr.eq(need_zr),
+            new_entry.need_cr.eq(need_cr),
+            queue.w_data.eq(new_entry),
+            queue.w_en.eq(issue),
+        ]
+
+        # read responses: always accepted (room for every outstanding read)
+        for port, rf in ((self.depth_mem, zresp), (self.color_mem, cresp)):
+            m.d.comb += [
+                rf.w_data.eq(port.read_resp.payload.data),
+                rf.w_en.eq(port.read_resp.valid),
+                port.read_resp.ready.eq(rf.w_rdy),
+            ]
+
+        # ---- pop: the oldest entry once its read data is back -----------------------
+        h = head_entry
+        m.d.comb += r_in.valid.eq(
+            queue.r_rdy & (~h.need_zr | zresp.r_rdy) & (~h.need_cr | cresp.r_rdy)
+        )
+        pop = Signal()
+        m.d.comb += [
+            pop.eq(r_in.valid & r_in.ready),
+            queue.r_en.eq(pop),
+            zresp.r_en.eq(pop & h.need_zr),
+            cresp.r_en.eq(pop & h.need_cr),
+        ]
+        set_mask = Mux(issue, Const(1, n) << tail, 0)
+        clr_mask = Mux(pop, Const(1, n) << head, 0)
+        m.d.sync += cam_valid.eq((cam_valid | set_mask) & ~clr_mask)
+        with m.If(issue):
+            m.d.sync += [cam_x[tail].eq(e2_frag.x), cam_y[tail].eq(e2_frag.y), tail.eq(tail + 1)]
+        with m.If(pop):
+            m.d.sync += head.eq(head + 1)
+
+        # ---- R1: depth compare, destination colour unpack ---------------------------
+        zword = zresp.r_data
+        z_old = Mux(h.zsel, zword[16:32], zword[0:16]) if zb == 16 else zword[0:24]
+        z_new = h.z
+        passed = Signal()
+        with m.Switch(h.flags.depth_func):
+            for code, expr in enumerate(
+                (
+                    Const(0, 1),
+                    z_new < z_old,
+                    z_new == z_old,
+                    z_new <= z_old,
+                    z_new > z_old,
+                    z_new != z_old,
+                    z_new >= z_old,
+                    Const(1, 1),
+                )
+            ):
+                with m.Case(code):
+                    m.d.comb += passed.eq(expr)
+        cword = cresp.r_data
+        half = Mux(h.csel, cword[16:32], cword[0:16])
+        r5, g6, b5 = half[11:16], half[5:11], half[0:5]
+        dst565 = [Cat(r5[2:5], r5), Cat(g6[4:6], g6), Cat(b5[2:5], b5)]
+        dst888 = [cword[16:24], cword[8:16], cword[0:8]]
+        r1_pass = Signal()
+        r1_dst = [Signal(8, name=f"r1_dst_{c}") for c in "rgb"]
+        with m.If(rctl.en):
+            m.d.sync += r1_pass.eq(passed)
+            for k in range(3):
+                m.d.sync += r1_dst[k].eq(Mux(h.flags.color_format, dst888[k], dst565[k]))
+        r1 = delay(m, rctl, h, 1, "r1")
+
+        # ---- R2: blend products (registered multiplies) -----------------------------
+        src1 = [r1.color[0:8], r1.color[8:16], r1.color[16:24]]
+        a_eff = Mux(r1.flags.blend, r1.color[24:32], 255)
+        r2_ps = [Signal(16, name=f"r2_ps_{c}") for c in "rgb"]
+        r2_pd = [Signal(16, name=f"r2_pd_{c}") for c in "rgb"]
+        with m.If(rctl.en):
+            for k in range(3):
+                m.d.sync += [r2_ps[k].eq(src1[k] * a_eff), r2_pd[k].eq(r1_dst[k] * (255 - a_eff))]
+        r2 = delay(m, rctl, r1, 1, "r2")
+        r2_pass = delay(m, rctl, r1_pass, 1, "r2_pass")
+
+        # ---- R3: exact round(sum / 255) ---------------------------------------------
+        r3_rgb = [Signal(8, name=f"r3_{c}") for c in "rgb"]
+        with m.If(rctl.en):
+            for k in range(3):
+                t = r2_ps[k] + r2_pd[k] + 128
+                m.d.sync += r3_rgb[k].eq((t + (t >> 8)) >> 8)
+        r3 = delay(m, rctl, r2, 1, "r3")
+        r3_pass = delay(m, rctl, r2_pass, 1, "r3_pass")
+
+        # ---- R4: pack the words and masks, present the writes -----------------------
+        rr, gg, bb = r3_rgb
+        dx, dy = r_x[2][0:2], r_y[2][0:2]
+        dither_rom = Array(
+            Const(v, 4) for v in (0, 8, 2, 10, 12, 4, 14, 6, 3, 11, 1, 9, 15, 7, 13, 5)
+        )
+        d = dither_rom[Cat(dx, dy)]
+
+        def div255(x):
+            t = x + 128
+            return (t + (t >> 8)) >> 8
+
+        def dith5(v):
+            return ((v << 1) - (v >> 4) + (v >> 7) + d) >> 4
+
+        def dith6(v):
+            return ((v << 2) - (v >> 4) + (v >> 6) + d) >> 4
+
+        with_dither = Cat(dith5(bb)[0:5], dith6(gg)[0:6], dith5(rr)[0:5])
+        rounded = Cat(div255(bb * 31)[0:5], div255(gg * 63)[0:6], div255(rr * 31)[0:5])
+        p565 = Mux(r3.flags.dither, with_dither, rounded)
+        w_cdata = Signal(32)
+        w_cmask = Signal(4)
+        w_zdata = Signal(32)
+        w_zmask = Signal(4)
+        w_need_z = Signal()
+        w_need_c = Signal()
+        w_zaddr = delay(m, rctl, r3.zaddr, 1, "w_zaddr")
+        w_caddr = delay(m, rctl, r3.caddr, 1, "w_caddr")
+        with m.If(rctl.en):
+            m.d.sync += [
+                w_need_z.eq(r3_pass & r3.flags.depth_write),
+                w_need_c.eq(r3_pass & r3.flags.color_write),
+            ]
+            with m.If(r3.flags.color_format):
+                m.d.sync += [w_cdata.eq(Cat(bb, gg, rr)), w_cmask.eq(0b0111)]
+            with m.Elif(r3.csel):
+                m.d.sync += [w_cdata.eq(p565 << 16), w_cmask.eq(0b1100)]
+            with m.Else():
+                m.d.sync += [w_cdata.eq(p565), w_cmask.eq(0b0011)]
+            if zb == 16:
+                m.d.sync += [
+                    w_zdata.eq(Mux(r3.zsel, r3.z << 16, r3.z)),
+                    w_zmask.eq(Mux(r3.zsel, 0b1100, 0b0011)),
+                ]
+            else:
+                m.d.sync += [w_zdata.eq(r3.z), w_zmask.eq(0b0111)]
+
+        zw_req = self.depth_mem.write_req
+        cw_req = self.color_mem.write_req
+        zw_sent = Signal()
+        cw_sent = Signal()
+        m.d.comb += [
+            zw_req.valid.eq(w_out.valid & w_need_z & ~zw_sent),
+            zw_req.payload.addr.eq(w_zaddr),
+            zw_req.payload.data.eq(w_zdata),
+            zw_req.payload.mask.eq(w_zmask),
+            cw_req.valid.eq(w_out.valid & w_need_c & ~cw_sent),
+            cw_req.payload.addr.eq(w_caddr),
+            cw_req.payload.data.eq(w_cdata),
+            cw_req.payload.mask.eq(w_cmask),
+            w_out.ready.eq(
+                (~w_need_z | zw_sent | zw_req.ready) & (~w_need_c | cw_sent | cw_req.ready)
+            ),
+        ]
+        retire = w_out.valid & w_out.ready
+        with m.If(retire):
+            m.d.sync += [zw_sent.eq(0), cw_sent.eq(0)]
+        with m.Else():
+            with m.If(zw_req.valid & zw_req.ready):
+                m.d.sync += zw_sent.eq(1)
+            with m.If(cw_req.valid & cw_req.ready):
+                m.d.sync += cw_sent.eq(1)
+
+        # ---- counters ---------------------------------------------------------------
+        st = self.stats
+        busy = Cat(*ectl.valid, *rctl.valid, queue.r_rdy).any()
+        m.d.comb += self.idle.eq(~busy)
+        with m.If(self.i.valid & self.i.ready):
+            m.d.sync += st.fragments_in.eq(st.fragments_in + 1)
+        with m.If(rctl.en & rctl.valid[0] & r1_pass):
+            m.d.sync += st.depth_passed.eq(st.depth_passed + 1)
+        with m.If(retire & w_need_c):
+            m.d.sync += st.written.eq(st.written + 1)
+        with m.If(busy):
+            m.d.sync += st.busy_cycles.eq(st.busy_cycles + 1)
+        with m.If(ectl.valid[-1] & hazard):
+            m.d.sync += st.hazard_stall_cycles.eq(st.hazard_stall_cycles + 1)
+        with m.If(self.i.valid & ~self.i.ready):
+            m.d.sync += st.input_stall_cycles.eq(st.input_stall_cycles + 1)
+        return m

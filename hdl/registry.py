@@ -1,0 +1,220 @@
+"""The block registry: command-line block names -> RTL classes and their default parameters.
+
+``akcel export``, ``akcel synth``, the lint / cross-simulation tests and
+``bench/bench_synth.py`` all find blocks here. Imports are lazy: a block whose module
+is not written yet (or fails to import) gives a :class:`RegistryError` naming it, and
+the other blocks keep working.
+
+``--params key=value,...`` (:func:`parse_params`) is checked against the block
+constructor's signature: unknown keys, and values that do not parse as the type of the
+parameter's default (``int``, ``bool``, ``float``, ``str``), are errors naming the key,
+the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from dataclasses import dataclass, field
+
+from model.errors import ConfigError
+
+
+class RegistryError(ConfigError):
+    """An unknown block name, a block that cannot be loaded, or a bad ``--params``."""
+
+
+@dataclass(frozen=True)
+class Block:
+    """One exportable block."""
+
+    name: str  #: command-line name, also the Verilog module name
+    module: str  #: Python module holding the class
+    cls: str | tuple[str, ...]  #: class name (or candidates, first found wins)
+    summary: str  #: one line for ``--help`` and docs/fpga.md
+    params: dict = field(default_factory=dict)  #: defaults that differ from the class's
+
+    def load(self) -> type:
+        """Import the block's class, or raise :class:`RegistryError` saying why not."""
+        try:
+            mod = importlib.import_module(self.module)
+        except ModuleNotFoundError as exc:
+            if exc.name == self.module:
+                raise RegistryError(
+                    f"block {self.name!r}: its RTL module {self.module} does not exist yet"
+                ) from None
+            raise RegistryError(
+                f"block {self.name!r}: importing {self.module} failed: {exc}"
+            ) from exc
+        except Exception as exc:  # a block under construction must not break the others
+            raise RegistryError(
+                f"block {self.name!r}: importing {self.module} failed: {type(exc).__name__}: {exc}"
+            ) from exc
+        names = (self.cls,) if isinstance(self.cls, str) else self.cls
+        for name in names:
+            if hasattr(mod, name):
+                return getattr(mod, name)
+        raise RegistryError(f"block {self.name!r}: {self.module} has no class {' or '.join(names)}")
+
+    def constructor_params(self) -> dict[str, inspect.Parameter]:
+        sig = inspect.signature(self.load().__init__)
+        return {
+            k: p
+            for k, p in sig.parameters.items()
+            if k != "self" and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+        }
+
+    def defaults(self) -> dict:
+        """Every constructor parameter with the value this registry builds it with."""
+        out = {}
+        for k, p in self.constructor_params().items():
+            if p.default is not inspect.Parameter.empty:
+                out[k] = p.default
+        out.update(self.params)
+        return out
+
+    def build(self, params: dict | str | None = None):
+        """An instance with the registry defaults, overridden by ``params``."""
+        if isinstance(params, str):
+            params = parse_params(self, params)
+        kwargs = dict(self.params)
+        kwargs.update(params or {})
+        missing = [
+            k
+            for k, p in self.constructor_params().items()
+            if p.default is inspect.Parameter.empty and k not in kwargs
+        ]
+        if missing:
+            raise RegistryError(
+                f"block {self.name!r}: parameters {missing} have no default; "
+                f"give them with --params"
+            )
+        return self.load()(**kwargs)
+
+
+#: every block by command-line name. ``top`` is the whole accelerator (issue 7).
+BLOCKS: dict[str, Block] = {
+    b.name: b
+    for b in (
+        Block(
+            "dxt1",
+            "hdl.dxt1",
+            ("Dxt1Decoder", "DXT1Decoder", "Dxt1Decode", "BC1Decoder"),
+            "DXT1 (BC1) texel decoder, one lane, ideal palette",
+            {},
+        ),
+        Block(
+            "gouraud",
+            "hdl.raster",
+            ("GouraudRasterizer", "Rasterizer", "TriangleRasterizer"),
+            "triangle rasterizer with Gouraud colour and depth iteration",
+        ),
+        Block(
+            "bump",
+            "hdl.lighting",
+            ("BumpLighting", "PerPixelLighting", "LightingUnit"),
+            "per-pixel DOT3 bump mapping and Phong lighting",
+        ),
+        Block(
+            "accum",
+            "hdl.accum",
+            ("AccumBlender", "AccumulationBlender", "Accumulator"),
+            "accumulation-buffer blender for multi-pass anti-aliasing",
+        ),
+        Block(
+            "combine",
+            "hdl.combine",
+            "ColourCombine",
+            "colour combine: texture modulate/decal, lit colour, specular add",
+        ),
+        Block(
+            "sampler",
+            "hdl.sampler",
+            ("TextureSampler", "Sampler"),
+            "texture sampler: address generation and texel fetch",
+        ),
+        Block(
+            "top", "hdl.top", ("AkcelTop", "Accelerator", "Top"), "the whole accelerator pipeline"
+        ),
+    )
+}
+
+
+def get_block(name: str) -> Block:
+    try:
+        return BLOCKS[name]
+    except KeyError:
+        raise RegistryError(f"unknown block {name!r}; blocks: {', '.join(BLOCKS)}") from None
+
+
+def available_blocks() -> dict[str, str | None]:
+    """name -> None if the block loads, else the reason it does not."""
+    out = {}
+    for name, block in BLOCKS.items():
+        try:
+            block.load()
+            out[name] = None
+        except RegistryError as exc:
+            out[name] = str(exc)
+    return out
+
+
+_TRUE = {"1", "true", "yes", "on"}
+_FALSE = {"0", "false", "no", "off"}
+
+
+def _convert(block: Block, key: str, text: str, default):
+    want = type(default) if default is not None else None
+    try:
+        if want is bool:
+            low = text.lower()
+            if low in _TRUE | _FALSE:
+                return low in _TRUE
+            raise ValueError
+        if want is int:
+            return int(text, 0)
+        if want is float:
+            return float(text)
+        if want is str or want is None:
+            if want is None:  # no typed default: take a number when it looks like one
+                for conv in (lambda t: int(t, 0), float):
+                    try:
+                        return conv(text)
+                    except ValueError:
+                        pass
+            return text
+    except ValueError:
+        raise RegistryError(
+            f"block {block.name!r}: --params {key}={text!r} is not a "
+            f"{want.__name__} (default {default!r})"
+        ) from None
+    raise RegistryError(
+        f"block {block.name!r}: parameter {key!r} (default {default!r}, a "
+        f"{type(default).__name__}) cannot be set from the command line"
+    )
+
+
+def parse_params(block: Block | str, text: str | None) -> dict:
+    """``"lanes=2,mode=exact"`` -> ``{"lanes": 2, "mode": "exact"}``, typed and checked."""
+    if isinstance(block, str):
+        block = get_block(block)
+    if not text:
+        return {}
+    known = block.constructor_params()
+    defaults = block.defaults()
+    out = {}
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise RegistryError(f"--params: {item!r} is not key=value")
+        if key not in known:
+            allowed = ", ".join(f"{k}={defaults.get(k, '?')!r}" for k in known) or "none"
+            raise RegistryError(
+                f"block {block.name!r} has no parameter {key!r}; parameters (defaults): {allowed}"
+            )
+        out[key] = _convert(block, key, value.strip(), defaults.get(key))
+    return out

@@ -1,0 +1,378 @@
+"""Textures, float golden: sources (PNG, scikit-image photos, procedural, DXT1) and sampling.
+
+Texture space: ``(u, v)`` with (0, 0) at the top-left corner of the image, u along the
+columns, v down the rows; texel ``(i, j)`` has its centre at ``((i + 0.5)/W, (j + 0.5)/H)``.
+
+Sampling (:func:`sample`), vectorized over any number of points:
+
+- ``nearest``: texel ``floor(u*W), floor(v*H)``;
+- ``bilinear``: the four texels around ``(u*W - 0.5, v*H - 0.5)``, weighted by the
+  fractional parts;
+- addressing ``wrap`` (repeat, ``i mod W``) or ``clamp`` (to the edge texel);
+- optional mipmaps (box-filtered chain, trilinear between levels from a per-point LOD).
+
+Texture colour modulates the lit colour (see :mod:`model.shading`).
+
+A scene names a texture by a source string or a dict (see :func:`load_texture`):
+``"skimage:brick"``, ``"checker"``, ``"noise"``, ``"path/to/file.png"``, or
+``{"source": ..., "size": [W, H], "tint": [r, g, b], "dxt1": "ideal", "filter":
+"bilinear", "wrap": "wrap", "mipmap": true}``. With ``dxt1`` the texels are what the
+hardware would see: encoded by :func:`model.dxt1.encode` and decoded with the real-
+arithmetic palette (:func:`model.dxt1.decode_float`); the blocks are kept for the RTL.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SceneError
+
+FILTERS = ("nearest", "bilinear")
+WRAPS = ("wrap", "clamp")
+PROCEDURAL = ("checker", "noise", "gradient", "flat")
+MAX_TEXTURE_SIZE = 4096
+
+
+class TextureError(SceneError):
+    """A texture source or sampling parameter is invalid."""
+
+
+@dataclass
+class Texture:
+    """A texture: ``texels`` (H, W, C) float64 in [0, 1], C = 1, 3 or 4.
+
+    ``u8`` holds the 8-bit texels the hardware would read (None for float-only sources);
+    ``blocks`` the DXT1 blocks ((H/4, W/4) uint64) when the texture is DXT1-compressed.
+    ``mips`` is the mip chain (level 0 = ``texels``) when mipmapping is on.
+    """
+
+    texels: np.ndarray
+    name: str = ""
+    filter: str = "bilinear"
+    wrap: str = "wrap"
+    u8: np.ndarray | None = None
+    blocks: np.ndarray | None = None
+    dxt1_mode: str | None = None
+    mips: list | None = None
+
+    @property
+    def width(self) -> int:
+        return self.texels.shape[1]
+
+    @property
+    def height(self) -> int:
+        return self.texels.shape[0]
+
+    def sample(self, uv, lod=None, filter: str | None = None) -> np.ndarray:
+        """Sample at (n, 2) texture coordinates; (n, C). ``lod`` (n,) selects mip levels."""
+        flt = filter or self.filter
+        if self.mips is None or lod is None:
+            return sample(self.texels, uv, flt, self.wrap)
+        return sample_mipmapped(self.mips, uv, lod, flt, self.wrap)
+
+
+def _check_choice(value, allowed, what):
+    if value not in allowed:
+        raise TextureError(f"{what}: {value!r} is not one of {', '.join(allowed)}")
+    return value
+
+
+def _indices(i, size, wrap):
+    if wrap == "wrap":
+        return np.mod(i, size)
+    return np.clip(i, 0, size - 1)
+
+
+def sample(texels, uv, filter: str = "bilinear", wrap: str = "wrap") -> np.ndarray:
+    """Sample ``texels`` (H, W, C) at ``uv`` (n, 2); returns (n, C) float64."""
+    _check_choice(filter, FILTERS, "texture filter")
+    _check_choice(wrap, WRAPS, "texture wrap")
+    tex = np.asarray(texels, dtype=np.float64)
+    if tex.ndim == 2:
+        tex = tex[..., None]
+    h, w, c = tex.shape
+    flat = tex.reshape(-1, c)
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(uv)):
+        raise TextureError("texture coordinates contain NaN or infinite values")
+    if filter == "nearest":
+        x = _indices(np.floor(uv[:, 0] * w).astype(np.int64), w, wrap)
+        y = _indices(np.floor(uv[:, 1] * h).astype(np.int64), h, wrap)
+        return flat[y * w + x]
+    fx = uv[:, 0] * w - 0.5
+    fy = uv[:, 1] * h - 0.5
+    x0f = np.floor(fx)
+    y0f = np.floor(fy)
+    ax = (fx - x0f)[:, None]
+    ay = (fy - y0f)[:, None]
+    x0 = x0f.astype(np.int64)
+    y0 = y0f.astype(np.int64)
+    xa = _indices(x0, w, wrap)
+    xb = _indices(x0 + 1, w, wrap)
+    ya = _indices(y0, h, wrap) * w
+    yb = _indices(y0 + 1, h, wrap) * w
+    top = flat[ya + xa] * (1.0 - ax) + flat[ya + xb] * ax
+    bot = flat[yb + xa] * (1.0 - ax) + flat[yb + xb] * ax
+    return top * (1.0 - ay) + bot * ay
+
+
+def build_mips(texels) -> list:
+    """The box-filtered mip chain down to 1x1 (odd sizes drop the last row/column)."""
+    levels = [np.asarray(texels, dtype=np.float64)]
+    while max(levels[-1].shape[:2]) > 1:
+        t = levels[-1]
+        h, w = t.shape[:2]
+        if h > 1:
+            t = 0.5 * (t[0 : h - h % 2 : 2] + t[1 : h - h % 2 : 2])
+        if w > 1:
+            t = 0.5 * (t[:, 0 : w - w % 2 : 2] + t[:, 1 : w - w % 2 : 2])
+        levels.append(t)
+    return levels
+
+
+def sample_mipmapped(mips, uv, lod, filter="bilinear", wrap="wrap") -> np.ndarray:
+    """Trilinear: bilinear (or nearest) in the two levels around ``lod``, then lerp."""
+    lod = np.clip(np.asarray(lod, dtype=np.float64).reshape(-1), 0.0, len(mips) - 1.0)
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    lo = np.floor(lod).astype(np.int64)
+    frac = (lod - lo)[:, None]
+    out = np.zeros((uv.shape[0], mips[0].shape[2] if mips[0].ndim == 3 else 1))
+    for level in np.unique(lo):
+        sel = lo == level
+        a = sample(mips[level], uv[sel], filter, wrap)
+        nxt = min(level + 1, len(mips) - 1)
+        b = sample(mips[nxt], uv[sel], filter, wrap) if nxt != level else a
+        out[sel] = a * (1.0 - frac[sel]) + b * frac[sel]
+    return out
+
+
+# ----------------------------------------------------------------------------- sources
+
+
+def checker(size=(64, 64), squares=8, colors=((1.0, 1.0, 1.0), (0.0, 0.0, 0.0))) -> np.ndarray:
+    """A checkerboard (H, W, 3) float: ``squares`` squares along each side."""
+    w, h = size
+    ca, cb = (np.asarray(c, dtype=np.float64) for c in colors)
+    x = np.arange(w) * squares // w
+    y = np.arange(h) * squares // h
+    odd = ((x[None, :] + y[:, None]) & 1).astype(bool)
+    return np.where(odd[..., None], cb, ca)
+
+
+def value_noise(size=(128, 128), seed=0, octaves=5, falloff=0.55) -> np.ndarray:
+    """Seeded tiling fractal noise (H, W) in [0, 1]: octaves of bilinear-upsampled random
+    lattices, each tiling (periodic), so the result tiles too."""
+    w, h = size
+    rng = np.random.default_rng(seed)
+    total = np.zeros((h, w))
+    amp, norm = 1.0, 0.0
+    for o in range(octaves):
+        cells = 4 << o
+        lattice = rng.random((cells, cells))
+        uv = np.stack(np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h), -1)
+        total += amp * sample(lattice, uv.reshape(-1, 2), "bilinear", "wrap").reshape(h, w)
+        norm += amp
+        amp *= falloff
+    total /= norm
+    lo, hi = total.min(), total.max()
+    return (total - lo) / (hi - lo) if hi > lo else np.zeros_like(total)
+
+
+def _skimage(name: str, where: str) -> np.ndarray:
+    import skimage.data
+
+    fn = getattr(skimage.data, name, None)
+    if fn is None or name.startswith("_") or not callable(fn):
+        raise TextureError(f"{where}: skimage has no image {name!r} (e.g. brick, grass, "
+                           "gravel, astronaut, chelsea, coffee, rocket)")
+    try:
+        img = fn()
+    except Exception as exc:  # pragma: no cover - depends on skimage's data cache
+        raise TextureError(f"{where}: cannot load skimage image {name!r}: {exc}") from None
+    return np.asarray(img)
+
+
+def _read_png(path: Path, where: str) -> np.ndarray:
+    from PIL import Image
+
+    if not path.exists():
+        raise TextureError(f"{where}: texture file {str(path)!r} does not exist")
+    try:
+        with Image.open(path) as im:
+            if path.suffix.lower() == ".dds":
+                return np.asarray(im.convert("RGBA"))
+            return np.asarray(im.convert("RGBA" if im.mode in ("RGBA", "LA", "P") else "RGB"))
+    except OSError as exc:
+        raise TextureError(f"{where}: {str(path)!r} is not an image Pillow can read ({exc})") \
+            from None
+
+
+def to_u8(img) -> np.ndarray:
+    """Any image array (bool, uint8, uint16, float) to uint8 (H, W, C), C in 1, 3, 4."""
+    a = np.asarray(img)
+    if a.dtype == np.bool_:
+        a = a.astype(np.uint8) * 255
+    elif a.dtype == np.uint16:
+        a = (a >> 8).astype(np.uint8)
+    elif a.dtype != np.uint8:
+        a = np.floor(np.clip(a.astype(np.float64), 0, 1) * 255 + 0.5).astype(np.uint8)
+    if a.ndim == 2:
+        a = a[..., None]
+    return a
+
+
+def resize_u8(img_u8: np.ndarray, size) -> np.ndarray:
+    from PIL import Image
+
+    w, h = size
+    c = img_u8.shape[2]
+    mode = {1: "L", 3: "RGB", 4: "RGBA"}[c]
+    im = Image.fromarray(img_u8[..., 0] if c == 1 else img_u8, mode)
+    out = np.asarray(im.resize((w, h), Image.Resampling.LANCZOS))
+    return out[..., None] if c == 1 else out
+
+
+def _size(value, where) -> tuple[int, int]:
+    if isinstance(value, int):
+        value = [value, value]
+    if (not isinstance(value, list | tuple) or len(value) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+            or not all(1 <= v <= MAX_TEXTURE_SIZE for v in value)):
+        raise TextureError(f"{where}.size: {value!r} must be [W, H], integers in "
+                           f"1..{MAX_TEXTURE_SIZE}")
+    return int(value[0]), int(value[1])
+
+
+def _colour(value, where) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (3,) or not np.all((arr >= 0) & (arr <= 1)):
+        raise TextureError(f"{where}: {value!r} must be [r, g, b] with each in [0, 1]")
+    return arr
+
+
+def dxt1_roundtrip(rgb_u8: np.ndarray, mode: str = "ideal"):
+    """Encode RGB(A) uint8 texels as DXT1 and decode with the real-arithmetic palette.
+
+    Returns ``(texels_float (H, W, 3), blocks, decoded_u8 (H, W, 3))``: the float golden
+    texels, the blocks, and the integer decode in ``mode`` (what the RTL TMU produces).
+    """
+    from . import dxt1
+
+    h, w = rgb_u8.shape[:2]
+    rgb = rgb_u8[..., :3] if rgb_u8.shape[2] >= 3 else np.repeat(rgb_u8, 3, axis=2)
+    blocks = dxt1.encode(np.ascontiguousarray(rgb), mode=mode)
+    golden = dxt1.decode_float(blocks, w, h)[..., :3]
+    decoded = dxt1.decode(blocks, w, h, mode=mode, alpha=False)[..., :3]
+    return golden, blocks, decoded
+
+
+def load_texture(spec, base_dir: str | Path = ".", where: str = "texture", name: str = "",
+                 default_size=(256, 256)) -> Texture:
+    """Build a :class:`Texture` from a scene's texture spec (a string or a dict).
+
+    Dict keys: ``source`` (required), ``size`` [W, H] (resize; procedural default
+    256x256), ``tint`` [r, g, b] (multiplies; grey photos become coloured), ``squares``
+    and ``colors`` (checker), ``seed``/``octaves`` (noise), ``dxt1`` (false, true or a
+    decoder mode name), ``filter``, ``wrap``, ``mipmap``. Errors name ``where``.
+    """
+    if isinstance(spec, str):
+        spec = {"source": spec}
+    if not isinstance(spec, dict):
+        raise TextureError(f"{where}: must be a source string or an object, not {spec!r}")
+    allowed = {"source", "size", "tint", "squares", "colors", "seed", "octaves", "dxt1",
+               "filter", "wrap", "mipmap", "channels", "description", "invert", "contrast"}
+    unknown = sorted(set(spec) - allowed)
+    if unknown:
+        raise TextureError(f"{where}: unknown field {unknown[0]!r}; allowed: "
+                           f"{', '.join(sorted(allowed))}")
+    source = spec.get("source")
+    if not isinstance(source, str) or not source:
+        raise TextureError(f"{where}.source: must be a non-empty string, got {source!r}")
+    size = _size(spec["size"], where) if "size" in spec else None
+    flt = _check_choice(spec.get("filter", "bilinear"), FILTERS, f"{where}.filter")
+    wrap = _check_choice(spec.get("wrap", "wrap"), WRAPS, f"{where}.wrap")
+
+    kind, _, arg = source.partition(":")
+    if kind == "skimage":
+        img = to_u8(_skimage(arg, f"{where}.source"))
+    elif kind in PROCEDURAL:
+        w, h = size or default_size
+        if kind == "checker":
+            squares = spec.get("squares", int(arg) if arg.isdigit() else 8)
+            if not isinstance(squares, int) or not (1 <= squares <= min(w, h)):
+                raise TextureError(f"{where}.squares: {squares!r} must be an integer in "
+                                   f"1..{min(w, h)}")
+            colors = spec.get("colors", [[1, 1, 1], [0, 0, 0]])
+            if not isinstance(colors, list) or len(colors) != 2:
+                raise TextureError(f"{where}.colors: must be two [r, g, b] colours")
+            cols = [_colour(c, f"{where}.colors[{k}]") for k, c in enumerate(colors)]
+            img = to_u8(checker((w, h), squares, cols))
+        elif kind == "noise":
+            seed = spec.get("seed", 0)
+            octaves = spec.get("octaves", 5)
+            if not isinstance(seed, int) or not isinstance(octaves, int) or not (
+                    1 <= octaves <= 8):
+                raise TextureError(f"{where}: seed must be an integer and octaves in 1..8")
+            img = to_u8(value_noise((w, h), seed, octaves))
+        elif kind == "gradient":
+            g = np.linspace(0.0, 1.0, w)[None, :].repeat(h, 0)
+            img = to_u8(np.stack([g, np.linspace(0, 1, h)[:, None].repeat(w, 1), 1 - g], -1))
+        else:  # flat
+            img = to_u8(np.ones((h, w, 3)))
+        size = None  # already the requested size
+    else:
+        path = Path(source)
+        if not path.is_absolute():
+            path = Path(base_dir) / path
+        img = to_u8(_read_png(path, f"{where}.source"))
+    if size is not None and (img.shape[1], img.shape[0]) != size:
+        img = resize_u8(img, size)
+    if spec.get("invert"):
+        img = 255 - img
+    if "contrast" in spec:
+        k = spec["contrast"]
+        if not isinstance(k, int | float) or not (0 < k <= 8):
+            raise TextureError(f"{where}.contrast: {k!r} must be a number in (0, 8]")
+        f = img.astype(np.float64) / 255.0
+        img = to_u8(np.clip((f - f.mean()) * k + 0.5, 0, 1))
+    if "tint" in spec:
+        tint = _colour(spec["tint"], f"{where}.tint")
+        if img.shape[2] == 1:
+            img = np.repeat(img, 3, axis=2)
+        f = img[..., :3].astype(np.float64) / 255.0 * tint
+        img = to_u8(f)
+    if img.shape[2] == 4:
+        img = img[..., :3]  # alpha is not used by this pipeline (opaque surfaces)
+    u8 = img
+    texels = img.astype(np.float64) / 255.0
+    blocks = None
+    mode = None
+    dx = spec.get("dxt1", False)
+    if dx:
+        from . import dxt1 as _dxt1  # noqa: F401  (import error surfaces here, named)
+
+        mode = "ideal" if dx is True else dx
+        modes = getattr(_dxt1, "DXT1_MODES", ())
+        if mode not in modes:
+            raise TextureError(f"{where}.dxt1: {dx!r} must be true or one of {', '.join(modes)}")
+        rgb = u8 if u8.shape[2] == 3 else np.repeat(u8, 3, axis=2)
+        texels, blocks, u8 = dxt1_roundtrip(rgb, mode)
+    mips = build_mips(texels) if spec.get("mipmap", False) else None
+    return Texture(texels=texels, name=name or source, filter=flt, wrap=wrap, u8=u8,
+                   blocks=blocks, dxt1_mode=mode, mips=mips)
+
+
+def grey(texels: np.ndarray) -> np.ndarray:
+    """(H, W) luminance of a texture's texels (Rec. 601 weights), for height maps."""
+    t = np.asarray(texels, dtype=np.float64)
+    if t.ndim == 2:
+        return t
+    if t.shape[2] == 1:
+        return t[..., 0]
+    return t[..., :3] @ np.array([0.299, 0.587, 0.114])

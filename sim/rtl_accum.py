@@ -1,0 +1,313 @@
+"""RTL path for hardware-level scenes with AA: passes through the accumulation blender.
+
+``render(scene)`` takes the AA pattern of ``scene.aa`` (:func:`model.aa.aa_pattern`),
+renders each pass with the float model (:func:`model.raster.render_hw_pass`, one per
+jitter offset, or one ``k`` times bigger pass for ordered-grid modes), quantizes each
+pass to RGB888 as its colour buffer would hold it, and streams the passes through
+:class:`hdl.accum.AccumBlender` cycle by cycle in pysim, with the memory played by
+:class:`sim.memory.MemoryModel`: LOAD the first pass, ACCUMULATE the others, RESOLVE by
+the total weight. The resolved frame is compared with the float golden AA frame
+(:func:`model.aa.render_hw_scene`) and checked bit for bit against the integer model
+(:class:`model.accum_int.AccumBuffer`).
+
+The passes come from the float model, not from the Gouraud RTL (``report.json``:
+``passes_source``).
+
+:func:`run_blender` is the generic driver (commands + pixel frames in, resolved pixels,
+memory image, cycles and counters out) used by this path, the tests and the benchmark.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hdl.accum import RGB888, AccumBlender
+from model.accum_int import (
+    OP_ACCUMULATE,
+    OP_CLEAR,
+    OP_LOAD,
+    OP_RESOLVE,
+    AccumBuffer,
+    AccumConfig,
+    AccumConfigError,
+    check_resolve,
+    check_sequence,
+    rgb888_from_rgb565,
+)
+from model.errors import AkcelError
+
+from .memory import MemoryConfig, MemoryModel
+from .report import RenderResult
+from .streams import pack, run_streams, unpack
+
+
+@dataclass
+class Command:
+    """One blender command (see :func:`hdl.accum.command_layout`)."""
+
+    op: int
+    weight: int = 1
+    scale: int = 1
+    divisor: int = 1
+    rgb565: bool = False
+    dither: bool = False
+
+
+def clear() -> Command:
+    return Command(OP_CLEAR)
+
+
+def load(weight: int = 1, scale: int = 1) -> Command:
+    return Command(OP_LOAD, weight=weight, scale=scale)
+
+
+def accumulate(weight: int = 1, scale: int = 1) -> Command:
+    return Command(OP_ACCUMULATE, weight=weight, scale=scale)
+
+
+def resolve(divisor: int, rgb565: bool = False, dither: bool = False) -> Command:
+    return Command(OP_RESOLVE, divisor=divisor, rgb565=rgb565, dither=dither)
+
+
+@dataclass
+class BlenderRun:
+    """What :func:`run_blender` observed."""
+
+    resolved: list[np.ndarray]  #: one (H, W, 3) uint8 frame per RESOLVE command
+    memory: np.ndarray  #: the memory words after the run
+    cycles: int
+    cmd_cycles: list[int]  #: cycle at which each command was accepted
+    memory_counters: dict = field(default_factory=dict)
+    pixels_in: int = 0
+
+
+def model_run(config: AccumConfig, commands, frames, init_words=None, init_weight=0):
+    """The integer model's answer to the same commands: (resolved frames, memory words)."""
+    buf = AccumBuffer(config)
+    if init_words is not None:
+        buf.set_words(init_words, init_weight)
+    frames = iter(frames)
+    out = []
+    for c in commands:
+        if c.op == OP_CLEAR:
+            buf.clear()
+        elif c.op == OP_LOAD:
+            buf.load(next(frames), c.weight, c.scale)
+        elif c.op == OP_ACCUMULATE:
+            buf.accumulate(next(frames), c.weight, c.scale)
+        else:
+            out.append(
+                buf.resolve(c.divisor, "rgb565" if c.rgb565 else "rgb888", c.dither)
+            )
+    return out, buf.words()
+
+
+def run_blender(
+    dut: AccumBlender,
+    commands,
+    frames,
+    *,
+    memory: MemoryConfig | None = None,
+    memory_words: int | None = None,
+    init_words=None,
+    seed: int = 0,
+    valid_prob: float = 1.0,
+    ready_prob: float = 1.0,
+    progress=None,
+) -> BlenderRun:
+    """Run ``commands`` (list of :class:`Command`) on ``dut`` in pysim.
+
+    ``frames``: one uint8 (kH, kW, 3) frame per LOAD/ACCUMULATE, in order.
+    ``init_words``: the accumulation buffer's initial memory words (raster order).
+    ``progress(cycles)``: called every 512 cycles (e.g. a tqdm update).
+    """
+    cfg = dut.config
+    if not commands or commands[-1].op != OP_RESOLVE:
+        # the run ends when the last resolved pixel is out; a RESOLVE runs only after the
+        # previous command's writes are all accepted, so the memory image is final then
+        raise ValueError("run_blender: the command list must end with a RESOLVE")
+    words = memory_words or cfg.base_addr + cfg.words
+    if words < cfg.base_addr + cfg.words:
+        raise AccumConfigError(
+            f"a {cfg.width}x{cfg.height} accumulation buffer at base {cfg.base_addr} needs "
+            f"{cfg.base_addr + cfg.words} words; the memory holds {words}"
+        )
+    mem = MemoryModel(dut.mem, words, memory or MemoryConfig(seed=seed))
+    if init_words is not None:
+        mem.store[cfg.base_addr : cfg.base_addr + cfg.words] = np.asarray(
+            init_words, dtype=np.uint64
+        )
+    cmd_words = pack(
+        dut.cmd_layout,
+        {
+            "op": [c.op for c in commands],
+            "weight": [c.weight for c in commands],
+            "scale": [c.scale for c in commands],
+            "divisor": [c.divisor for c in commands],
+            "rgb565": [int(c.rgb565) for c in commands],
+            "dither": [int(c.dither) for c in commands],
+        },
+    )
+    pix = [np.asarray(f, dtype=np.uint8).reshape(-1, 3) for f in frames]
+    pix = np.concatenate(pix) if pix else np.zeros((0, 3), np.uint8)
+    inputs = {"cmd": cmd_words}
+    if len(pix):
+        inputs["pixels"] = pack(RGB888, {"r": pix[:, 0], "g": pix[:, 1], "b": pix[:, 2]})
+    n_resolve = sum(1 for c in commands if c.op == OP_RESOLVE)
+    outputs = {"resolved": n_resolve * cfg.words}
+    extra = [mem.process]
+    if progress is not None:
+
+        async def ticker(ctx):
+            n = 0
+            while True:
+                await ctx.tick().repeat(512)
+                n += 512
+                progress(n)
+
+        extra.append(ticker)
+    run = run_streams(
+        dut,
+        inputs,
+        outputs,
+        seed=seed,
+        valid_prob=valid_prob,
+        ready_prob=ready_prob,
+        extra_processes=extra,
+        max_cycles=None,
+    )
+    frames_out = []
+    if n_resolve:
+        got = unpack(RGB888, run.outputs["resolved"])
+        arr = np.stack([got["r"], got["g"], got["b"]], axis=-1).astype(np.uint8)
+        frames_out = list(arr.reshape(n_resolve, cfg.height, cfg.width, 3))
+    return BlenderRun(
+        resolved=frames_out,
+        memory=mem.store[cfg.base_addr : cfg.base_addr + cfg.words].copy(),
+        cycles=run.cycles,
+        cmd_cycles=list(run.in_cycles["cmd"]),
+        memory_counters=dict(mem.counters),
+        pixels_in=len(pix),
+    )
+
+
+def _quantize(frame) -> np.ndarray:
+    """A float pass in [0, 1] as its RGB888 colour buffer holds it (round to nearest)."""
+    return np.clip(np.floor(np.asarray(frame, dtype=np.float64) * 255.0 + 0.5), 0, 255).astype(
+        np.uint8
+    )
+
+
+def scene_passes(scene):
+    """(frames uint8, weight, scale) of ``scene``'s AA passes from the float model."""
+    from model.aa import aa_pattern
+    from model.raster import render_hw_pass
+
+    pat = aa_pattern(scene.aa)
+    if pat.kind == "ogss":
+        k = int(pat.scale)
+        return [_quantize(render_hw_pass(scene, scale=k))], k
+    offsets = np.asarray(pat.offsets, dtype=np.float64).reshape(-1, 2)
+    frames = [_quantize(render_hw_pass(scene, offset=(float(o[0]), float(o[1])))) for o in offsets]
+    return frames, 1
+
+
+def render(
+    scene,
+    *,
+    engine: str = "pysim",
+    pipes: int = 1,
+    progress: bool = True,
+    vcd=None,
+    vcd_window=None,
+    memory: MemoryConfig | None = None,
+    max_weight: int = 256,
+    rgb565: bool = False,
+    dither: bool = False,
+) -> RenderResult:
+    """Accumulate and resolve ``scene``'s AA passes through the RTL; see the module doc."""
+    from model.aa import render_hw_scene
+
+    if engine != "pysim":
+        raise AkcelError(
+            f"engine {engine!r}: not available for the accumulation path yet (use pysim)"
+        )
+    if vcd is not None:
+        raise AkcelError("--vcd: not available for the accumulation path yet")
+    if getattr(scene, "aa", "none") == "none":
+        raise AkcelError(
+            f"scene {scene.name!r} has aa 'none': the accumulation path needs an AA mode"
+        )
+    frames, scale = scene_passes(scene)
+    n = len(frames)
+    divisor = n * scale * scale
+    cfg = AccumConfig(
+        scene.width, scene.height, max_weight=max_weight, max_scale=max(2, scale)
+    )
+    check_sequence(cfg, n, 1, scale)
+    check_resolve(cfg, divisor, "rgb565" if rgb565 else "rgb888")
+    dut = AccumBlender(
+        scene.width, scene.height, max_weight=max_weight, max_scale=max(2, scale)
+    )
+    commands = [load(1, scale)] + [accumulate(1, scale) for _ in frames[1:]]
+    commands.append(resolve(divisor, rgb565, dither))
+    mem_cfg = memory or MemoryConfig(latency=8, words_per_clock=2.0, seed=1)
+
+    bar = None
+    cb = None
+    if progress:
+        from tqdm import tqdm
+
+        est = sum(f.shape[0] * f.shape[1] for f in frames) + cfg.words + 40 * (n + 1)
+        bar = tqdm(total=est, unit="cyc", desc=f"accum {scene.name or 'scene'} x{n}")
+
+        def cb(cycles):
+            bar.update(cycles - bar.n)
+
+    try:
+        run = run_blender(dut, commands, frames, memory=mem_cfg, progress=cb)
+    finally:
+        if bar is not None:
+            bar.close()
+    resolved = run.resolved[0]
+    want, _ = model_run(cfg, commands, frames)
+    bit_exact = bool(np.array_equal(resolved, want[0]))
+    frame = rgb888_from_rgb565(resolved) if rgb565 else resolved
+    golden = render_hw_scene(scene).frame
+    cc = run.cmd_cycles + [run.cycles]
+    per_cmd = [int(b - a) for a, b in zip(cc[:-1], cc[1:])]
+    mc = run.memory_counters
+    lo, hi = mem_cfg.latency_range
+    return RenderResult(
+        frame=frame,
+        golden=golden,
+        cycles=run.cycles,
+        backend="rtl",
+        engine="pysim",
+        scene=scene.name,
+        extra={
+            "path": "sim.rtl_accum",
+            "aa": scene.aa,
+            "passes": n,
+            "scale": scale,
+            "divisor": divisor,
+            "passes_source": "float model (model.raster.render_hw_pass), quantized to RGB888",
+            "output_format": ("rgb565" + ("+dither" if dither else "")) if rgb565 else "rgb888",
+            "fragments": run.pixels_in,
+            "cycles_per_pass": per_cmd[:n],
+            "resolve_cycles": per_cmd[n],
+            "bit_exact_vs_integer_model": bit_exact,
+            "memory_latency": [lo, hi] if lo != hi else lo,
+            "memory_words_per_clock": mem_cfg.words_per_clock,
+            "memory_bytes_read": mc["bytes_read"],
+            "memory_bytes_written": mc["bytes_written"],
+            "memory_reads": mc["reads"],
+            "memory_writes": mc["writes"],
+            "memory_read_wait_cycles": mc["read_wait_cycles"],
+            "memory_write_wait_cycles": mc["write_wait_cycles"],
+            "accumulator_channel_bits": cfg.channel_bits,
+            "max_weight": cfg.max_weight,
+        },
+    )
