@@ -82,13 +82,14 @@ class AccumBlender(wiring.Component):
     pixels of one word (downsample) take the previous result directly (no read); a read
     of a word whose write is still in flight waits for it (address match against every
     item in flight), so there is no read-after-write hazard. RESOLVE reads every word
-    (1 word/clock, ``outstanding`` reads ahead) into a 4-stage pipeline: ``t = s + D//2``;
+    (1 word/clock, ``outstanding`` reads ahead) into a 5-stage pipeline: ``t = s + D//2``;
     ``t * M`` (a 17x17 multiply for max_weight 256: one 18x18 DSP per channel) or ``t``
-    when ``D`` is a power of two; ``>> S`` and saturation; RGB565/dither. ``(M, S)`` come
-    from a ROM indexed by the divisor, filled from :func:`model.accum_int.division_table`.
+    when ``D`` is a power of two; ``>> S`` in two steps, then saturation; RGB565/dither.
+    ``(M, S)`` come from a ROM indexed by the divisor, filled from
+    :func:`model.accum_int.division_table`.
 
     Latency: a pixel reaches memory ``read latency + 3`` clocks after it is accepted; a
-    resolved pixel leaves ``read latency + 5`` clocks after its read is issued. Each command
+    resolved pixel leaves ``read latency + 6`` clocks after its read is issued. Each command
     drains before the next (cycles per pass = pixels + about read latency + 5).
     """
 
@@ -104,19 +105,23 @@ class AccumBlender(wiring.Component):
         base_addr: int = 0,
         outstanding: int = 16,
     ):
-        self.config = AccumConfig(
-            width=width,
-            height=height,
-            max_weight=max_weight,
-            max_scale=max_scale,
-            data_width=data_width,
-            addr_width=addr_width,
-            base_addr=base_addr,
-        )
-        if outstanding not in (2, 4, 8, 16, 32, 64):
-            raise AccumConfigError(
-                f"outstanding {outstanding}: allowed 2, 4, 8, 16, 32 or 64 (a power of two)"
+        try:
+            self.config = AccumConfig(
+                width=width,
+                height=height,
+                max_weight=max_weight,
+                max_scale=max_scale,
+                data_width=data_width,
+                addr_width=addr_width,
+                base_addr=base_addr,
             )
+            if outstanding not in (2, 4, 8, 16, 32, 64):
+                raise AccumConfigError(
+                    f"outstanding {outstanding}: allowed 2, 4, 8, 16, 32 or 64 (a power of two)"
+                )
+        except AccumConfigError:
+            self._MustUse__silence = True  # refused: no "created but never used" warning
+            raise
         self.outstanding = outstanding
         self.cmd_layout = command_layout(self.config)
         super().__init__(
@@ -166,9 +171,17 @@ class AccumBlender(wiring.Component):
         )
         rom_rd = rom.read_port()
         m.d.comb += [rom_rd.addr.eq(p.divisor), rom_rd.en.eq(cmd_fire)]
-        r_mult = rom_rd.data[:mbits]
-        r_shift = rom_rd.data[mbits : mbits + sbits]
-        r_pow2 = rom_rd.data[mbits + sbits]
+        # registered again after the block RAM (its clock-to-out is slow); the ROM is read on
+        # the command's edge, these hold from the next-but-one clock, before the first
+        # response can reach stage 2
+        r_mult = Signal(mbits)
+        r_shift = Signal(sbits)
+        r_pow2 = Signal()
+        m.d.sync += [
+            r_mult.eq(rom_rd.data[:mbits]),
+            r_shift.eq(rom_rd.data[mbits : mbits + sbits]),
+            r_pow2.eq(rom_rd.data[mbits + sbits]),
+        ]
 
         with m.If(cmd_fire):
             m.d.sync += [
@@ -218,10 +231,14 @@ class AccumBlender(wiring.Component):
         cam_valid = [Signal(name=f"cam_valid{i}") for i in range(F)]
         issue_ptr = Signal(range(F))
         retire_ptr = Signal(range(F))
+        def in_flight(address):
+            return Cat(*[v & (ca == address) for v, ca in zip(cam_valid, cam_addr)]).any()
+
+        # Registered hazard flag of the item in stage A (the address match was the critical
+        # path when it fed the issue logic directly). It is conservative: while an item waits
+        # in A no entry can be added (only A's own issue adds one) and entries retired on
+        # the edge it is computed on still count, so a stale value can only cost a clock.
         cam_hit = Signal()
-        m.d.comb += cam_hit.eq(
-            Cat(*[v & (ca == a.addr) for v, ca in zip(cam_valid, cam_addr)]).any()
-        )
 
         a_is_mem = a.src == _SRC_MEM
         rmw_read_valid = a_valid & a_is_mem & credit_ok & ~cam_hit
@@ -271,6 +288,10 @@ class AccumBlender(wiring.Component):
                         with m.Else():
                             m.d.sync += [oy.eq(0), in_done.eq(1)]
 
+        with m.If(px_fire):
+            m.d.sync += cam_hit.eq(in_flight(addr) | (a_issue & (a.addr == addr)))
+        with m.Else():
+            m.d.sync += cam_hit.eq(in_flight(a.addr))
         with m.If(px_fire):
             m.d.sync += [
                 a_valid.eq(1),
@@ -348,7 +369,7 @@ class AccumBlender(wiring.Component):
             res_in.valid.eq(in_resolve & mem.read_resp.valid),
             res_in.payload.eq(mem.read_resp.payload),
         ]
-        ctl = PipeCtrl(m, res_in, self.resolved, depth=4, name="resolve")
+        ctl = PipeCtrl(m, res_in, self.resolved, depth=5, name="resolve")
 
         # pixel coordinates for the dither matrix, counted as items enter the pipeline
         dx = Signal(range(cfg.width))
@@ -361,23 +382,28 @@ class AccumBlender(wiring.Component):
                 m.d.sync += [dx.eq(0), dy.eq(dy + 1)]
             with m.Else():
                 m.d.sync += dx.eq(dx + 1)
-        dpos = delay(m, ctl, Cat(dx[:2], dy), 3, "dither_pos")
+        dpos = delay(m, ctl, Cat(dx[:2], dy), 4, "dither_pos")
 
         sd = res_in.payload.data
+        pbits = C + 1 + mbits
         t = [Signal(C + 1, name=f"t_{c}") for c in "rgb"]
-        prod = [Signal(C + 1 + mbits, name=f"prod_{c}") for c in "rgb"]
+        prod = [Signal(pbits, name=f"prod_{c}") for c in "rgb"]
+        coarse = [Signal(pbits, name=f"coarse_{c}") for c in "rgb"]
         q = [Signal(8, name=f"q_{c}") for c in "rgb"]
         with m.If(ctl.en):
             for k in range(3):
                 # stage 1: rounding bias; stage 2: reciprocal multiply (or shift only)
                 m.d.sync += t[k].eq(sd[k * C : (k + 1) * C] + half)
                 m.d.sync += prod[k].eq(Mux(r_pow2, t[k], t[k] * r_mult))
-                # stage 3: shift and saturate to 8 bits
-                shifted = Signal(C + 1 + mbits, name=f"shifted_{'rgb'[k]}")
-                m.d.comb += shifted.eq(prod[k] >> r_shift)
-                m.d.sync += q[k].eq(Mux(shifted[8:].any(), 255, shifted[:8]))
+                # stages 3 and 4: the shift in two steps (multiples of 4, then 0..3), the
+                # second with the saturation to 8 bits (a one-stage barrel shift and clamp
+                # of the 41-bit product was the critical path)
+                m.d.sync += coarse[k].eq(prod[k] >> Cat(Const(0, 2), r_shift[2:]))
+                fine = Signal(pbits, name=f"fine_{'rgb'[k]}")
+                m.d.comb += fine.eq(coarse[k] >> r_shift[:2])
+                m.d.sync += q[k].eq(Mux(fine[8:].any(), 255, fine[:8]))
 
-        # stage 4: RGB888, or RGB565 through the Voodoo dither formulas
+        # stage 5: RGB888, or RGB565 through the Voodoo dither formulas
         matrix = Const(
             sum(int(v) << (4 * i) for i, v in enumerate(DITHER_MATRIX.reshape(-1))), 64
         )

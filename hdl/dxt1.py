@@ -90,41 +90,128 @@ FORMS: dict[str, dict[int, tuple[LinearForm, LinearForm, LinearForm]]] = {
 }
 
 
-def csd_digits(k: int) -> list[tuple[int, int]]:
-    """Canonical signed-digit form of ``k >= 0``: ``[(shift, +1 or -1), ...]``."""
-    out = []
-    s = 0
-    while k:
-        if k & 1:
-            d = 2 - (k & 3)  # +1 if k % 4 == 1, -1 if k % 4 == 3
-            out.append((s, d))
-            k -= d
-        k >>= 1
-        s += 1
-    return out
+_PLAN_LIMIT = 1 << 14
 
 
-def const_mul(value, k: int):
-    """``value * k`` (``value`` unsigned) as a balanced tree of shifted adds/subtracts."""
+def _adder_plans() -> dict[int, tuple]:
+    """Shortest chains of two-input adders computing ``v * x`` for odd ``v`` (BFS).
+
+    Steps from a computed ``y = v*x``: ``y + (y << i)``, ``(y << i) - y``,
+    ``y +- (x << i)``, ``(x << i) - y``, ``(y << i) +- x``; shifts are free wiring.
+    """
+    plans = {1: ("x",)}
+    frontier = [1]
+    while frontier:
+        nxt = []
+        for v in frontier:
+            cand = []
+            for i in range(1, 15):
+                p2 = 1 << i
+                cand += [
+                    (v * (p2 + 1), ("self+", v, i)),
+                    (v * (p2 - 1), ("self-", v, i)),
+                    (v + p2, ("+x", v, i)),
+                    (v - p2, ("-x", v, i)),
+                    (p2 - v, ("x-", v, i)),
+                    (v * p2 + 1, ("sh+x", v, i)),
+                    (v * p2 - 1, ("sh-x", v, i)),
+                ]
+            for k, op in cand:
+                if k <= 0:
+                    continue
+                while k % 2 == 0:
+                    k //= 2
+                if k < _PLAN_LIMIT and k not in plans:
+                    plans[k] = op
+                    nxt.append(k)
+        frontier = nxt
+    return plans
+
+
+_PLANS: dict[int, tuple] = {}
+
+
+def adder_count(k: int) -> int:
+    """Two-input adders :func:`const_mul` uses for the constant ``k``."""
+    if not _PLANS:
+        _PLANS.update(_adder_plans())
+    while k and k % 2 == 0:
+        k //= 2
+    if k <= 1:
+        return 0
+    return 1 + adder_count(_PLANS[k][1])
+
+
+def const_mul(m: Module, value, k: int, name: str):
+    """``value * k`` (``value`` unsigned) as a chain of two-input adders (shortest found).
+
+    Every partial product is its own ``keep`` signal, so synthesis maps each adder onto a
+    carry chain instead of flattening the sum into a LUT-based carry-save tree (3x the
+    LUTs on ECP5, measured), and never infers a DSP multiplier.
+    """
+    if not _PLANS:
+        _PLANS.update(_adder_plans())
     if k == 0:
         return Const(0, 1)
-    pos = [value << s for s, d in csd_digits(k) if d > 0]
-    neg = [value << s for s, d in csd_digits(k) if d < 0]
-    total = _tree_sum(pos)
-    if neg:
-        total = (total - _tree_sum(neg)).as_unsigned()
-    # the true product is never negative; keep only the bits it needs
-    return total[: (max(int(value.shape().width), 1) + k.bit_length())]
+    shift = 0
+    while k % 2 == 0:
+        k //= 2
+        shift += 1
+    width = max(int(value.shape().width), 1)
+    memo = {1: value}
+
+    def build(v):
+        if v in memo:
+            return memo[v]
+        op, src, i = _PLANS[v]
+        y = build(src)
+        x = value
+        expr = {
+            "self+": lambda: y + (y << i),
+            "self-": lambda: (y << i) - y,
+            "+x": lambda: y + (x << i),
+            "-x": lambda: y - (x << i),
+            "x-": lambda: (x << i) - y,
+            "sh+x": lambda: (y << i) + x,
+            "sh-x": lambda: (y << i) - x,
+        }[op]()
+        # the product v*x is never negative: the low bits of the difference are exact
+        sig = Signal(width + v.bit_length(), name=f"{name}_x{v}", attrs={"keep": 1})
+        m.d.comb += sig.eq(expr)
+        memo[v] = sig
+        return sig
+
+    out = build(k)
+    return out << shift if shift else out
 
 
-def _tree_sum(terms):
-    terms = list(terms)
-    while len(terms) > 1:
-        nxt = [terms[i] + terms[i + 1] for i in range(0, len(terms) - 1, 2)]
-        if len(terms) % 2:
-            nxt.append(terms[-1])
-        terms = nxt
-    return terms[0]
+def plan_eval(k: int, x: int) -> int:
+    """``k * x`` computed with the same adder chain as :func:`const_mul` (for tests)."""
+    if not _PLANS:
+        _PLANS.update(_adder_plans())
+    if k == 0:
+        return 0
+    shift = 0
+    while k % 2 == 0:
+        k //= 2
+        shift += 1
+
+    def ev(v):
+        if v == 1:
+            return x
+        op, src, i = _PLANS[v]
+        y = ev(src)
+        return {
+            "self+": y + (y << i),
+            "self-": (y << i) - y,
+            "+x": y + (x << i),
+            "-x": y - (x << i),
+            "x-": (x << i) - y,
+            "sh+x": (y << i) + x,
+            "sh-x": (y << i) - x,
+        }[op]
+
+    return ev(k) << shift
 
 
 class DXT1Decoder(wiring.Component):
@@ -152,6 +239,8 @@ class DXT1Decoder(wiring.Component):
     LATENCY = 4
 
     def __init__(self, mode: str = "ideal", lanes: int = 1, alpha: bool = True):
+        if mode not in DXT1_MODES or lanes not in (1, 4):
+            self._MustUse__silence = True  # a refused component is not "created but unused"
         if mode not in DXT1_MODES:
             raise DXT1Error(f"DXT1Decoder: mode {mode!r} unknown; valid: {', '.join(DXT1_MODES)}")
         if lanes not in (1, 4):
@@ -178,71 +267,96 @@ class DXT1Decoder(wiring.Component):
         return m
 
     def _lane(self, m: Module, ctl: PipeCtrl, req, texel, name: str):
-        block = req.block
-        c0, c1 = block[0:16], block[16:32]
-        index = Cat(req.x, req.y)  # 4*y + x
-        code_now = block[32:64].word_select(index, 2)
+        r, g, b, a = decode_texel(m, ctl, req.block, req.x, req.y, self.mode, self.alpha, name)
+        m.d.comb += [texel.r.eq(r), texel.g.eq(g), texel.b.eq(b), texel.a.eq(a)]
 
-        # stage 1: code, block mode, endpoints ordered so that codes 1 and 3 swap them
-        code = Signal(2, name=f"{name}_code")
-        four = Signal(name=f"{name}_four")
-        p = Signal(16, name=f"{name}_p")
-        q = Signal(16, name=f"{name}_q")
-        swap = code_now[0]
-        with m.If(ctl.en):
-            m.d.sync += [
-                code.eq(code_now),
-                four.eq(c0 > c1),
-                p.eq(Mux(swap, c1, c0)),
-                q.eq(Mux(swap, c0, c1)),
-            ]
-        code3 = delay(m, ctl, code, 2, f"{name}_code")
-        four3 = delay(m, ctl, four, 2, f"{name}_four")
 
-        # stages 2 to 4, per channel
-        outs = []
-        for ch, (lo, bits) in zip("rgb", ((11, 5), (5, 6), (0, 5))):
-            pv, qv = p[lo : lo + bits], q[lo : lo + bits]
-            forms = FORMS[self.mode][bits]
-            results = []
-            for f, form in enumerate(forms):
-                # stage 2: ka*p + kb*q; stage 3: * km + kc
-                lin = Signal(unsigned(_sum_width(form, bits)), name=f"{name}_{ch}_s{f}")
-                numer = Signal(unsigned(_numer_width(form, bits)), name=f"{name}_{ch}_n{f}")
-                with m.If(ctl.en):
-                    m.d.sync += [
-                        lin.eq(self._linear(form, pv, qv, bits)),
-                        numer.eq(const_mul(lin, form.km) + form.kc),
-                    ]
-                results.append(numer >> form.sh)
-            ep, fo, ha = results
-            # stage 4: the colour the code selects
-            value = Signal(8, name=f"{name}_{ch}")
+def decode_texel(m: Module, ctl, block, x, y, mode: str, alpha: bool, name: str):
+    """The decoder datapath of one texel, for embedding in a larger globally-stalled pipeline.
+
+    ``block`` (64 bits), ``x``, ``y`` (2 bits) are sampled on ``ctl.en``; the returned
+    ``(r, g, b, a)`` 8-bit signals are valid :attr:`DXT1Decoder.LATENCY` enabled clocks
+    later. Only ``ctl.en`` is used (any object with an ``en`` signal works).
+    """
+    c0, c1 = block[0:16], block[16:32]
+    index = Cat(x, y)  # 4*y + x
+    code_now = block[32:64].word_select(index, 2)
+
+    # stage 1: code, block mode, endpoints ordered so that codes 1 and 3 swap them
+    code = Signal(2, name=f"{name}_code")
+    four = Signal(name=f"{name}_four")
+    p = Signal(16, name=f"{name}_p")
+    q = Signal(16, name=f"{name}_q")
+    swap = code_now[0]
+    with m.If(ctl.en):
+        m.d.sync += [
+            code.eq(code_now),
+            four.eq(c0 > c1),
+            p.eq(Mux(swap, c1, c0)),
+            q.eq(Mux(swap, c0, c1)),
+        ]
+    code3 = delay(m, ctl, code, 2, f"{name}_code")
+    four3 = delay(m, ctl, four, 2, f"{name}_four")
+
+    # stages 2 to 4, per channel
+    outs = []
+    for ch, (lo, bits) in zip("rgb", ((11, 5), (5, 6), (0, 5))):
+        pv, qv = p[lo : lo + bits], q[lo : lo + bits]
+        forms = FORMS[mode][bits]
+        results = []
+        for f, form in enumerate(forms):
+            # stage 2: ka*p + kb*q; stage 3: * km + kc
+            lin = Signal(unsigned(_sum_width(form, bits)), name=f"{name}_{ch}_s{f}")
+            numer = Signal(unsigned(_numer_width(form, bits)), name=f"{name}_{ch}_n{f}")
             with m.If(ctl.en):
-                with m.If(~code3[1]):
-                    m.d.sync += value.eq(ep)
-                with m.Elif(four3):
-                    m.d.sync += value.eq(fo)
-                with m.Elif(~code3[0]):
-                    m.d.sync += value.eq(ha)
-                with m.Else():
-                    m.d.sync += value.eq(0)
-            outs.append(value)
-        a = Signal(8, name=f"{name}_a")
+                m.d.sync += [
+                    lin.eq(_linear(m, form, pv, qv, bits, f"{name}_{ch}{f}")),
+                    numer.eq(const_mul(m, lin, form.km, f"{name}_{ch}{f}m") + form.kc),
+                ]
+            results.append(numer >> form.sh)
+        ep, fo, ha = results
+        # stage 4: the colour the code selects
+        value = Signal(8, name=f"{name}_{ch}")
         with m.If(ctl.en):
-            if self.alpha:
-                m.d.sync += a.eq(Mux((code3 == 3) & ~four3, 0, 255))
-            else:
-                m.d.sync += a.eq(255)
-        m.d.comb += [texel.r.eq(outs[0]), texel.g.eq(outs[1]), texel.b.eq(outs[2]), texel.a.eq(a)]
+            with m.If(~code3[1]):
+                m.d.sync += value.eq(ep)
+            with m.Elif(four3):
+                m.d.sync += value.eq(fo)
+            with m.Elif(~code3[0]):
+                m.d.sync += value.eq(ha)
+            with m.Else():
+                m.d.sync += value.eq(0)
+        outs.append(value)
+    a = Signal(8, name=f"{name}_a")
+    with m.If(ctl.en):
+        if alpha:
+            m.d.sync += a.eq(Mux((code3 == 3) & ~four3, 0, 255))
+        else:
+            m.d.sync += a.eq(255)
+    return outs[0], outs[1], outs[2], a
 
-    @staticmethod
-    def _linear(form: LinearForm, pv, qv, bits: int):
-        if form.src == "E":
-            pv = Cat(pv[2 * bits - 8 : bits], pv)  # E(v) = v << (8-bits) | v >> (2*bits-8)
-            qv = Cat(qv[2 * bits - 8 : bits], qv)
-        terms = [const_mul(v, k) for v, k in ((pv, form.ka), (qv, form.kb)) if k]
-        return _tree_sum(terms)
+
+def _linear(m: Module, form: LinearForm, pv, qv, bits: int, name: str):
+    """``ka*p + kb*q``, sharing the ``2p + q`` / ``p + q`` sums the forms are made of."""
+    if form.src == "E":
+        pv = Cat(pv[2 * bits - 8 : bits], pv)  # E(v) = v << (8-bits) | v >> (2*bits-8)
+        qv = Cat(qv[2 * bits - 8 : bits], qv)
+    ka, kb = form.ka, form.kb
+    if kb == 0:
+        return const_mul(m, pv, ka, f"{name}_p")
+    if ka >= 2 * kb:
+        base, rest, k_rest = (pv << 1) + qv, pv, ka - 2 * kb  # kb*(2p + q) + (ka-2kb)*p
+    elif ka >= kb:
+        base, rest, k_rest = pv + qv, pv, ka - kb  # kb*(p + q) + (ka-kb)*p
+    else:
+        base, rest, k_rest = pv + qv, qv, kb - ka  # ka*(p + q) + (kb-ka)*q
+        kb = ka
+    bsig = Signal(base.shape().width, name=f"{name}_base", attrs={"keep": 1})
+    m.d.comb += bsig.eq(base)
+    total = const_mul(m, bsig, kb, f"{name}_b")
+    if k_rest:
+        total = total + const_mul(m, rest, k_rest, f"{name}_r")
+    return total
 
 
 def _sum_width(form: LinearForm, bits: int) -> int:

@@ -80,10 +80,11 @@ class _Stages:
     are delayed automatically (shared delay chains), so the model's arithmetic can be
     written once per operation without counting stages by hand."""
 
-    def __init__(self, m: Module, en: Signal):
+    def __init__(self, m: Module, en: Signal, built: list):
         self.m = m
         self.en = en
         self._chains: dict[int, tuple[_Staged, list]] = {}
+        self._built = built
 
     def at(self, x, stage: int):
         if not isinstance(x, _Staged):
@@ -111,6 +112,7 @@ class _Stages:
         """A registered table read (one block RAM): data one stage after ``addr``."""
         mem = Memory(shape=unsigned(width), depth=len(init), init=[int(v) for v in init])
         self.m.submodules[name] = mem
+        self._built.append(mem)
         port = mem.read_port(domain="sync")
         self.m.d.comb += [port.addr.eq(addr.value), port.en.eq(self.en)]
         return _Staged(port.data, addr.stage + 1)
@@ -138,7 +140,7 @@ class LightingUnit(wiring.Component):
     ``o``: stream of :func:`output_layout`: ``color``, ``diffuse``, ``specular`` unsigned
     8-bit per channel (saturated), ``tag`` unchanged. In order, nothing dropped.
 
-    ``config``: :func:`config_layout`, held constant while fragments flow: ``ambient``
+    ``regs``: :func:`config_layout`, held constant while fragments flow: ``ambient``
     Iamb and ``light_rgb[k]`` IL_k unsigned 2.12; ``mat_ambient`` rA, ``mat_diffuse``
     rd, ``mat_specular`` rs unsigned 1.12; ``shininess`` h 1..255; ``strength`` unsigned
     8.8. The per-draw products rA*Iamb, rd*IL_k, rs*IL_k are formed in two free-running
@@ -156,25 +158,38 @@ class LightingUnit(wiring.Component):
 
     def __init__(self, n_lights: int = 2, specular: str = "phong", normal_source: str = "map",
                  tag_width: int = 0):
-        li.check_params(n_lights, specular, normal_source)
-        if not isinstance(tag_width, int) or not 0 <= tag_width <= 64:
-            raise li.LightingConfigError(f"tag_width={tag_width!r} outside 0..64")
+        try:
+            li.check_params(n_lights, specular, normal_source)
+            if not isinstance(tag_width, int) or not 0 <= tag_width <= 64:
+                raise li.LightingConfigError(f"tag_width={tag_width!r} outside 0..64")
+        except li.LightingConfigError:
+            self._MustUse__used = True  # a rejected unit is not an unused one
+            raise
         self.n_lights = n_lights
         self.specular = specular
         self.normal_source = normal_source
         self.tag_width = tag_width
-        self.latency = None  # known after elaboration; see :func:`latency_of`
-        self.multipliers = 0
         super().__init__({
             "i": In(stream.Signature(fragment_layout(n_lights, normal_source, tag_width))),
             "o": Out(stream.Signature(output_layout(tag_width))),
-            "config": In(config_layout(n_lights)),
+            "regs": In(config_layout(n_lights)),
         })
+        # a dry elaboration measures the latency and counts the multipliers; its netlist is
+        # thrown away (and marked used, so Amaranth does not warn about it)
+        self._built = []
+        self.elaborate(None)
+        for obj in self._built:
+            obj._MustUse__used = True
+        self._built = []
+        #: clocks from a fragment accepted on ``i`` to its colour offered on ``o``
+        self.latency = self._depth
+        #: 18x18 multipliers (MULT18X18D on ECP5), the per-draw coefficient products included
+        self.multipliers = self._mults
 
     # -- building blocks (each mirrors one function of model.lighting_int) ---------------
 
     def _mul(self, st: _Stages, shape, a, b, name):
-        self.multipliers += 1
+        self._mults += 1
         return st.reg(shape, lambda x, y: x * y, a, b, name=name)
 
     def _renormalize(self, st: _Stages, v, name: str):
@@ -226,7 +241,7 @@ class LightingUnit(wiring.Component):
 
     def _power(self, st: _Stages, x, name: str):
         """:func:`model.lighting_int.power`: 16 stages, 14 multipliers."""
-        h = self.config.shininess
+        h = self.regs.shininess
         a = st.reg(unsigned(18), lambda x_: Mux(h[0], x_, li.ONE), x, name=f"{name}_a0")
         p = x
         for j in range(1, 8):
@@ -240,7 +255,7 @@ class LightingUnit(wiring.Component):
 
     def _coefficients(self, m: Module):
         """rA*Iamb, rd*IL_k, rs*IL_k, unsigned 3.15, two free-running register stages."""
-        cfg = self.config
+        cfg = self.regs
         shift = li.MATERIAL.frac_bits + li.LIGHT.frac_bits - li.COEF.frac_bits
 
         def coef(rho, light, name):
@@ -248,7 +263,7 @@ class LightingUnit(wiring.Component):
             out = Signal(unsigned(li.COEF.width), name=name)
             m.d.sync += [prod.eq(rho * light),
                          out.eq((prod + (1 << (shift - 1))) >> shift)]
-            self.multipliers += 1
+            self._mults += 1
             return out
 
         ka = [coef(cfg.mat_ambient[c], cfg.ambient[c], f"ka_{ch}")
@@ -263,9 +278,10 @@ class LightingUnit(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
+        self._built.append(m)
         en = Signal(name="lighting_en")
-        st = _Stages(m, en)
-        self.multipliers = 0
+        st = _Stages(m, en, self._built)
+        self._mults = 0
         frag = self.i.payload
         K = self.n_lights
 
@@ -284,7 +300,7 @@ class LightingUnit(wiring.Component):
                      for i, t in enumerate(texel)]
         else:
             hts = frag.normal
-            strength = self.config.strength
+            strength = self.regs.strength
             dx = st.reg(signed(9), lambda a, b: a - b, _Staged(hts.right, 0),
                         _Staged(hts.left, 0), name="hdx")
             dy = st.reg(signed(9), lambda a, b: a - b, _Staged(hts.down, 0),
@@ -379,17 +395,10 @@ class LightingUnit(wiring.Component):
         depth = max(o.stage for o in outs)
         ctl = PipeCtrl(m, self.i, self.o, depth=depth, name="lighting")
         m.d.comb += en.eq(ctl.en)
-        self.latency = depth
+        self._depth = depth
         for key, vals in colours.items():
             for ch, val in zip(CHANNELS, vals):
                 m.d.comb += self.o.payload[key][ch].eq(st.at(val, depth))
         if self.tag_width:
             m.d.comb += self.o.payload.tag.eq(st.at(outs[-1], depth))
         return m
-
-
-def latency_of(unit: LightingUnit) -> int:
-    """Elaborate ``unit`` (once) and return its latency in clocks."""
-    if unit.latency is None:
-        unit.elaborate(None)
-    return unit.latency

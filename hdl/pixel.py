@@ -99,21 +99,24 @@ class PixelEngine(wiring.Component):
     ``stats``: ``Out(PixelStatsLayout)`` event counters. ``idle``: ``Out(1)``, no fragment
     anywhere inside (the top waits for it before reading the buffers).
 
-    Timing: stages E1 (pixel index ``y*stride + x``, registered multiply), E2 (word
-    addresses), issue (reads requested; the fragment enters an in-flight queue of
-    ``queue_depth`` entries), then, once its read data is back (any memory latency),
-    R1 (depth compare, colour unpack), R2 (blend products, registered multiplies),
-    R3 (exact ``/255``), R4 (pack, dither) which presents the writes. With memory that
-    answers in ``L`` cycles: latency ``L + 7`` clocks from ``i`` to the write requests;
-    throughput one fragment per clock while the memory accepts one read and one write per
-    clock on each port and no fragment finds an older fragment of the same pixel in flight.
-    Up to ``queue_depth`` reads are outstanding per port, so ``queue_depth`` >= memory
-    latency keeps the rate. Hazard rule: a fragment that reads (depth test or blend) waits
-    at issue while any older fragment of the same (x, y) is between issue and its write
-    requests; its reads are therefore accepted on a later edge than the older writes, and
-    the memory port contract returns the new data. ``read_resp.ready`` is always high
-    (the response FIFOs have room for every outstanding read).
+    Timing: E1 ``y*stride`` (registered multiply), E2 ``+ x``, E3 word addresses, then
+    issue (reads requested; the fragment enters an in-flight queue of ``queue_depth``
+    entries); once its read data is back (any memory latency): R1 depth compare and
+    colour unpack, R2 blend products (registered multiplies), R3/R4 exact ``/255``,
+    R5 RGB565 quantization (dither or round), R6 word/mask packing, which presents the
+    writes. With memory answering in ``L`` cycles: ``L + 10`` clocks from a fragment's
+    acceptance on ``i`` to its write requests. Throughput one fragment per clock while
+    each port accepts a read and a write per clock and no fragment finds an older
+    fragment of the same pixel in flight; up to ``queue_depth`` reads are outstanding per
+    port, so ``queue_depth`` >= ``L`` keeps the rate. Hazard rule: a fragment that reads
+    (depth test or blend) waits at issue while any older fragment of the same (x, y) is
+    between issue and its write requests; its reads are therefore accepted on a later
+    edge than the older writes, and the memory port contract returns the new data.
+    ``read_resp.ready`` is always high (the response FIFOs have room for every
+    outstanding read).
     """
+
+    RESOLVE_STAGES = 6
 
     def __init__(
         self,
@@ -152,45 +155,46 @@ class PixelEngine(wiring.Component):
         cfg = self.cfg
         frag = self.i.payload
 
-        # ---- E1, E2: pixel index and word addresses -----------------------------------
+        # ---- E1..E3: pixel index and word addresses -----------------------------------
         e_out = _Handshake("issue")
-        ectl = PipeCtrl(m, self.i, e_out, depth=2, name="entry")
-        e1_idx = Signal(self.y_bits + STRIDE_BITS + 1)
+        ectl = PipeCtrl(m, self.i, e_out, depth=3, name="entry")
+        e1_prod = Signal(self.y_bits + STRIDE_BITS)
         e1_flags = Signal(flags_layout)
         e1_zbase = Signal(ab)
         e1_cbase = Signal(ab)
         with m.If(ectl.en):
             m.d.sync += [
-                e1_idx.eq(frag.y * cfg.stride + frag.x),
+                e1_prod.eq(frag.y * cfg.stride),  # registered multiply (DSP)
                 e1_zbase.eq(cfg.depth_base),
                 e1_cbase.eq(cfg.color_base),
             ]
-            for name in (
-                "depth_func",
-                "depth_write",
-                "color_write",
-                "color_format",
-                "dither",
-                "blend",
-            ):
+            for name in flags_layout.members:
                 m.d.sync += e1_flags[name].eq(cfg[name])
         e1_frag = delay(m, ectl, frag, 1, "e1_frag")
 
+        e2_idx = Signal(self.y_bits + STRIDE_BITS + 1)
+        with m.If(ectl.en):
+            m.d.sync += e2_idx.eq(e1_prod + e1_frag.x)
         e2_frag = delay(m, ectl, e1_frag, 1, "e2_frag")
         e2_flags = delay(m, ectl, e1_flags, 1, "e2_flags")
-        e2_zaddr = Signal(ab)
-        e2_zsel = Signal()
-        e2_caddr = Signal(ab)
-        e2_csel = Signal()
+        e2_zbase = delay(m, ectl, e1_zbase, 1, "e2_zbase")
+        e2_cbase = delay(m, ectl, e1_cbase, 1, "e2_cbase")
+
+        ei_frag = delay(m, ectl, e2_frag, 1, "e3_frag")
+        ei_flags = delay(m, ectl, e2_flags, 1, "e3_flags")
+        ei_zaddr = Signal(ab)
+        ei_zsel = Signal()
+        ei_caddr = Signal(ab)
+        ei_csel = Signal()
         with m.If(ectl.en):
             if zb == 16:
-                m.d.sync += [e2_zaddr.eq(e1_zbase + (e1_idx >> 1)), e2_zsel.eq(e1_idx[0])]
+                m.d.sync += [ei_zaddr.eq(e2_zbase + (e2_idx >> 1)), ei_zsel.eq(e2_idx[0])]
             else:
-                m.d.sync += [e2_zaddr.eq(e1_zbase + e1_idx), e2_zsel.eq(0)]
-            with m.If(e1_flags.color_format == 0):
-                m.d.sync += [e2_caddr.eq(e1_cbase + (e1_idx >> 1)), e2_csel.eq(e1_idx[0])]
+                m.d.sync += [ei_zaddr.eq(e2_zbase + e2_idx), ei_zsel.eq(0)]
+            with m.If(e2_flags.color_format == 0):
+                m.d.sync += [ei_caddr.eq(e2_cbase + (e2_idx >> 1)), ei_csel.eq(e2_idx[0])]
             with m.Else():
-                m.d.sync += [e2_caddr.eq(e1_cbase + e1_idx), e2_csel.eq(0)]
+                m.d.sync += [ei_caddr.eq(e2_cbase + e2_idx), ei_csel.eq(0)]
 
         # ---- issue: reads, hazard check, in-flight queue ----------------------------
         entry_layout = data.StructLayout(
@@ -218,28 +222,31 @@ class PixelEngine(wiring.Component):
         head = Signal(range(n))
         tail = Signal(range(n))
 
-        func2 = e2_flags.depth_func
+        func2 = ei_flags.depth_func
         need_zr = (func2 != 0) & (func2 != 7)
-        need_cr = e2_flags.blend & e2_flags.color_write & (func2 != 0)
+        need_cr = ei_flags.blend & ei_flags.color_write & (func2 != 0)
 
-        # the resolve pipeline R1..R4 (defined below) also holds in-flight fragments
+        # the resolve pipeline R1..R6 (defined below) also holds in-flight fragments
         r_in = _Handshake("resolve")
         w_out = _Handshake("write")
-        rctl = PipeCtrl(m, r_in, w_out, depth=4, name="resolve")
+        rs = self.RESOLVE_STAGES
+        rctl = PipeCtrl(m, r_in, w_out, depth=rs, name="resolve")
 
         head_entry = data.View(entry_layout, queue.r_data)
         pop_x = cam_x[head]
         pop_y = cam_y[head]
-        # (x, y) of the fragments in R1..R4, for the hazard check and the dither
+        # (x, y) of the fragments in R1..R6, for the hazard check and the dither
         r_x, r_y = [], []
-        for k in range(4):
+        for k in range(rs):
             r_x.append(delay(m, rctl, r_x[-1] if r_x else pop_x, 1, f"r{k + 1}_x"))
             r_y.append(delay(m, rctl, r_y[-1] if r_y else pop_y, 1, f"r{k + 1}_y"))
 
         matches = [
-            cam_valid[k] & (cam_x[k] == e2_frag.x) & (cam_y[k] == e2_frag.y) for k in range(n)
+            cam_valid[k] & (cam_x[k] == ei_frag.x) & (cam_y[k] == ei_frag.y) for k in range(n)
         ]
-        matches += [rctl.valid[k] & (r_x[k] == e2_frag.x) & (r_y[k] == e2_frag.y) for k in range(4)]
+        matches += [
+            rctl.valid[k] & (r_x[k] == ei_frag.x) & (r_y[k] == ei_frag.y) for k in range(rs)
+        ]
         hazard = Signal()
         m.d.comb += hazard.eq(Cat(*matches).any() & (need_zr | need_cr))
 
@@ -250,9 +257,9 @@ class PixelEngine(wiring.Component):
         cr_req = self.color_mem.read_req
         m.d.comb += [
             zr_req.valid.eq(can_issue & need_zr & ~zr_sent),
-            zr_req.payload.addr.eq(e2_zaddr),
+            zr_req.payload.addr.eq(ei_zaddr),
             cr_req.valid.eq(can_issue & need_cr & ~cr_sent),
-            cr_req.payload.addr.eq(e2_caddr),
+            cr_req.payload.addr.eq(ei_caddr),
         ]
         z_done = ~need_zr | zr_sent | zr_req.ready
         c_done = ~need_cr | cr_sent | cr_req.ready
@@ -268,13 +275,13 @@ class PixelEngine(wiring.Component):
 
         new_entry = Signal(entry_layout)
         m.d.comb += [
-            new_entry.z.eq(e2_frag.z),
-            new_entry.color.eq(e2_frag.color),
-            new_entry.flags.eq(e2_flags),
-            new_entry.zaddr.eq(e2_zaddr),
-            new_entry.zsel.eq(e2_zsel),
-            new_entry.caddr.eq(e2_caddr),
-            new_entry.csel.eq(e2_csel),
+            new_entry.z.eq(ei_frag.z),
+            new_entry.color.eq(ei_frag.color),
+            new_entry.flags.eq(ei_flags),
+            new_entry.zaddr.eq(ei_zaddr),
+            new_entry.zsel.eq(ei_zsel),
+            new_entry.caddr.eq(ei_caddr),
+            new_entry.csel.eq(ei_csel),
             new_entry.need_zr.eq(need_zr),
             new_entry.need_cr.eq(need_cr),
             queue.w_data.eq(new_entry),
@@ -305,7 +312,7 @@ class PixelEngine(wiring.Component):
         clr_mask = Mux(pop, Const(1, n) << head, 0)
         m.d.sync += cam_valid.eq((cam_valid | set_mask) & ~clr_mask)
         with m.If(issue):
-            m.d.sync += [cam_x[tail].eq(e2_frag.x), cam_y[tail].eq(e2_frag.y), tail.eq(tail + 1)]
+            m.d.sync += [cam_x[tail].eq(ei_frag.x), cam_y[tail].eq(ei_frag.y), tail.eq(tail + 1)]
         with m.If(pop):
             m.d.sync += head.eq(head + 1)
 
@@ -331,40 +338,43 @@ class PixelEngine(wiring.Component):
                     m.d.comb += passed.eq(expr)
         cword = cresp.r_data
         half = Mux(h.csel, cword[16:32], cword[0:16])
-        r5, g6, b5 = half[11:16], half[5:11], half[0:5]
-        dst565 = [Cat(r5[2:5], r5), Cat(g6[4:6], g6), Cat(b5[2:5], b5)]
+        dst_r5, dst_g6, dst_b5 = half[11:16], half[5:11], half[0:5]
+        dst565 = [Cat(dst_r5[2:5], dst_r5), Cat(dst_g6[4:6], dst_g6), Cat(dst_b5[2:5], dst_b5)]
         dst888 = [cword[16:24], cword[8:16], cword[0:8]]
         r1_pass = Signal()
         r1_dst = [Signal(8, name=f"r1_dst_{c}") for c in "rgb"]
+        r1_a = Signal(8)  # source weight: alpha when blending, else 255 (src passes exactly)
+        r1_inv_a = Signal(8)
+        a_eff = Mux(h.flags.blend, h.color[24:32], 255)
         with m.If(rctl.en):
-            m.d.sync += r1_pass.eq(passed)
+            m.d.sync += [r1_pass.eq(passed), r1_a.eq(a_eff), r1_inv_a.eq(255 - a_eff)]
             for k in range(3):
                 m.d.sync += r1_dst[k].eq(Mux(h.flags.color_format, dst888[k], dst565[k]))
         r1 = delay(m, rctl, h, 1, "r1")
 
         # ---- R2: blend products (registered multiplies) -----------------------------
         src1 = [r1.color[0:8], r1.color[8:16], r1.color[16:24]]
-        a_eff = Mux(r1.flags.blend, r1.color[24:32], 255)
         r2_ps = [Signal(16, name=f"r2_ps_{c}") for c in "rgb"]
         r2_pd = [Signal(16, name=f"r2_pd_{c}") for c in "rgb"]
         with m.If(rctl.en):
             for k in range(3):
-                m.d.sync += [r2_ps[k].eq(src1[k] * a_eff), r2_pd[k].eq(r1_dst[k] * (255 - a_eff))]
+                m.d.sync += [r2_ps[k].eq(src1[k] * r1_a), r2_pd[k].eq(r1_dst[k] * r1_inv_a)]
         r2 = delay(m, rctl, r1, 1, "r2")
         r2_pass = delay(m, rctl, r1_pass, 1, "r2_pass")
 
-        # ---- R3: exact round(sum / 255) ---------------------------------------------
-        r3_rgb = [Signal(8, name=f"r3_{c}") for c in "rgb"]
+        # ---- R3, R4: exact round(sum / 255) ----------------------------------------
+        r3_t = [Signal(17, name=f"r3_t_{c}") for c in "rgb"]
+        r4_rgb = [Signal(8, name=f"r4_{c}") for c in "rgb"]
         with m.If(rctl.en):
             for k in range(3):
-                t = r2_ps[k] + r2_pd[k] + 128
-                m.d.sync += r3_rgb[k].eq((t + (t >> 8)) >> 8)
-        r3 = delay(m, rctl, r2, 1, "r3")
-        r3_pass = delay(m, rctl, r2_pass, 1, "r3_pass")
+                m.d.sync += r3_t[k].eq(r2_ps[k] + r2_pd[k] + 128)
+                m.d.sync += r4_rgb[k].eq((r3_t[k] + (r3_t[k] >> 8)) >> 8)
+        r4 = delay(m, rctl, r2, 2, "r4")
+        r4_pass = delay(m, rctl, r2_pass, 2, "r4_pass")
 
-        # ---- R4: pack the words and masks, present the writes -----------------------
-        rr, gg, bb = r3_rgb
-        dx, dy = r_x[2][0:2], r_y[2][0:2]
+        # ---- R5: RGB565 quantization (dithered or rounded) --------------------------
+        rr, gg, bb = r4_rgb
+        dx, dy = r_x[3][0:2], r_y[3][0:2]
         dither_rom = Array(
             Const(v, 4) for v in (0, 8, 2, 10, 12, 4, 14, 6, 3, 11, 1, 9, 15, 7, 13, 5)
         )
@@ -380,35 +390,45 @@ class PixelEngine(wiring.Component):
         def dith6(v):
             return ((v << 2) - (v >> 4) + (v >> 6) + d) >> 4
 
+        # v*31 and v*63 as shift-subtract: no DSP on this path
         with_dither = Cat(dith5(bb)[0:5], dith6(gg)[0:6], dith5(rr)[0:5])
-        rounded = Cat(div255(bb * 31)[0:5], div255(gg * 63)[0:6], div255(rr * 31)[0:5])
-        p565 = Mux(r3.flags.dither, with_dither, rounded)
+        rounded = Cat(
+            div255((bb << 5) - bb)[0:5], div255((gg << 6) - gg)[0:6], div255((rr << 5) - rr)[0:5]
+        )
+        r5_565 = Signal(16)
+        with m.If(rctl.en):
+            m.d.sync += r5_565.eq(Mux(r4.flags.dither, with_dither, rounded))
+        r5_888 = delay(m, rctl, Cat(bb, gg, rr), 1, "r5_888")
+        r5 = delay(m, rctl, r4, 1, "r5")
+        r5_pass = delay(m, rctl, r4_pass, 1, "r5_pass")
+
+        # ---- R6: pack the words and masks, present the writes -----------------------
         w_cdata = Signal(32)
         w_cmask = Signal(4)
         w_zdata = Signal(32)
         w_zmask = Signal(4)
         w_need_z = Signal()
         w_need_c = Signal()
-        w_zaddr = delay(m, rctl, r3.zaddr, 1, "w_zaddr")
-        w_caddr = delay(m, rctl, r3.caddr, 1, "w_caddr")
+        w_zaddr = delay(m, rctl, r5.zaddr, 1, "w_zaddr")
+        w_caddr = delay(m, rctl, r5.caddr, 1, "w_caddr")
         with m.If(rctl.en):
             m.d.sync += [
-                w_need_z.eq(r3_pass & r3.flags.depth_write),
-                w_need_c.eq(r3_pass & r3.flags.color_write),
+                w_need_z.eq(r5_pass & r5.flags.depth_write),
+                w_need_c.eq(r5_pass & r5.flags.color_write),
             ]
-            with m.If(r3.flags.color_format):
-                m.d.sync += [w_cdata.eq(Cat(bb, gg, rr)), w_cmask.eq(0b0111)]
-            with m.Elif(r3.csel):
-                m.d.sync += [w_cdata.eq(p565 << 16), w_cmask.eq(0b1100)]
+            with m.If(r5.flags.color_format):
+                m.d.sync += [w_cdata.eq(r5_888), w_cmask.eq(0b0111)]
+            with m.Elif(r5.csel):
+                m.d.sync += [w_cdata.eq(r5_565 << 16), w_cmask.eq(0b1100)]
             with m.Else():
-                m.d.sync += [w_cdata.eq(p565), w_cmask.eq(0b0011)]
+                m.d.sync += [w_cdata.eq(r5_565), w_cmask.eq(0b0011)]
             if zb == 16:
                 m.d.sync += [
-                    w_zdata.eq(Mux(r3.zsel, r3.z << 16, r3.z)),
-                    w_zmask.eq(Mux(r3.zsel, 0b1100, 0b0011)),
+                    w_zdata.eq(Mux(r5.zsel, r5.z << 16, r5.z)),
+                    w_zmask.eq(Mux(r5.zsel, 0b1100, 0b0011)),
                 ]
             else:
-                m.d.sync += [w_zdata.eq(r3.z), w_zmask.eq(0b0111)]
+                m.d.sync += [w_zdata.eq(r5.z), w_zmask.eq(0b0111)]
 
         zw_req = self.depth_mem.write_req
         cw_req = self.color_mem.write_req

@@ -43,7 +43,8 @@ class Rasterizer(wiring.Component):
       12), per channel ``clamp(round(P), 0, 2**out_bits-1)`` (unsigned 8 for R, G, B, A,
       unsigned 16 for Z) or the raw iterated value (signed, the channel's format).
     - ``busy_cycles``, ``stall_cycles``, ``idle_cycles`` (``Out(32)``, when ``counters``):
-      clocks the walker worked, waited for ``frag.ready``, had no command.
+      clocks the walker worked, waited for ``frag.ready``, had no command;
+      ``finish_cycle``: clocks since reset at the end of the walker's last active clock.
 
     Coverage: a pixel is emitted when all three edge values are >= 0 (the sign bits), the
     top-left rule having been folded into the start values by setup. Traversal: each row
@@ -52,13 +53,20 @@ class Rasterizer(wiring.Component):
     look-ahead values prove empty; it emits covered pixels one per clock and leaves the
     row at the span's end (an edge that falls with x is negative at the next pixel) in the
     same clock as the last fragment. The next command is loaded in the clock the current
-    one finishes (a one-command buffer computes its look-ahead values meanwhile).
+    one finishes, from a one-command buffer that computes its look-ahead values meanwhile.
 
     Latency: 3 clocks from command to first fragment (buffer, walker, output register).
     Throughput: one fragment per clock inside a span; per row about ``log2`` of the empty
-    left part in skip clocks; no clock between rows or between commands in the best case.
-    Attribute iterators are modulo ``2**width`` (see :mod:`model.setup`). Stream rules:
-    ``frag.valid`` is a register; everything advances on ``~frag.valid | frag.ready``.
+    left part in skip clocks; no clock between rows or between commands, except one bubble
+    after a command that takes a single walker clock (``cmd.ready`` is the buffer's
+    registered empty bit). The cycle count is modelled exactly by
+    :func:`model.raster_int.stream_cycles`.
+
+    Timing: the walker's loop is registered sign bits and flags -> a few LUT levels of
+    decision -> a select among sums that were computed in parallel for every step size ->
+    register; no adder follows the decision. Attribute iterators are modulo ``2**width``
+    (see :mod:`model.setup`). Stream rules: ``frag.valid`` is a register; everything
+    advances on ``~frag.valid | frag.ready``.
     """
 
     def __init__(self, fmt: RasterFormat | None = None, counters: bool = True):
@@ -69,7 +77,8 @@ class Rasterizer(wiring.Component):
             "frag": Out(stream.Signature(fragment_layout(self.fmt))),
         }
         if counters:
-            ports |= {n: Out(32) for n in ("busy_cycles", "stall_cycles", "idle_cycles")}
+            names = ("busy_cycles", "stall_cycles", "idle_cycles", "finish_cycle")
+            ports |= {n: Out(32) for n in names}
         super().__init__(ports)
 
     def elaborate(self, platform):
@@ -82,26 +91,41 @@ class Rasterizer(wiring.Component):
         en = Signal()  # the walker and the output register advance together
         m.d.comb += en.eq(~self.frag.valid | self.frag.ready)
 
-        # ---- command buffer: holds the next command and its first row's look-ahead values
+        # ---- command buffer: the next command, its first row's look-ahead edge values
+        # (E + c*e_dx by shift-and-add, c = 2**k - 1), its box width and last-row flag.
+        # cmd.ready is the registered "empty" bit alone, so the walker's decision never
+        # reaches the buffer's load enable (timing); a one-clock bubble follows commands
+        # that take a single walker clock.
         p_valid = Signal()
         p_cmd = Signal(command_layout(fmt))
         p_look = [[Signal(signed(ew), name=f"p_e{e}_{c}") for c in LOOKAHEAD] for e in range(3)]
+        p_width = Signal(pb + 1)
+        p_last_row = Signal()
         take = Signal()
-        m.d.comb += self.cmd.ready.eq(~p_valid | take)
+        m.d.comb += self.cmd.ready.eq(~p_valid)
         with m.If(self.cmd.ready):
-            m.d.sync += p_valid.eq(self.cmd.valid)
-            m.d.sync += p_cmd.eq(cmd)
+            m.d.sync += [
+                p_valid.eq(self.cmd.valid),
+                p_cmd.eq(cmd),
+                p_width.eq(cmd.x1 - cmd.x0),
+                p_last_row.eq(cmd.y0 + 1 == cmd.y1),
+            ]
             for e in range(3):
+                start, step_x = cmd[f"e{e}"], cmd[f"e{e}_dx"]
                 for k, c in enumerate(LOOKAHEAD):
-                    m.d.sync += p_look[e][k].eq(cmd[f"e{e}"] + c * cmd[f"e{e}_dx"])
+                    m.d.sync += p_look[e][k].eq(start + (step_x << k) - step_x if c else start)
+        with m.Elif(take):
+            m.d.sync += p_valid.eq(0)
 
         # ---- walker state
         active = Signal()
         x = Signal(pb + 1)
         y = Signal(pb)
         x0 = Signal(pb)
-        x1 = Signal(pb)
         y1 = Signal(pb)
+        width = Signal(pb + 1)  # x1 - x0
+        remain = Signal(pb + 1)  # x1 - x: pixels of the box row from x on
+        last_row = Signal()  # y + 1 == y1
         ea = [Signal(signed(sw), name=f"e{e}_dx") for e in range(3)]
         eb = [Signal(signed(sw), name=f"e{e}_dy") for e in range(3)]
         grows = [Signal(name=f"e{e}_grows") for e in range(3)]  # e_dx > 0: a left edge
@@ -120,7 +144,7 @@ class Rasterizer(wiring.Component):
                 )
             )
 
-        # ---- decision, from registered sign bits only
+        # ---- decision, from registered bits only (sign bits, flags, remain vs constants)
         left = [Signal(name=f"left{c}") for c in LOOKAHEAD]  # some growing edge < 0 at x+c
         right = [Signal(name=f"right{c}") for c in LOOKAHEAD]  # some other edge < 0 at x+c
         for k in range(nk):
@@ -129,38 +153,63 @@ class Rasterizer(wiring.Component):
             m.d.comb += right[k].eq(
                 (neg[0] & ~grows[0]) | (neg[1] & ~grows[1]) | (neg[2] & ~grows[2])
             )
+        fits = [Signal(name=f"fits{1 << k}") for k in range(nk)]  # x + 2**k < x1
+        for k in range(nk):
+            m.d.comb += fits[k].eq(remain > (1 << k))
         inside = Signal()
         m.d.comb += inside.eq(~left[0] & ~right[0])
-        jump = Signal(range(nk))  # log2 of the skip: the farthest look-ahead still left
+        # left of the span: jump by 2**jump, the farthest look-ahead still left of it
+        jump = Signal(range(nk))
         right_at_jump = Signal()
-        m.d.comb += [jump.eq(0), right_at_jump.eq(right[0])]
+        fits_at_jump = Signal()
+        m.d.comb += [jump.eq(0), right_at_jump.eq(right[0]), fits_at_jump.eq(fits[0])]
         for k in range(1, nk):
             with m.If(left[k]):
-                m.d.comb += [jump.eq(k), right_at_jump.eq(right[k])]
+                m.d.comb += [jump.eq(k), right_at_jump.eq(right[k]), fits_at_jump.eq(fits[k])]
         step = Signal(range(nk))
         m.d.comb += step.eq(Mux(inside, 0, jump))
-        x_next = Signal(pb + 2)
-        m.d.comb += x_next.eq(x + (1 << step))
         stay = Signal()  # the next pixel visited is in this row
         m.d.comb += stay.eq(
-            (inside | ~right[0]) & ~Mux(inside, right[1], right_at_jump) & (x_next < x1)
+            Mux(inside, ~right[1] & fits[0], ~right[0] & ~right_at_jump & fits_at_jump)
         )
-        last_row = Signal()
-        m.d.comb += last_row.eq(y + 1 == y1)
         done = Signal()
         m.d.comb += done.eq(active & ~stay & last_row)
         m.d.comb += take.eq(p_valid & en & (~active | done))
 
+        def stepped(value, inc, name):
+            # all five step sizes added in parallel; the decision only selects (timing)
+            sums = []
+            for k in range(nk):
+                s_k = Signal(value.shape(), name=f"{name}_plus{1 << k}")
+                m.d.comb += s_k.eq(value + (inc << k))
+                sums.append(s_k)
+            out = Signal(value.shape(), name=f"{name}_next")
+            with m.Switch(step):
+                for k in range(nk):
+                    with m.Case(k):
+                        m.d.comb += out.eq(sums[k])
+            return out
+
+        nxt_val = [
+            [stepped(val[e][k], ea[e], f"e{e}_at{c}") for k, c in enumerate(LOOKAHEAD)]
+            for e in range(3)
+        ]
+        nxt_p = [stepped(p, dx, a.name) for a, p, _prow, dx, _dy in chans]
         with m.If(en & active):
             with m.If(stay):
-                m.d.sync += x.eq(x_next)
+                m.d.sync += [x.eq(x + (1 << step)), remain.eq(remain - (1 << step))]
                 for e in range(3):
                     for k in range(nk):
-                        m.d.sync += val[e][k].eq(val[e][k] + (ea[e] << step))
-                for _a, p, _prow, dx, _dy in chans:
-                    m.d.sync += p.eq(p + (dx << step))
+                        m.d.sync += val[e][k].eq(nxt_val[e][k])
+                for (_a, p, _prow, _dx, _dy), nxt in zip(chans, nxt_p):
+                    m.d.sync += p.eq(nxt)
             with m.Elif(~last_row):
-                m.d.sync += [y.eq(y + 1), x.eq(x0)]
+                m.d.sync += [
+                    y.eq(y + 1),
+                    x.eq(x0),
+                    remain.eq(width),
+                    last_row.eq(y + 2 == y1),
+                ]
                 for e in range(3):
                     for k in range(nk):
                         m.d.sync += [
@@ -177,8 +226,10 @@ class Rasterizer(wiring.Component):
                 x.eq(p_cmd.x0),
                 y.eq(p_cmd.y0),
                 x0.eq(p_cmd.x0),
-                x1.eq(p_cmd.x1),
                 y1.eq(p_cmd.y1),
+                width.eq(p_width),
+                remain.eq(p_width),
+                last_row.eq(p_last_row),
             ]
             for e in range(3):
                 m.d.sync += [
@@ -220,4 +271,8 @@ class Rasterizer(wiring.Component):
                 m.d.sync += self.stall_cycles.eq(self.stall_cycles + 1)
             with m.If(~active):
                 m.d.sync += self.idle_cycles.eq(self.idle_cycles + 1)
+            clock = Signal(32)  # clocks since reset (= busy + stall + idle)
+            m.d.sync += clock.eq(clock + 1)
+            with m.If(active):
+                m.d.sync += self.finish_cycle.eq(clock + 1)
         return m

@@ -99,27 +99,28 @@ BLOCKS: dict[str, Block] = {
         Block(
             "dxt1",
             "hdl.dxt1",
-            ("Dxt1Decoder", "DXT1Decoder", "Dxt1Decode", "BC1Decoder"),
+            "DXT1Decoder",
             "DXT1 (BC1) texel decoder, one lane, ideal palette",
-            {},
+            {"mode": "ideal", "lanes": 1},
         ),
         Block(
             "gouraud",
             "hdl.raster",
-            ("GouraudRasterizer", "Rasterizer", "TriangleRasterizer"),
-            "triangle rasterizer with Gouraud colour and depth iteration",
+            "Rasterizer",
+            "triangle rasterizer: edge walk, Gouraud colour and depth iteration",
         ),
         Block(
             "bump",
             "hdl.lighting",
-            ("BumpLighting", "PerPixelLighting", "LightingUnit"),
-            "per-pixel DOT3 bump mapping and Phong lighting",
+            "LightingUnit",
+            "per-pixel DOT3 bump mapping and Phong lighting (2 lights)",
         ),
         Block(
             "accum",
             "hdl.accum",
-            ("AccumBlender", "AccumulationBlender", "Accumulator"),
-            "accumulation-buffer blender for multi-pass anti-aliasing",
+            "AccumBlender",
+            "accumulation-buffer blender for multi-pass AA (320x240 buffer)",
+            {"width": 320, "height": 240},
         ),
         Block(
             "combine",
@@ -128,13 +129,22 @@ BLOCKS: dict[str, Block] = {
             "colour combine: texture modulate/decal, lit colour, specular add",
         ),
         Block(
+            "pixel",
+            "hdl.pixel",
+            "PixelEngine",
+            "pixel engine: depth test and write, colour write, alpha blend",
+        ),
+        Block(
             "sampler",
             "hdl.sampler",
             ("TextureSampler", "Sampler"),
             "texture sampler: address generation and texel fetch",
         ),
         Block(
-            "top", "hdl.top", ("AkcelTop", "Accelerator", "Top"), "the whole accelerator pipeline"
+            "top",
+            "hdl.top",
+            ("AkcelTop", "Accelerator", "Top"),
+            "the whole accelerator pipeline (pipes=1)",
         ),
     )
 }
@@ -184,9 +194,10 @@ def _convert(block: Block, key: str, text: str, default):
                         pass
             return text
     except ValueError:
+        kind = {int: "an integer", bool: "true or false", float: "a number"}.get(want, "valid")
         raise RegistryError(
-            f"block {block.name!r}: --params {key}={text!r} is not a "
-            f"{want.__name__} (default {default!r})"
+            f"block {block.name!r}: --params {key}={text!r} is not {kind} "
+            f"(default {default!r})"
         ) from None
     raise RegistryError(
         f"block {block.name!r}: parameter {key!r} (default {default!r}, a "

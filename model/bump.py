@@ -75,9 +75,18 @@ def orthonormal_tbn(tangent, bitangent, normal):
     T = np.asarray(tangent, dtype=np.float64)
     T = normalize(T - np.einsum("...i,...i->...", T, N)[..., None] * N)
     B0 = np.asarray(bitangent, dtype=np.float64)
-    B = np.cross(N, T)
-    sign = np.where(np.einsum("...i,...i->...", B, B0) < 0, -1.0, 1.0)[..., None]
-    return T, B * sign, N
+    B = _cross(N, T)
+    B *= np.where(np.einsum("...i,...i->...", B, B0) < 0, -1.0, 1.0)[..., None]
+    return T, B, N
+
+
+def _cross(a, b):
+    """a x b along the last axis (np.cross is several times slower on long arrays)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def tangent_to_world(n_ts, tangent, bitangent, normal) -> np.ndarray:
@@ -95,5 +104,10 @@ def world_to_tangent(v, tangent, bitangent, normal) -> np.ndarray:
     if v.ndim == 3:
         T, B, N = T[:, None, :], B[:, None, :], N[:, None, :]
     return np.stack(
-        [np.einsum("...i,...i->...", v, T), np.einsum("...i,...i->...", v, B),
-         np.einsum("...i,...i->...", v, N)], axis=-1)
+        [
+            np.einsum("...i,...i->...", v, T),
+            np.einsum("...i,...i->...", v, B),
+            np.einsum("...i,...i->...", v, N),
+        ],
+        axis=-1,
+    )

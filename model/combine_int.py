@@ -88,7 +88,9 @@ class CombineMode:
 
 def div255(x):
     """``round(x / 255)`` for integers ``0 <= x <= 255*255``, as the RTL computes it."""
-    x = np.asarray(x, dtype=np.int64)
+    x = np.asarray(x)
+    if x.dtype.kind not in "iu" or x.dtype.itemsize < 4:
+        x = x.astype(np.int64)
     t = x + 128
     return (t + (t >> 8)) >> 8
 
@@ -100,7 +102,7 @@ def _u8(arr, name: str, channels: int) -> np.ndarray:
     if a.size and (int(a.min()) < 0 or int(a.max()) > 255):
         bad = int(a.min()) if int(a.min()) < 0 else int(a.max())
         raise FixedRangeError(f"combine input {name}: value {bad} outside unsigned 8-bit 0..255")
-    return a.astype(np.int64)
+    return a.astype(np.int32)  # 8-bit values: products fit 32 bits
 
 
 def combine(mode: CombineMode, shade, texel, diffuse, specular) -> tuple[np.ndarray, np.ndarray]:
@@ -115,16 +117,14 @@ def combine(mode: CombineMode, shade, texel, diffuse, specular) -> tuple[np.ndar
     if not (texel.shape[0] == diffuse.shape[0] == specular.shape[0] == n):
         raise ConfigError("combine inputs: shade, texel, diffuse, specular differ in length")
     base = diffuse if f["shading"] >= 2 else shade[:, :3]
-    full = np.full((n, 4), 255, dtype=np.int64)
-    colour_in = np.concatenate([base, shade[:, 3:]], axis=1)
+    # the RTL multiplies the off and decal cases by 255; div255(255 * v) == v makes
+    # these shortcuts exact (tested)
     if not f["texture"]:
-        p, q = full, colour_in
+        rgb, alpha = base, shade[:, 3]
     elif f["tex_fn"] == 0:
-        p, q = texel, colour_in
+        rgb, alpha = div255(texel[:, :3] * base), div255(texel[:, 3] * shade[:, 3])
     else:
-        p, q = texel, full
-    c = div255(p * q)
-    rgb = c[:, :3]
+        rgb, alpha = texel[:, :3], texel[:, 3]
     if f["specular"]:
         rgb = np.minimum(rgb + specular, 255)
-    return rgb.astype(np.uint8), c[:, 3].astype(np.uint8)
+    return rgb.astype(np.uint8), alpha.astype(np.uint8)

@@ -143,6 +143,33 @@ def palette(c0, c1, mode: str = "ideal", alpha: bool = True) -> np.ndarray:
     return out
 
 
+_RGB_TABLES: dict[str, list[np.ndarray]] = {}
+
+
+def rgb_palette_fast(c0, c1, mode: str) -> np.ndarray:
+    """The RGB part of :func:`palette` as float32 ``(..., 4, 3)``, by table lookup.
+
+    The tables (per channel: raw a, raw b, block mode -> the four colours) are built from
+    :func:`channel_palette` once per mode; the encoder calls this in its inner loop.
+    """
+    if mode not in _RGB_TABLES:
+        tables = []
+        for _, _, bits in CHANNELS:
+            n = 1 << bits
+            a, b = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+            p0, p1, p2, p3, h = channel_palette(a, b, bits, mode)
+            t = np.empty((n, n, 2, 4), np.float32)
+            t[:, :, 1] = np.stack([p0, p1, p2, p3], -1)  # 4-colour
+            t[:, :, 0] = np.stack([p0, p1, h, np.zeros_like(h)], -1)  # 3-colour
+            tables.append(t)
+        _RGB_TABLES[mode] = tables
+    c0 = np.asarray(c0, dtype=np.int64)
+    c1 = np.asarray(c1, dtype=np.int64)
+    four = (c0 > c1).astype(np.int64)
+    ch0, ch1 = split565(c0), split565(c1)
+    return np.stack([t[ch0[k], ch1[k], four] for k, t in enumerate(_RGB_TABLES[mode])], -1)
+
+
 # --------------------------------------------------------------------------------------
 # Block words <-> fields, blocks <-> textures
 
@@ -311,15 +338,17 @@ class _Fit:
         self.q1 = np.zeros((n, 3), np.int64)
         self.codes = np.zeros((n, 16), np.int64)
 
-    def evaluate(self, q0, q1):
-        """Error and codes of raw endpoints ``q0``, ``q1`` (order fixed up for the mode)."""
+    def evaluate(self, q0, q1, idx=None):
+        """Error and codes of raw endpoints ``q0``, ``q1`` (order fixed up for the mode), for
+        all blocks or the blocks ``idx``."""
+        sel = slice(None) if idx is None else idx
         c0, c1 = _join565(q0), _join565(q1)
         swap = (c0 < c1) if self.four else (c0 > c1)
         c0s, c1s = np.where(swap, c1, c0), np.where(swap, c0, c1)
-        pal = palette(c0s, c1s, self.mode)[..., :3].astype(np.float32)  # (N, 4, 3)
+        pal = rgb_palette_fast(c0s, c1s, self.mode)  # (N, 4, 3) float32
         # |x - p|^2 = |x|^2 - 2 x.p + |p|^2 as a batched matmul; every term is an integer
         # below 2**24, so float32 is exact
-        d = self.xx[:, :, None] - 2 * (self.x32 @ pal.transpose(0, 2, 1))
+        d = self.xx[sel][:, :, None] - 2 * (self.x32[sel] @ pal.transpose(0, 2, 1))
         d += (pal * pal).sum(-1)[:, None, :]  # (N, 16, 4)
         # 4-colour blocks whose endpoints collapsed (c0 == c1) are really 3-colour blocks:
         # only codes 0..2 are usable there, as in the 3-colour fit
@@ -327,19 +356,23 @@ class _Fit:
         d[..., 3] = np.where(limit3[:, None], np.inf, d[..., 3])
         codes = np.argmin(d, axis=-1)
         best = np.take_along_axis(d, codes[..., None], axis=-1)[..., 0]
-        err = (best.astype(np.float64) * self.w).sum(-1)
+        err = (best.astype(np.float64) * self.w[sel]).sum(-1)
         if not self.four:
             # transparent texels take code 3 (they must; their colour does not count)
-            codes = np.where(self.opaque, codes, 3)
+            codes = np.where(self.opaque[sel], codes, 3)
         return err, codes, c0s, c1s
 
-    def offer(self, q0, q1):
-        err, codes, _, _ = self.evaluate(q0, q1)
-        better = err < self.err
-        self.err = np.where(better, err, self.err)
-        self.q0 = np.where(better[:, None], q0, self.q0)
-        self.q1 = np.where(better[:, None], q1, self.q1)
-        self.codes = np.where(better[:, None], codes, self.codes)
+    def offer(self, q0, q1, idx=None):
+        """Keep ``q0``, ``q1`` where they beat the best so far; return where they did."""
+        err, codes, _, _ = self.evaluate(q0, q1, idx)
+        if idx is None:
+            idx = np.arange(len(self.err))
+        better = err < self.err[idx]
+        win = idx[better]
+        self.err[win] = err[better]
+        self.q0[win] = q0[better]
+        self.q1[win] = q1[better]
+        self.codes[win] = codes[better]
         return better
 
     def refine_ls(self):
@@ -363,17 +396,21 @@ class _Fit:
         return q0, q1
 
     def local_search(self, rounds: int):
-        """Try +-1 on each of the six raw endpoint channels; keep what lowers the error."""
+        """Try +-1 on each of the six raw endpoint channels; keep what lowers the error.
+
+        After the first round only the blocks that improved are searched again."""
+        active = np.arange(len(self.err))
         for _ in range(rounds):
-            improved = False
+            improved = np.zeros(len(active), dtype=bool)
             for which in (0, 1):
                 for ch in range(3):
                     for step in (-1, 1):
-                        q0, q1 = self.q0.copy(), self.q1.copy()
+                        q0, q1 = self.q0[active], self.q1[active]
                         q = q0 if which == 0 else q1
                         q[:, ch] = np.clip(q[:, ch] + step, 0, _MAXQ[ch])
-                        improved |= bool(self.offer(q0, q1).any())
-            if not improved:
+                        improved |= self.offer(q0, q1, active)
+            active = active[improved]
+            if not len(active):
                 break
 
 
@@ -399,7 +436,7 @@ def _single_colour_tables(mode: str):
 _SC_CACHE: dict[str, list] = {}
 
 
-def encode(img, mode: str = "ideal", *, refine: int = 3, search: int = 2) -> np.ndarray:
+def encode(img, mode: str = "ideal", *, refine: int = 3, search: int = 3) -> np.ndarray:
     """Encode ``(H, W, 3)`` RGB / ``(H, W, 4)`` RGBA uint8 to blocks ``(ceil(H/4), ceil(W/4))``.
 
     Per block (all blocks at once): endpoints from the principal axis of the block's

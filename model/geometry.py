@@ -169,6 +169,20 @@ NEAR_PLANE = np.array([0.0, 0.0, 1.0, 1.0])  #: z + w >= 0
 FAR_PLANE = np.array([0.0, 0.0, -1.0, 1.0])  #: w - z >= 0
 
 
+def guard_band_planes(g: float) -> tuple[np.ndarray, ...]:
+    """The four side planes ``|x| <= g w``, ``|y| <= g w`` (g = 1: the viewport edges; a
+    guard band g > 1 leaves every new edge outside the frame, so clipping there changes no
+    visible pixel, only keeps far-off vertices within the rasterizer's coordinate range)."""
+    if not g >= 1.0:
+        raise GeometryError(f"guard band {g}: must be >= 1 (1 = the viewport edges)")
+    return (
+        np.array([1.0, 0.0, 0.0, g]),
+        np.array([-1.0, 0.0, 0.0, g]),
+        np.array([0.0, 1.0, 0.0, g]),
+        np.array([0.0, -1.0, 0.0, g]),
+    )
+
+
 def _clip_plane(clip, attrs, source, plane):
     d = clip @ plane  # (T, 3) signed distance, inside >= 0
     inside = d >= 0
@@ -295,10 +309,12 @@ def project_triangles(
     cull: str = "back",
     front_face: str = "ccw",
     clip_far: bool = False,
+    guard_band: float | None = None,
 ) -> ScreenTriangles:
     """Mesh (positions (V, 3), faces (T, 3) vertex indices) through ``mvp`` (4, 4) =
-    projection @ view @ model: transform, near-plane clip (and far with ``clip_far``),
-    perspective divide, viewport, face culling. ``attrs`` (V, K) are carried per vertex."""
+    projection @ view @ model: transform, near-plane clip (and far with ``clip_far``, the
+    side planes of a ``guard_band`` >= 1 with it set), perspective divide, viewport, face
+    culling. ``attrs`` (V, K) are carried per vertex."""
     pos = np.asarray(positions, dtype=np.float64)
     f = np.asarray(faces)
     if pos.ndim != 2 or pos.shape[1] != 3:
@@ -318,6 +334,8 @@ def project_triangles(
             raise GeometryError(f"attrs has {av.shape[0]} rows, positions {pos.shape[0]}")
         a = av[f]
     planes = (NEAR_PLANE, FAR_PLANE) if clip_far else (NEAR_PLANE,)
+    if guard_band is not None:
+        planes = planes + guard_band_planes(guard_band)
     ct = clip_triangles(clip, a, planes)
     ndc, inv_w = perspective_divide(ct.clip)
     scr = viewport(ndc, width, height)

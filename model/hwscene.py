@@ -56,9 +56,48 @@ class HwScene:
     aa: str = "none"
     name: str = ""
 
+    def __post_init__(self):
+        """Scenes built in code get the checks a JSON file gets (shapes, finiteness, ranges),
+        with the same SceneError, and arrays normalized to float64."""
+        where = f"HwScene {self.name!r}" if self.name else "HwScene"
+        for key in ("width", "height"):
+            v = getattr(self, key)
+            if (
+                not isinstance(v, int | np.integer)
+                or isinstance(v, bool)
+                or not (1 <= v <= MAX_SIZE)
+            ):
+                raise SceneError(f"{where}: {key} = {v!r}, allowed integers 1..{MAX_SIZE}")
+        self.xy = _checked_array(self.xy, (None, 3, 2), "xy", where, MAX_COORD, -MAX_COORD)
+        n = self.xy.shape[0]
+        self.rgb = _checked_array(self.rgb, (n, 3, 3), "rgb", where, 1.0)
+        self.background = _checked_array(self.background, (3,), "background", where, 1.0)
+        if self.z is not None:
+            self.z = _checked_array(self.z, (n, 3), "z", where, 1.0)
+        if not isinstance(self.aa, str):
+            raise SceneError(f"{where}: aa must be an AA mode name, not {self.aa!r}")
+
     @property
     def num_triangles(self) -> int:
         return int(self.xy.shape[0])
+
+
+def _checked_array(v, shape, what, where, hi, lo=0.0) -> np.ndarray:
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SceneError(f"{where}: {what} must be numbers of shape {shape}") from None
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+        want = "(" + ", ".join("T" if s is None else str(s) for s in shape) + ")"
+        raise SceneError(f"{where}: {what} has shape {a.shape}, expected {want}")
+    if a.size and not np.all(np.isfinite(a)):
+        raise SceneError(f"{where}: {what} contains a non-finite value")
+    if a.size and (a.min() < lo or a.max() > hi):
+        bad = a.min() if a.min() < lo else a.max()
+        raise SceneError(
+            f"{where}: {what} value {bad:g} is outside the allowed range [{lo:g}, {hi:g}]"
+        )
+    return a
 
 
 def is_hw_scene(obj) -> bool:

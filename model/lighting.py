@@ -72,7 +72,15 @@ def normalize(v: np.ndarray) -> np.ndarray:
     """``v / |v|`` along the last axis; zero vectors stay zero (no NaN)."""
     v = np.asarray(v, dtype=np.float64)
     n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
-    return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
+    # 1/max(|v|, tiny): a zero vector times a huge factor is still exactly zero
+    return v * (1.0 / np.maximum(n, 1e-300))
+
+
+def _unit(v):
+    """(normalized v, |v| > 0) along the last axis, the norm computed once."""
+    v = np.asarray(v, dtype=np.float64)
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))
+    return v * (1.0 / np.maximum(n, 1e-300))[..., None], n > 0
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -92,21 +100,21 @@ def phong_terms(N, L, V, specular: str = "phong", shininess: float = 16.0):
 
     Returns ``(ndotl, spec)``, both (n, K): ``ndotl = max(0, N.L)`` and
     ``spec = max(0, X)^h`` with ``X`` per :data:`SPECULAR_MODELS` (not gated by N.L).
+    ``shininess`` is one exponent or one per point ((n,), e.g. per-fragment materials).
     """
     check_specular_model(specular)
-    N = normalize(np.asarray(N, dtype=np.float64))
+    N, n_ok = _unit(N)
+    V, v_ok = _unit(V)
     L = np.asarray(L, dtype=np.float64)
-    V = normalize(np.asarray(V, dtype=np.float64))
     if N.ndim != 2 or N.shape[1] != 3 or V.shape != N.shape:
         raise LightingError(f"N and V must be (n, 3) arrays, got {N.shape} and {V.shape}")
     if L.ndim == 2:  # one light
         L = L[:, None, :]
     if L.ndim != 3 or L.shape[0] != N.shape[0] or L.shape[2] != 3:
         raise LightingError(f"L must be (n, K, 3) with n = {N.shape[0]}, got {L.shape}")
-    L = normalize(L)
+    L, l_ok = _unit(L)
     # a zero light vector or zero normal (or zero view vector) contributes nothing at all
-    live = (np.any(L != 0, axis=-1) & np.any(N != 0, axis=-1)[:, None]
-            & np.any(V != 0, axis=-1)[:, None])
+    live = l_ok & (n_ok & v_ok)[:, None]
     Nk = N[:, None, :]
     Vk = V[:, None, :]
     nl = _dot(Nk, L)
@@ -118,12 +126,16 @@ def phong_terms(N, L, V, specular: str = "phong", shininess: float = 16.0):
     else:  # seed: V.L, as the article writes it
         x = _dot(Vk, L)
     ndotl = np.maximum(nl, 0.0)
-    spec = np.where(live, np.maximum(x, 0.0) ** float(shininess), 0.0)
+    h = np.asarray(shininess, dtype=np.float64)
+    if h.ndim == 1:  # one exponent per point
+        h = h[:, None]
+    spec = np.where(live, np.maximum(x, 0.0) ** h, 0.0)
     return ndotl, spec
 
 
-def shade(N, L, V, light_rgb, ambient_rgb, material: Material, specular: str = "phong",
-          diffuse_rgb=None):
+def shade(
+    N, L, V, light_rgb, ambient_rgb, material: Material, specular: str = "phong", diffuse_rgb=None
+):
     """Lit colour (n, 3) in [0, 1] of n points under K lights.
 
     ``light_rgb`` (K, 3) light colours IL_k, ``ambient_rgb`` (3,) Iamb. ``diffuse_rgb``

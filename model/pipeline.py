@@ -5,11 +5,14 @@ Data flow of one pass (:func:`fragments` then :func:`shade_fragments`), for a fu
 
 1. **Vertices** (:func:`prepare`): every mesh's triangles gathered into one soup in draw
    order; vertex lighting (for ``gouraud``/``flat`` meshes) done once per scene.
-2. **Geometry** (:func:`project`): world -> view (look-at) -> clip (perspective, D3D depth
-   ``z_ndc = f/(f-n) * (1 - n/w)`` in [0, 1]); triangles crossing the near plane are
-   clipped (1 or 2 triangles, attributes carried as weights of the original vertices);
-   triangles wholly outside one frustum side plane are dropped; viewport to pixels
-   (origin top-left, y down); optional back-face culling (counter-clockwise = front).
+2. **Geometry** (:func:`project`, built on G1's :mod:`model.geometry`): world -> eye
+   (look-at) -> clip (gluPerspective); the viewport maps depth to [0, 1], which equals
+   ``f/(f-n) * (1 - n/d)`` at eye distance d; triangles crossing the near plane are
+   clipped (1 or 2 triangles; the original vertices' weights are clipped along, so every
+   attribute follows), as are the rare ones reaching beyond a guard band 16x the screen;
+   triangles wholly outside one frustum side plane or beyond the far
+   plane are dropped; pixels with origin top-left, y down; optional face culling
+   (counter-clockwise on screen = front).
 3. **Raster** (:func:`model.raster.visible_fragments`): snap to the sub-pixel grid, edge
    functions with the top-left rule, depth test less-than (buffer cleared to 1.0).
    Fragments outside depth [0, 1] are dropped (the far plane).
@@ -28,10 +31,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import geometry
 from .aa import GoldenRender, aa_pattern, render_hw_scene, render_with_aa
 from .errors import SetupError
 from .hwscene import HwScene
-from .lighting import lighting_terms, normalize
+from .lighting import lighting_terms
 from .raster import snap, visible_fragments
 
 
@@ -76,6 +80,16 @@ class Fragments:
 
     def __len__(self) -> int:
         return int(self.x.shape[0])
+
+    def take(self, order) -> Fragments:
+        """The fragments permuted (or selected) by an index array, every field alike."""
+        from dataclasses import fields
+
+        kw = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            kw[f.name] = np.take(v, order, axis=0) if isinstance(v, np.ndarray) else v
+        return Fragments(**kw)
 
     def to_frame(self, values, background) -> np.ndarray:
         bg = np.asarray(background, dtype=np.float64).reshape(-1)
@@ -134,8 +148,7 @@ def prepare(scene) -> Prepared:
     """Stage 1: gather the meshes into one soup and light the vertices (once per scene)."""
     from .scenes import SHADING_MODES
 
-    parts = {k: [] for k in ("pos", "normal", "tangent", "bitangent", "uv", "material",
-                             "shading")}
+    parts = {k: [] for k in ("pos", "normal", "tangent", "bitangent", "uv", "material", "shading")}
     for mesh in scene.meshes:
         f = mesh.faces
         parts["pos"].append(mesh.positions[f])
@@ -147,8 +160,17 @@ def prepare(scene) -> Prepared:
         parts["shading"].append(np.full(f.shape[0], SHADING_MODES.index(mesh.shading), np.int64))
     if not scene.meshes:
         z3 = np.zeros((0, 3, 3))
-        return Prepared(z3, z3, z3, z3, np.zeros((0, 3, 2)), np.zeros(0, np.int64),
-                        np.zeros(0, np.int64), z3, z3)
+        return Prepared(
+            z3,
+            z3,
+            z3,
+            z3,
+            np.zeros((0, 3, 2)),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            z3,
+            z3,
+        )
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     t = cat["pos"].shape[0]
     base = np.zeros((t, 3, 3))
@@ -163,9 +185,15 @@ def prepare(scene) -> Prepared:
         nrm = cat["normal"][sel].reshape(-1, 3)
         v = scene.camera.eye - p
         if lrgb.shape[0]:
-            b, s = lighting_terms(nrm, light_vectors(scene, p), v, light_colours(scene, p),
-                                  scene.ambient, mat,
-                                  scene.specular_model)
+            b, s = lighting_terms(
+                nrm,
+                light_vectors(scene, p),
+                v,
+                light_colours(scene, p),
+                scene.ambient,
+                mat,
+                scene.specular_model,
+            )
         else:
             b = np.broadcast_to(mat.ambient * scene.ambient, p.shape).copy()
             s = np.zeros_like(p)
@@ -181,71 +209,12 @@ def prepare(scene) -> Prepared:
 # ----------------------------------------------------------------------------- stage 2
 
 
-def view_matrix(camera) -> np.ndarray:
-    """(3, 4) world -> view: x right, y up, z = distance along the view direction."""
-    f = normalize(camera.target - camera.eye)
-    r = normalize(np.cross(f, camera.up))
-    u = np.cross(r, f)
-    rot = np.stack([r, u, f])
-    return np.concatenate([rot, -(rot @ camera.eye)[:, None]], axis=1)
-
-
-def clip_coordinates(scene, pos) -> np.ndarray:
-    """World positions (..., 3) to clip space (..., 4) = (x', y', z', w) with D3D depth:
-    the visible volume is -w <= x', y' <= w, 0 <= z' <= w (z' = 0 on the near plane)."""
+def view_projection(scene) -> np.ndarray:
+    """(4, 4) world -> clip: :func:`model.geometry.perspective` @ :func:`~model.geometry.look_at`
+    (OpenGL conventions; the viewport maps depth to [0, 1], near 0, far 1)."""
     cam = scene.camera
-    vm = view_matrix(cam)
-    v = pos @ vm[:, :3].T + vm[:, 3]
-    ty = np.tan(np.radians(cam.fov_y) / 2)
-    aspect = scene.width / scene.height
-    d = v[..., 2]
-    zc = (d - cam.near) * (cam.far / (cam.far - cam.near))
-    return np.stack([v[..., 0] / (ty * aspect), v[..., 1] / ty, zc, d], axis=-1)
-
-
-def clip_near(clip) -> tuple[np.ndarray, np.ndarray]:
-    """Clip triangles (T, 3, 4) against the near plane z' >= 0.
-
-    Returns ``(parent, weights)``: ``parent`` (T',) the source triangle of each output
-    triangle, ``weights`` (T', 3, 3): output vertex j = sum_i weights[j, i] * source vertex i
-    (clip space is linear, so every attribute follows the same weights). Order is kept."""
-    d = clip[..., 2]
-    inside = d >= 0
-    count = inside.sum(axis=1)
-    eye3 = np.eye(3)
-    parents, weights = [], []
-    keep = np.nonzero(count == 3)[0]
-    parents.append(keep)
-    weights.append(np.broadcast_to(eye3, (keep.size, 3, 3)))
-    for n_in in (1, 2):
-        idx = np.nonzero(count == n_in)[0]
-        if idx.size == 0:
-            continue
-        ins = inside[idx]
-        # rotate each triangle so that the odd vertex (the lone inside / lone outside one)
-        # comes first; rotation keeps the winding
-        odd = np.argmax(ins if n_in == 1 else ~ins, axis=1)
-        perm = (odd[:, None] + np.arange(3)[None, :]) % 3
-        dd = np.take_along_axis(d[idx], perm, axis=1)
-        basis = eye3[perm]  # (m, 3, 3): row j = the original vertex at rotated position j
-        a, b, c = basis[:, 0], basis[:, 1], basis[:, 2]
-        tab = (dd[:, 0] / (dd[:, 0] - dd[:, 1]))[:, None]
-        tac = (dd[:, 0] / (dd[:, 0] - dd[:, 2]))[:, None]
-        pab = a + tab * (b - a)
-        pac = a + tac * (c - a)
-        if n_in == 1:  # a inside: one triangle a, ab, ac
-            parents.append(idx)
-            weights.append(np.stack([a, pab, pac], axis=1))
-        else:  # a outside: quad ab, b, c, ac -> two triangles
-            parents.append(np.repeat(idx, 2))
-            w = np.empty((idx.size, 2, 3, 3))
-            w[:, 0] = np.stack([pab, b, c], axis=1)
-            w[:, 1] = np.stack([pab, c, pac], axis=1)
-            weights.append(w.reshape(-1, 3, 3))
-    parent = np.concatenate(parents)
-    wts = np.concatenate([np.asarray(w).reshape(-1, 3, 3) for w in weights])
-    order = np.argsort(parent, kind="stable")  # draw order = the original triangle order
-    return parent[order], wts[order]
+    proj = geometry.perspective(cam.fov_y, scene.width / scene.height, cam.near, cam.far)
+    return proj @ geometry.look_at(cam.eye, cam.target, cam.up)
 
 
 @dataclass
@@ -259,37 +228,46 @@ class Projected:
     inv_w: np.ndarray  #: (T', 3) 1 / w
 
 
+GUARD_BAND = 16.0
+_CLIP_PLANES = (
+    geometry.NEAR_PLANE,
+    np.array([1.0, 0.0, 0.0, GUARD_BAND]),
+    np.array([-1.0, 0.0, 0.0, GUARD_BAND]),
+    np.array([0.0, 1.0, 0.0, GUARD_BAND]),
+    np.array([0.0, -1.0, 0.0, GUARD_BAND]),
+)
+
+
 def project(scene, prep: Prepared, offset=(0.0, 0.0), scale: int = 1) -> Projected:
-    """Stage 2: clip space, near clipping, trivial rejection, viewport, culling."""
-    clip = clip_coordinates(scene, prep.pos)
-    parent, wts = clip_near(clip)
-    c = np.einsum("tji,tik->tjk", wts, clip[parent])
-    # drop triangles wholly outside one side plane (their pixels would be off screen)
+    """Stage 2 (G1's :mod:`model.geometry`): clip space, near clipping, trivial rejection,
+    viewport (+ offset, x scale), face culling."""
+    t = prep.pos.shape[0]
+    clip = geometry.transform(view_projection(scene), prep.pos.reshape(-1, 3)).reshape(t, 3, 4)
+    # clip the vertex weights along with the positions: every attribute follows them. The
+    # guard band (|x|, |y| <= 16 w, far outside the screen) only cuts triangles that reach
+    # far off screen (near the eye), which keeps the rasterizer's integers small
+    ct = geometry.clip_triangles(clip, np.broadcast_to(np.eye(3), (t, 3, 3)), _CLIP_PLANES)
+    parent, wts, c = ct.source, ct.attrs, ct.clip
+    # drop triangles wholly outside one side plane or beyond the far plane
     w = c[..., 3]
-    out = np.zeros(parent.shape, bool)
+    out = np.all(c[..., 2] > w, axis=1)
     for axis in (0, 1):
         out |= np.all(c[..., axis] > w, axis=1) | np.all(c[..., axis] < -w, axis=1)
-    out |= np.all(c[..., 2] > w, axis=1)  # beyond the far plane
     keep = ~out
     parent, wts, c = parent[keep], wts[keep], c[keep]
-    w = np.maximum(c[..., 3], 1e-30)
-    inv_w = 1.0 / w
+    ndc, inv_w = geometry.perspective_divide(c)
+    scr = geometry.viewport(ndc, scene.width, scene.height)
     off = np.asarray(offset, dtype=np.float64).reshape(2)
-    sx = ((c[..., 0] * inv_w + 1.0) * 0.5 * scene.width + off[0]) * scale
-    sy = ((1.0 - c[..., 1] * inv_w) * 0.5 * scene.height + off[1]) * scale
-    xy = np.stack([sx, sy], axis=-1)
-    z = c[..., 2] * inv_w
-    if scene.cull != "none":
-        e1 = xy[:, 1] - xy[:, 0]
-        e2 = xy[:, 2] - xy[:, 0]
-        area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-        # y down: a counter-clockwise (front) triangle has negative area on screen
-        keep = area < 0 if scene.cull == "back" else area > 0
-        parent, wts, xy, z, inv_w = parent[keep], wts[keep], xy[keep], z[keep], inv_w[keep]
+    xy = (scr[..., :2] + off) * scale
+    z = scr[..., 2]
+    keep = geometry.cull_mask(xy, scene.cull)  # counter-clockwise on screen = front
+    parent, wts, xy, z, inv_w = parent[keep], wts[keep], xy[keep], z[keep], inv_w[keep]
     limit = 1 << 26  # pixels: keeps the rasterizer's integer edge functions far from overflow
     if xy.size and np.abs(xy).max() > limit:
-        raise SetupError(f"a triangle reaches {np.abs(xy).max():.3g} px off screen (limit "
-                         f"{limit}); move the camera's near plane out or split the mesh")
+        raise SetupError(
+            f"a triangle reaches {np.abs(xy).max():.3g} px off screen (limit "
+            f"{limit}); move the camera's near plane out or split the mesh"
+        )
     return Projected(parent, wts, xy, z, inv_w)
 
 
@@ -314,9 +292,18 @@ def _screen_gradients(xy, q):
 
 
 def _weighted(tri_attr, t, w):
-    """sum_i w_i * tri_attr[t, i] for per-triangle vertex blocks (T, 3, K): one gather."""
-    a = tri_attr[t]
-    return w[:, 0, None] * a[:, 0] + w[:, 1, None] * a[:, 1] + w[:, 2, None] * a[:, 2]
+    """sum_i w_i * tri_attr[t, i] for per-triangle vertex blocks (T, 3, K) and weights that
+    sum to 1, written ``a0 + w1 (a1 - a0) + w2 (a2 - a0)`` so that an attribute equal at the
+    three vertices (a flat-shaded colour) comes out exactly constant. The differences are
+    taken per triangle (T is small next to the fragment count) and gathered once each."""
+    a0 = tri_attr[:, 0]
+    d1 = tri_attr[:, 1] - a0
+    d2 = tri_attr[:, 2] - a0
+    # np.take along axis 0 gathers rows several times faster than fancy indexing
+    out = np.take(a0, t, axis=0)
+    out += w[:, 1, None] * np.take(d1, t, axis=0)
+    out += w[:, 2, None] * np.take(d2, t, axis=0)
+    return out
 
 
 def _empty_fragments(width, height, k):
@@ -324,12 +311,31 @@ def _empty_fragments(width, height, k):
     z2 = np.zeros((0, 2))
     z3 = np.zeros((0, 3))
     zi = np.zeros(0, np.int64)
-    return Fragments(width, height, zi, zi, z, z2, z3, z3, z3, z3, np.zeros((0, k, 3)), z3, zi,
-                     zi, z3, zi, z3, z3, z2, z2)
+    return Fragments(
+        width,
+        height,
+        zi,
+        zi,
+        z,
+        z2,
+        z3,
+        z3,
+        z3,
+        z3,
+        np.zeros((0, k, 3)),
+        z3,
+        zi,
+        zi,
+        z3,
+        zi,
+        z3,
+        z3,
+        z2,
+        z2,
+    )
 
 
-def fragments(scene, offset=(0.0, 0.0), scale: int = 1, prep: Prepared | None = None) \
-        -> Fragments:
+def fragments(scene, offset=(0.0, 0.0), scale: int = 1, prep: Prepared | None = None) -> Fragments:
     """The visible fragments of one pass (after the depth test), with every attribute the
     shading stages need. ``offset`` moves every vertex by that many pixels (AA jitter),
     ``scale`` renders ``scale`` times larger (ordered-grid supersampling)."""
@@ -342,9 +348,27 @@ def fragments(scene, offset=(0.0, 0.0), scale: int = 1, prep: Prepared | None = 
     if pj.parent.size == 0:
         return _empty_fragments(width, height, k)
     xy_fixed = snap(pj.xy, scene.subpixel_bits)
-    vis = visible_fragments(xy_fixed, width, height, z=pj.z, compare="less", clear=1.0,
-                            subpixel_bits=scene.subpixel_bits)
+    # triangles that snap to zero area cover nothing: drop them before the rasterizer
+    e1 = xy_fixed[:, 1] - xy_fixed[:, 0]
+    e2 = xy_fixed[:, 2] - xy_fixed[:, 0]
+    live = e1[:, 0] * e2[:, 1] != e1[:, 1] * e2[:, 0]
+    if not np.all(live):
+        pj = Projected(pj.parent[live], pj.weights[live], pj.xy[live], pj.z[live], pj.inv_w[live])
+        xy_fixed = xy_fixed[live]
+    if pj.parent.size == 0:
+        return _empty_fragments(width, height, k)
+    vis = visible_fragments(
+        xy_fixed,
+        width,
+        height,
+        z=pj.z,
+        compare="less",
+        clear=1.0,
+        subpixel_bits=scene.subpixel_bits,
+    )
     keep = (vis.depth >= 0.0) & (vis.depth <= 1.0)
+    if np.all(keep):
+        keep = slice(None)  # the usual case: no copies
     t = vis.tri[keep]
     b = vis.bary[keep]
     parent = pj.parent[t]
@@ -357,13 +381,14 @@ def fragments(scene, offset=(0.0, 0.0), scale: int = 1, prep: Prepared | None = 
     persp = tri_block([prep.uv, prep.pos, prep.normal, prep.tangent, prep.bitangent])
     affine = tri_block([prep.base_rgb, prep.spec_rgb])
     iw_tri = pj.inv_w if scene.perspective_correct else np.ones_like(pj.inv_w)
-    bw = b * pj.inv_w[t]
-    bw /= bw.sum(axis=1, keepdims=True)
+    bw = b * np.take(pj.inv_w, t, axis=0)
+    iw_persp = bw.sum(axis=1)  # 1/w at the fragment
+    bw /= iw_persp[:, None]
     vals = _weighted(persp, t, bw)
     cols = [0]
     for _, width_k in _PERSP:
         cols.append(cols[-1] + width_k)
-    uv, pos, normal, tangent, bitangent = (vals[:, cols[i]:cols[i + 1]] for i in range(5))
+    uv, pos, normal, tangent, bitangent = (vals[:, cols[i] : cols[i + 1]] for i in range(5))
     if not scene.perspective_correct:  # affine texture mapping: uv screen-linear
         uv = _weighted(persp[..., :2], t, b)
     gouraud = _weighted(affine, t, b)
@@ -371,16 +396,32 @@ def fragments(scene, offset=(0.0, 0.0), scale: int = 1, prep: Prepared | None = 
     # uv derivatives: u/w, v/w, 1/w are affine on screen
     q = np.concatenate([persp[..., :2] * iw_tri[..., None], iw_tri[..., None]], axis=-1)
     gx, gy = _screen_gradients(pj.xy, q)
-    iw = np.einsum("ni,ni->n", b, iw_tri[t])
-    duv_dx = (gx[t, :2] - uv * gx[t, 2:3]) / iw[:, None]
-    duv_dy = (gy[t, :2] - uv * gy[t, 2:3]) / iw[:, None]
+    inv_iw = (1.0 / (iw_persp if scene.perspective_correct else np.ones_like(iw_persp)))[:, None]
+    gx = np.take(gx, t, axis=0)
+    gy = np.take(gy, t, axis=0)
+    duv_dx = (gx[:, :2] - uv * gx[:, 2:3]) * inv_iw
+    duv_dy = (gy[:, :2] - uv * gy[:, 2:3]) * inv_iw
     return Fragments(
-        width=width, height=height, x=vis.x[keep], y=vis.y[keep], depth=vis.depth[keep],
-        uv=uv, rgb=np.clip(base + spec, 0, 1), normal=normal, tangent=tangent,
-        bitangent=bitangent, light_vec=light_vectors(scene, pos),
-        view_vec=scene.camera.eye - pos, material=prep.material[parent], tri=parent,
-        position=pos, shading=prep.shading[parent], base_rgb=base, spec_rgb=spec,
-        duv_dx=duv_dx, duv_dy=duv_dy,
+        width=width,
+        height=height,
+        x=vis.x[keep],
+        y=vis.y[keep],
+        depth=vis.depth[keep],
+        uv=uv,
+        rgb=np.clip(base + spec, 0, 1),
+        normal=normal,
+        tangent=tangent,
+        bitangent=bitangent,
+        light_vec=light_vectors(scene, pos),
+        view_vec=scene.camera.eye - pos,
+        material=prep.material[parent],
+        tri=parent,
+        position=pos,
+        shading=prep.shading[parent],
+        base_rgb=base,
+        spec_rgb=spec,
+        duv_dx=duv_dx,
+        duv_dy=duv_dy,
     )
 
 
@@ -394,15 +435,56 @@ def _hw_fragments(scene: HwScene, offset, scale) -> Fragments:
     n = len(vis)
     rgb = np.clip(np.einsum("ni,nic->nc", vis.bary, scene.rgb[vis.tri]), 0, 1)
     z3 = np.zeros((n, 3))
-    return Fragments(w, h, vis.x, vis.y, vis.depth, np.zeros((n, 2)), rgb, z3, z3, z3,
-                     np.zeros((n, 0, 3)), z3, np.zeros(n, np.int64), tri=vis.tri)
+    return Fragments(
+        w,
+        h,
+        vis.x,
+        vis.y,
+        vis.depth,
+        np.zeros((n, 2)),
+        rgb,
+        z3,
+        z3,
+        z3,
+        np.zeros((n, 0, 3)),
+        z3,
+        np.zeros(n, np.int64),
+        tri=vis.tri,
+    )
+
+
+def to_hw_scene(scene, name: str | None = None) -> HwScene:
+    """A full scene's Gouraud triangles as a hardware-level scene (what a triangle-setup
+    host would send the Gouraud rasterizer): screen xy after geometry, the vertex-lit
+    colour ``clamp(base + spec)`` per vertex (lighting at the vertices, whatever the
+    mesh's shading mode says; textures and normal maps are not applied), z in [0, 1].
+
+    Drawn by :func:`model.raster.render_hw_pass` it covers exactly the pixels of
+    :func:`fragments`; the colours equal a ``gouraud`` render of an untextured scene
+    wherever no vertex saturates (base + spec <= 1)."""
+    if isinstance(scene, HwScene):
+        return scene
+    prep = prepare(scene)
+    pj = project(scene, prep)
+    rgb = np.einsum("tji,tik->tjk", pj.weights, prep.base_rgb[pj.parent] + prep.spec_rgb[pj.parent])
+    return HwScene(
+        width=scene.width,
+        height=scene.height,
+        background=np.asarray(scene.background, dtype=np.float64),
+        xy=pj.xy,
+        rgb=np.clip(rgb, 0.0, 1.0),
+        z=np.clip(pj.z, 0.0, 1.0),
+        aa=scene.aa,
+        name=name if name is not None else f"{scene.name}-gouraud",
+    )
 
 
 # ----------------------------------------------------------------------------- passes
 
 
-def render_pass(scene, offset=(0.0, 0.0), scale: int = 1, prep: Prepared | None = None) \
-        -> np.ndarray:
+def render_pass(
+    scene, offset=(0.0, 0.0), scale: int = 1, prep: Prepared | None = None
+) -> np.ndarray:
     """One pass: an (H*scale, W*scale, 3) float frame in [0, 1]."""
     from .shading import shade_fragments
 
@@ -420,5 +502,8 @@ def render_golden(scene, keep_passes: bool = False, seed: int = 0) -> GoldenRend
     if isinstance(scene, HwScene):
         return render_hw_scene(scene, keep_passes=keep_passes, seed=seed)
     prep = prepare(scene)
-    return render_with_aa(lambda off, scale: render_pass(scene, off, scale, prep),
-                          aa_pattern(scene.aa, seed), keep_passes=keep_passes)
+    return render_with_aa(
+        lambda off, scale: render_pass(scene, off, scale, prep),
+        aa_pattern(scene.aa, seed),
+        keep_passes=keep_passes,
+    )

@@ -13,10 +13,12 @@ Exactly what an integer rasterizer must reproduce (GR's RTL compares with this):
 3. **Edge functions.** With snapped vertices ``v0, v1, v2`` and
    ``E(a, b, p) = (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x)``,
    ``area = E(v0, v1, v2)``. ``area == 0``: degenerate, covers nothing. ``area < 0``:
-   ``v1`` and ``v2`` are swapped internally (both windings are drawn; the barycentric
-   weights are reported for the caller's vertex order). With ``area > 0`` (clockwise on the
-   y-down screen) ``w0 = E(v1, v2, p)``, ``w1 = E(v2, v0, p)``, ``w2 = E(v0, v1, p)``
-   (``w0 + w1 + w2 = area``); ``w_i`` belongs to the edge opposite vertex ``i``.
+   the triangle is treated as if ``v1`` and ``v2`` were swapped (both windings are drawn;
+   implemented by negating every edge function, ``-E(a, b, p) = E(b, a, p)``; the
+   barycentric weights are reported for the caller's vertex order). With ``area > 0``
+   (clockwise on the y-down screen) ``w0 = E(v1, v2, p)``, ``w1 = E(v2, v0, p)``,
+   ``w2 = E(v0, v1, p)`` (``w0 + w1 + w2 = area``); ``w_i`` belongs to the edge opposite
+   vertex ``i``.
 4. **Top-left rule** (D3D10). For that positive orientation an edge ``a -> b`` with
    ``dx = b.x - a.x``, ``dy = b.y - a.y`` is a *top* edge when ``dy == 0 and dx > 0``
    (exactly horizontal, the third vertex below it) and a *left* edge when ``dy < 0``.
@@ -42,9 +44,10 @@ import numpy as np
 from .errors import AkcelError, SetupError
 
 SUBPIXEL_BITS = 4
-#: Snapped coordinates must stay below this magnitude (keeps edge-function products exact
-#: in int64 with a wide margin).
-MAX_SNAPPED = 1 << 40
+#: Snapped coordinates must stay below this magnitude: doubled, their differences stay below
+#: 2**31, so every edge-function product is below 2**62 and every sum fits int64 exactly
+#: (2**25 pixels with 4 sub-pixel bits, 8192 pixels with the maximum 16).
+MAX_SNAPPED = 1 << 29
 #: Depth compare functions (OpenGL / D3D names; the new fragment's depth is the left operand).
 DEPTH_COMPARES = ("never", "less", "lequal", "equal", "greater", "gequal", "notequal", "always")
 #: Grid cells (triangles x bounding-box pixels) evaluated per NumPy batch.
@@ -151,10 +154,15 @@ def _pow2ceil(n: np.ndarray) -> np.ndarray:
     return (1 << np.ceil(np.log2(n)).astype(np.int64)).astype(np.int64)
 
 
-def _raster_group(v, x0, y0, x1, y1, gh: int, gw: int, unit: int):
-    """Edge-function test of triangles ``v`` (T, 3, 2) (doubled snapped units, positive area)
-    on a (gh, gw) grid anchored at each bounding box corner ``(x0, y0)``; returns the fragments
-    as (triangle-in-group, x, y, w (n, 3)), each triangle's in raster order.
+def _raster_group(v, sgn, area, x0, y0, x1, y1, gh: int, gw: int, unit: int):
+    """Edge-function test of triangles ``v`` (T, 3, 2) (doubled snapped units; ``sgn`` the sign
+    of each signed area, ``area`` its magnitude) on a (gh, gw) grid anchored at each bounding
+    box corner ``(x0, y0)``; returns the fragments as (triangle-in-group, x, y, w (n, 3)),
+    each triangle's in raster order.
+
+    A negative triangle's edge functions are negated: ``-E(a, b, p) = E(b, a, p)`` is the
+    same as swapping two vertices (module docstring) but keeps the caller's vertex order, so
+    the weights need no reordering; the top-left test uses the reversed edge direction.
 
     Each edge function is separable, ``E = dx * (cy - ay) - dy * (cx - ax)`` = a row term
     plus a column term, so the (T, gh, gw) test is one broadcast compare per edge:
@@ -168,8 +176,8 @@ def _raster_group(v, x0, y0, x1, y1, gh: int, gw: int, unit: int):
     for i in range(3):
         a = v[:, (i + 1) % 3]
         b = v[:, (i + 2) % 3]
-        dx = (b[:, 0] - a[:, 0])[:, None]
-        dy = (b[:, 1] - a[:, 1])[:, None]
+        dx = (sgn * (b[:, 0] - a[:, 0]))[:, None]  # direction of the positive-area edge
+        dy = (sgn * (b[:, 1] - a[:, 1]))[:, None]
         row = dx * (cy - a[:, 1, None])  # (T, gh)
         col = -dy * (cx - a[:, 0, None])  # (T, gw)
         # top-left rule: w == 0 counts only on top (dy == 0, dx > 0) or left (dy < 0) edges
@@ -186,14 +194,60 @@ def _raster_group(v, x0, y0, x1, y1, gh: int, gw: int, unit: int):
         cols.append(col)
     t, yy, xx = np.nonzero(inside)
     w = np.empty((t.size, 3), np.int64)
-    for i in range(3):
+    for i in (1, 2):
         w[:, i] = rows[i][t, yy] + cols[i][t, xx]
+    w[:, 0] = area[t] - w[:, 1] - w[:, 2]  # the three always sum to the area
     return t, px[t, xx], py[t, yy], w
 
 
-def _coverage(xy_fixed, width, height, subpixel_bits, scissor):
-    """Unsorted fragments of a batch: (tri, x, y, w (n, 3) edge values in the caller's vertex
-    order, area (T,) positive) or None when nothing is covered."""
+def _raster_spans(v, sgn, area, x0, y0, x1, y1, unit: int):
+    """Span rasterization of triangles ``v`` (T, 3, 2) (same arguments as
+    :func:`_raster_group`): for every row of every bounding box, each edge's inequality
+    ``w_i(x) >= bias_i`` is linear in x, so the covered run ``[lo, hi]`` follows from an
+    exact integer floor division; the runs are then expanded into fragments. Returns
+    (triangle, x, y, w (n, 3)) sorted by triangle, then y, then x; no wasted cells."""
+    bh = y1 - y0
+    nrows = int(bh.sum())
+    row_t = np.repeat(np.arange(v.shape[0]), bh)
+    row_y = y0[row_t] + (np.arange(nrows) - np.repeat(np.cumsum(bh) - bh, bh))
+    cy = (2 * row_y + 1) * unit
+    lo = x0[row_t].copy()
+    hi = x1[row_t] - 1
+    cs, dys = [], []
+    for i in range(3):
+        a = v[:, (i + 1) % 3]
+        b = v[:, (i + 2) % 3]
+        dx = sgn * (b[:, 0] - a[:, 0])  # direction of the positive-area edge
+        dy = sgn * (b[:, 1] - a[:, 1])
+        bias = np.where((dy < 0) | ((dy == 0) & (dx > 0)), 0, 1)  # top-left rule
+        # w(px) = c - 2*unit*dy*px on this row, with c = dx*(cy - ay) + dy*(ax - unit)
+        c = dx[row_t] * (cy - a[row_t, 1]) + (dy * (a[:, 0] - unit))[row_t]
+        num = c - bias[row_t]  # covered iff num - 2*unit*dy*px >= 0
+        dyr = dy[row_t]
+        den = 2 * unit * np.maximum(np.abs(dyr), 1)
+        q = np.floor_divide(num, den)
+        hi = np.where(dyr > 0, np.minimum(hi, q), hi)  # px <= num / den
+        lo = np.where(dyr < 0, np.maximum(lo, -q), lo)  # px >= ceil(-num / den)
+        hi = np.where((dyr == 0) & (num < 0), lo - 1, hi)  # horizontal edge: all or none
+        cs.append(c)
+        dys.append(dyr)
+    length = np.maximum(hi - lo + 1, 0)
+    n = int(length.sum())
+    frag_row = np.repeat(np.arange(nrows), length)
+    x = lo[frag_row] + (np.arange(n) - np.repeat(np.cumsum(length) - length, length))
+    t = row_t[frag_row]
+    w = np.empty((n, 3), np.int64)
+    for i in (1, 2):
+        w[:, i] = cs[i][frag_row] - 2 * unit * dys[i][frag_row] * x
+    w[:, 0] = area[t] - w[:, 1] - w[:, 2]
+    return t, x, row_y[frag_row], w
+
+
+def _coverage(xy_fixed, width, height, subpixel_bits, scissor, method="spans"):
+    """Fragments of a batch: (tri, x, y, w (n, 3) edge values in the caller's vertex order,
+    area (T,) positive) or None when nothing is covered. ``method="spans"`` (default) returns
+    them sorted by (tri, y, x); ``"grid"`` (the bounding-box grid, kept as an independent
+    cross-check) unsorted."""
     sx0, sy0, sx1, sy1 = _scissor(scissor, width, height)
     v = np.asarray(xy_fixed)
     if v.ndim != 3 or v.shape[1:] != (3, 2):
@@ -210,14 +264,12 @@ def _coverage(xy_fixed, width, height, subpixel_bits, scissor):
     e1 = v2[:, 1] - v2[:, 0]
     e2 = v2[:, 2] - v2[:, 0]
     area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    flip = area < 0
-    vp = v2.copy()
-    vp[flip, 1], vp[flip, 2] = v2[flip, 2], v2[flip, 1]
+    sgn = np.where(area < 0, -1, 1).astype(np.int64)
     area = np.abs(area)
 
     # bounding boxes in pixels whose centres may be inside, clipped to the scissor
-    lo = vp.min(axis=1)
-    hi = vp.max(axis=1)
+    lo = v2.min(axis=1)
+    hi = v2.max(axis=1)
     # centre (2x+1)*unit >= lo  <=>  x >= (lo/unit - 1)/2 ; conservative floor/ceil is enough
     bx0 = np.maximum(np.floor_divide(lo[:, 0] // unit - 1, 2), sx0)
     by0 = np.maximum(np.floor_divide(lo[:, 1] // unit - 1, 2), sy0)
@@ -227,6 +279,20 @@ def _coverage(xy_fixed, width, height, subpixel_bits, scissor):
     idx = np.nonzero(live)[0]
     if idx.size == 0:
         return None
+    if method == "spans":
+        # chunks of about _BATCH_CELLS bounding-box rows bound the temporary arrays
+        rows = np.cumsum(by1[idx] - by0[idx])
+        cuts = np.searchsorted(rows, np.arange(_BATCH_CELLS, int(rows[-1]), _BATCH_CELLS))
+        parts = []
+        for sel in np.split(idx, np.unique(cuts)):
+            if sel.size:
+                t, x, y, w = _raster_spans(
+                    v2[sel], sgn[sel], area[sel], bx0[sel], by0[sel], bx1[sel], by1[sel], unit
+                )
+                parts.append((sel[t], x, y, w))
+        if len(parts) == 1:
+            return (*parts[0], area)
+        return tuple(np.concatenate([p[k] for p in parts]) for k in range(4)) + (area,)
     bw = bx1[idx] - bx0[idx]
     bh = by1[idx] - by0[idx]
     big = bw * bh > _BIG_BOX
@@ -237,16 +303,12 @@ def _coverage(xy_fixed, width, height, subpixel_bits, scissor):
 
     def run(sel, h, w):
         t, x, y, ww = _raster_group(
-            vp[sel], bx0[sel], by0[sel], bx1[sel], by1[sel], int(h), int(w), unit
+            v2[sel], sgn[sel], area[sel], bx0[sel], by0[sel], bx1[sel], by1[sel], h, w, unit
         )
-        tri = sel[t]
-        # back to the caller's vertex order where v1 and v2 were swapped
-        fl = flip[tri]
-        ww[fl] = ww[fl][:, [0, 2, 1]]
-        parts.append((tri, x, y, ww))
+        parts.append((sel[t], x, y, ww))
 
     for k in np.nonzero(big)[0]:
-        run(idx[k : k + 1], bh[k], bw[k])
+        run(idx[k : k + 1], int(bh[k]), int(bw[k]))
     small = ~big
     if np.any(small):
         keys = gh[small] * (1 << 20) + gw[small]
@@ -268,16 +330,28 @@ def _empty_fragments() -> TriangleFragments:
 
 
 def rasterize_triangles(
-    xy_fixed, width: int, height: int, subpixel_bits: int = SUBPIXEL_BITS, scissor=None
+    xy_fixed,
+    width: int,
+    height: int,
+    subpixel_bits: int = SUBPIXEL_BITS,
+    scissor=None,
+    method: str = "spans",
 ) -> TriangleFragments:
     """Rasterize a batch of snapped triangles (T, 3, 2) int64; fragments sorted by triangle,
-    then raster order. Same rules as :func:`rasterize_triangle` (see the module docstring)."""
-    cov = _coverage(xy_fixed, width, height, subpixel_bits, scissor)
+    then raster order. Same rules as :func:`rasterize_triangle` (see the module docstring).
+
+    ``method``: ``spans`` (per-row covered runs from exact integer divisions, the fast
+    default) or ``grid`` (every bounding-box pixel tested, an independent implementation of
+    the same rules that the tests compare with)."""
+    if method not in ("spans", "grid"):
+        raise RasterError(f"method = {method!r}: allowed spans, grid")
+    cov = _coverage(xy_fixed, width, height, subpixel_bits, scissor, method)
     if cov is None:
         return _empty_fragments()
     tri, x, y, w, area = cov
-    order = np.argsort((tri * int(height) + y) * int(width) + x)
-    tri, x, y, w = tri[order], x[order], y[order], w[order]
+    if method == "grid":
+        order = np.argsort((tri * int(height) + y) * int(width) + x)
+        tri, x, y, w = tri[order], x[order], y[order], w[order]
     bary = w.astype(np.float64) / area[tri, None].astype(np.float64)
     return TriangleFragments(tri=tri, x=x, y=y, bary=bary)
 
@@ -320,15 +394,6 @@ def _group_starts(keys_sorted: np.ndarray) -> np.ndarray:
     return m
 
 
-def _first_per_group(hit: np.ndarray, group: np.ndarray) -> np.ndarray:
-    """Positions of the first True of each group (groups contiguous and ascending)."""
-    idx = np.nonzero(hit)[0]
-    g = group[idx]
-    keep = np.ones(idx.shape, bool)
-    keep[1:] = g[1:] != g[:-1]
-    return idx[keep]
-
-
 def _last_per_group(hit: np.ndarray, group: np.ndarray) -> np.ndarray:
     """Positions of the last True of each group (groups contiguous and ascending)."""
     idx = np.nonzero(hit)[0]
@@ -369,44 +434,51 @@ class DepthBuffer:
         if n == 0 or self.compare == "never":
             return np.zeros(0, np.int64)
         pix = y * self.width + x
-        # one stable sort: by pixel, draw order kept inside each pixel
-        if order is None:
-            s = np.argsort(pix, kind="stable")
-        else:
-            order = np.asarray(order, np.int64)
-            lo, span = int(order.min()), int(order.max()) - int(order.min()) + 1
-            if int(pix.max()) * span < (1 << 62):  # one sort of a combined key
-                s = np.argsort(pix * span + (order - lo))
-            else:
-                s = np.lexsort((order, pix))
-        ps, ds = pix[s], d[s]
-        first = _group_starts(ps)
-        group = np.cumsum(first) - 1  # pixel-group number of each sorted fragment
+        order = np.arange(n, dtype=np.int64) if order is None else np.asarray(order, np.int64)
         flat = self.values.reshape(-1)
-        stored = flat[ps[first]][group]
         cmp = self.compare
-        if not self.write or cmp in ("equal", "always"):
-            # the stored depth does not change between fragments (or every fragment overwrites
-            # it): each passes against the initial value; the last passing fragment wins
-            hit = _CMP[cmp](ds, stored)
-            win = _last_per_group(hit, group)
-        elif cmp == "notequal":
-            # the stored depth after fragment k is always d_k (a failing one has d_k == stored),
-            # so fragment k passes iff d_k != d_{k-1} (d_0 = the initial value)
-            prev = np.where(first, stored, np.roll(ds, 1))
-            win = _last_per_group(ds != prev, group)
+        if cmp == "notequal" and self.write:
+            win = self._resolve_notequal(pix, d, order, flat)
         else:
-            # less / greater: the first fragment reaching the extreme depth wins; lequal /
-            # gequal: the last one at the extreme; it wins only if it passes the initial value
-            reduce = np.minimum if cmp in ("less", "lequal") else np.maximum
-            extreme = reduce.reduceat(ds, np.nonzero(first)[0])[group]
-            hit = (ds == extreme) & _CMP[cmp](ds, stored)
-            pick = _first_per_group if cmp in ("less", "greater") else _last_per_group
-            win = pick(hit, group)
-        win = s[win]
+            # no sort: per-pixel extremes by unbuffered scatter (ufunc.at), then the winner of
+            # each pixel is the fragment holding the extreme draw order among the candidates
+            stored = flat[pix]
+            if not self.write or cmp in ("equal", "always"):
+                # the stored depth does not change between fragments (or every fragment
+                # overwrites it): each passes against the initial value; the last one wins
+                cand = _CMP[cmp](d, stored)
+                last = True
+            else:
+                # less / greater: the first fragment reaching the extreme depth wins; lequal /
+                # gequal: the last one at it; it wins only if it passes the initial value
+                low = cmp in ("less", "lequal")
+                ext = np.full(flat.shape, np.inf if low else -np.inf)
+                (np.minimum if low else np.maximum).at(ext, pix, d)
+                cand = (d == ext[pix]) & _CMP[cmp](d, stored)
+                last = cmp in ("lequal", "gequal")
+            pc, oc = pix[cand], order[cand]
+            best = np.full(flat.shape, -1 if last else np.iinfo(np.int64).max, np.int64)
+            (np.maximum if last else np.minimum).at(best, pc, oc)
+            chosen = np.nonzero(cand)[0][oc == best[pc]]
+            # one winner per pixel: scatter into a pixel-indexed slot to get raster order
+            slot = np.full(flat.shape, -1, np.int64)
+            slot[pix[chosen]] = chosen
+            win = slot[slot >= 0]
         if self.write and cmp != "equal":
             flat[pix[win]] = d[win]
         return win
+
+    @staticmethod
+    def _resolve_notequal(pix, d, order, flat):
+        # the stored depth after fragment k is always d_k (a failing one has d_k == stored), so
+        # fragment k passes iff d_k != d_{k-1} (d_0 = the initial value): needs pixel order
+        s = np.lexsort((order, pix))
+        ps, ds = pix[s], d[s]
+        first = _group_starts(ps)
+        group = np.cumsum(first) - 1
+        stored = flat[ps]
+        prev = np.where(first, stored, np.roll(ds, 1))
+        return s[_last_per_group(ds != prev, group)]
 
 
 def visible_fragments(
@@ -441,18 +513,16 @@ def visible_fragments(
         zi = np.zeros(0, np.int64)
         return VisibleFragments(int(width), int(height), zi, zi, zi, np.zeros((0, 3)), np.zeros(0))
     tri, x, y, w, area = cov
-    inv_area = 1.0 / area.astype(np.float64)
+    inv_area = 1.0 / np.maximum(area, 1).astype(np.float64)  # degenerate ones have no fragments
     if z is None:
         # no depth test: the last triangle drawn at a pixel wins
         depth = np.zeros(tri.shape[0])
         win = DepthBuffer(width, height, "always", 0.0, write=False).resolve(x, y, depth, tri)
     else:
-        # the weights of vertices 1 and 2 are all _lerp3 needs; bary of the winners only
-        ia = inv_area[tri]
-        zt = zz[tri]
-        b1 = w[:, 1] * ia
-        b2 = w[:, 2] * ia
-        depth = zt[:, 0] + b1 * (zt[:, 1] - zt[:, 0]) + b2 * (zt[:, 2] - zt[:, 0])
+        # z0 + w1 * dz1/area + w2 * dz2/area: per-triangle gradients, exact for constant z
+        g1 = (zz[:, 1] - zz[:, 0]) * inv_area
+        g2 = (zz[:, 2] - zz[:, 0]) * inv_area
+        depth = zz[tri, 0] + w[:, 1] * g1[tri] + w[:, 2] * g2[tri]
         win = db.resolve(x, y, depth, tri)
     tw = tri[win]
     bary = w[win].astype(np.float64) * inv_area[tw, None]

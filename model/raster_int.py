@@ -9,7 +9,11 @@ offset ``(i, j)``: exactly what the RTL's adders produce (the order in which the
 adds the steps does not change an integer sum). Vectorized over all pixels of all
 boxes of a batch.
 
-:func:`walk_cycles` models the RTL traversal's clock count (busy cycles) per command.
+:func:`walk_cycles` gives the RTL walker's clock count per command (its ``busy_cycles``
+without backpressure), in closed form per row: the left-of-span jumps (16 while at least
+16 empty pixels remain, then the binary digits of the rest), one clock per covered pixel,
+the early exits. :func:`stream_cycles` adds the pipeline latency: the clocks of a whole
+command stream offered at full rate with the consumer always ready.
 """
 
 from __future__ import annotations
@@ -99,3 +103,83 @@ def rasterize_commands(cmds: RasterCommands) -> RasterFragments:
         np.concatenate([p[2] for p in parts]),
         {k: np.concatenate([p[3][k] for p in parts]) for k in names},
     )
+
+
+#: Clocks from a command offered to its first fragment taken: command buffer, walker,
+#: output register.
+LATENCY = 3
+_INF = np.int64(1) << np.int64(62)
+
+
+def _row_cycles(cmds: RasterCommands):
+    """Every row of every command in walk order: (command index, clocks, emits)."""
+    h = cmds.bbox[:, 3] - cmds.bbox[:, 1]
+    w = cmds.bbox[:, 2] - cmds.bbox[:, 0]
+    cmd = np.repeat(np.arange(len(cmds)), h)
+    first = np.concatenate([[0], np.cumsum(h)[:-1]]).astype(np.int64)
+    j = np.arange(cmd.size, dtype=np.int64) - first[cmd]
+    w = w[cmd]
+    s = np.zeros(cmd.size, dtype=np.int64)  # first pixel not left of the span
+    rs = np.full(cmd.size, _INF)  # first pixel right of the span (an edge falling < 0)
+    for e in range(3):
+        a = cmds.edge[cmd, e, 1]
+        ev = cmds.edge[cmd, e, 0] + j * cmds.edge[cmd, e, 2]
+        grow = a > 0
+        ag = np.where(grow, a, 1)
+        s = np.maximum(s, np.where(grow & (ev < 0), (-ev + ag - 1) // ag, 0))
+        af = np.where(a < 0, -a, 1)
+        fall_at = np.where(ev < 0, 0, np.where(a < 0, ev // af + 1, _INF))
+        rs = np.minimum(rs, np.where(grow, _INF, fall_at))
+    # the left phase visits q_t = last pixel skipped by jump t; it stops at the first jump
+    # with q_t >= m (past the box or reaching a pixel right of the span)
+    m = np.minimum(rs, w - 1)
+    n16 = s // 16
+    stop_left = s > m  # the row ends during the left phase
+    cycles = np.zeros(cmd.size, dtype=np.int64)
+    # stopped among the 16-pixel jumps: q_t = 16 t + 15
+    in16 = stop_left & (m < 16 * n16)
+    cycles[in16] = m[in16] // 16 + 1
+    # stopped among the jumps of the remainder (8, 4, 2, 1 as its bits say)
+    t = n16.copy()
+    pos = 16 * n16
+    rest = s - pos
+    open_ = stop_left & ~in16
+    for k in (8, 4, 2, 1):
+        take = open_ & (rest >= k)
+        hit = take & (pos + k - 1 >= m)
+        cycles[hit] = t[hit] + 1
+        open_ &= ~hit
+        t = t + take
+        pos = pos + np.where(take, k, 0)
+        rest = rest - np.where(take, k, 0)
+    # reached pixel s: right of the span (1 clock) or the span itself (1 clock per pixel)
+    reached = ~stop_left
+    jumps = n16 + np.array([bin(int(v)).count("1") for v in range(16)])[s % 16]
+    span = np.minimum(rs, w) - s
+    cycles[reached] = jumps[reached] + np.where(span[reached] > 0, span[reached], 1)
+    return cmd, cycles, reached & (span > 0)
+
+
+def walk_cycles(cmds: RasterCommands) -> np.ndarray:
+    """(n,) walker clocks per command (the RTL's ``busy_cycles`` with no backpressure)."""
+    cmd, cycles, _ = _row_cycles(cmds)
+    return np.bincount(cmd, weights=cycles, minlength=len(cmds)).astype(np.int64)
+
+
+def stream_cycles(cmds: RasterCommands) -> int:
+    """Clocks from the first command offered until the last fragment is taken and the
+    walker is idle, for a command stream offered at full rate and a consumer that is always
+    ready (0 for no command). The walker loads the next command in the clock the current
+    one ends, except after a command of a single clock (the buffer refills one clock after
+    it is emptied); plus the pipeline fill, plus the output register's clock when the very
+    last walker clock emits."""
+    if not len(cmds):
+        return 0
+    cmd, cycles, emits = _row_cycles(cmds)
+    per_cmd = np.bincount(cmd, weights=cycles, minlength=len(cmds)).astype(np.int64)
+    bubbles = int(np.count_nonzero(per_cmd[:-1] == 1))
+    last_emits = False
+    if emits.any():
+        # rows after the last emitting row still cost clocks (empty rows of a box)
+        last_emits = cycles[np.nonzero(emits)[0][-1] + 1 :].sum() == 0
+    return int(per_cmd.sum()) + bubbles + LATENCY - 1 + int(last_emits)

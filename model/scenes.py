@@ -187,14 +187,40 @@ class _Ctx:
         return v
 
 
-_TOP = ("name", "description", "width", "height", "background", "aa", "camera", "lights",
-        "ambient", "specular_model", "shading", "cull", "perspective_correct", "textures",
-        "materials", "meshes", "subpixel_bits")
+_TOP = (
+    "name",
+    "description",
+    "width",
+    "height",
+    "background",
+    "aa",
+    "camera",
+    "lights",
+    "ambient",
+    "specular_model",
+    "shading",
+    "cull",
+    "perspective_correct",
+    "textures",
+    "materials",
+    "meshes",
+    "subpixel_bits",
+)
 _CAMERA = ("eye", "target", "up", "fov_y", "near", "far")
 _LIGHT = ("type", "position", "direction", "color", "attenuation")
 _MATERIAL = ("ambient", "diffuse", "specular", "shininess", "texture", "normal_map", "bump")
-_MESH_COMMON = ("primitive", "file", "position", "rotation", "scale", "material", "shading",
-                "uv_scale", "name", "flip_normals")
+_MESH_COMMON = (
+    "primitive",
+    "file",
+    "position",
+    "rotation",
+    "scale",
+    "material",
+    "shading",
+    "uv_scale",
+    "name",
+    "flip_normals",
+)
 _PRIM_PARAMS = {
     "sphere": {"radius": 1.0, "segments": 32, "rings": 16},
     "plane": {"size": [2.0, 2.0], "subdivisions": 1},
@@ -229,8 +255,7 @@ def parse_scene(obj: dict, source: str = "<scene>", base_dir: str | Path = ".") 
     height = ctx.integer(obj["height"], "height", 1, MAX_SIZE)
     background = ctx.vec(obj.get("background", [0, 0, 0]), 3, "background", 0, 1)
     aa = _check_aa(ctx, obj.get("aa", "none"))
-    spec_model = ctx.choice(obj.get("specular_model", "blinn"), "specular_model",
-                            SPECULAR_MODELS)
+    spec_model = ctx.choice(obj.get("specular_model", "blinn"), "specular_model", SPECULAR_MODELS)
     default_shading = ctx.choice(obj.get("shading", "phong"), "shading", SHADING_MODES)
     cull = ctx.choice(obj.get("cull", "none"), "cull", CULL_MODES)
     persp = ctx.boolean(obj.get("perspective_correct", True), "perspective_correct")
@@ -274,8 +299,14 @@ def parse_scene(obj: dict, source: str = "<scene>", base_dir: str | Path = ".") 
                 att = tuple(ctx.vec(li["attenuation"], 3, f"{p}.attenuation", 0, 1e6))
                 if att[0] <= 0:
                     raise ctx.err(f"{p}.attenuation[0]", "the constant term must be > 0")
-            lights.append(Light(kind, color, position=ctx.vec(li["position"], 3, f"{p}.position"),
-                                attenuation=att))
+            lights.append(
+                Light(
+                    kind,
+                    color,
+                    position=ctx.vec(li["position"], 3, f"{p}.position"),
+                    attenuation=att,
+                )
+            )
         else:
             if "direction" not in li:
                 raise ctx.err(f"{p}.direction", "missing (a directional light needs one)")
@@ -294,8 +325,9 @@ def parse_scene(obj: dict, source: str = "<scene>", base_dir: str | Path = ".") 
         if isinstance(ref, str) and ref in tex_in:
             if ref not in textures:
                 try:
-                    textures[ref] = load_texture(tex_in[ref], base_dir, f"{source}: textures.{ref}",
-                                                 name=ref)
+                    textures[ref] = load_texture(
+                        tex_in[ref], base_dir, f"{source}: textures.{ref}", name=ref
+                    )
                 except TextureError:
                     raise
                 except AkcelError as exc:
@@ -339,10 +371,12 @@ def parse_scene(obj: dict, source: str = "<scene>", base_dir: str | Path = ".") 
             if "height" not in b:
                 raise ctx.err(f"{p}.bump.height", "missing (a height texture)")
             strength = ctx.num(b.get("strength", 2.0), f"{p}.bump.strength", -1000, 1000)
-            flt = ctx.choice(b.get("filter", "bilinear"), f"{p}.bump.filter",
-                             ("nearest", "bilinear"))
-            mat.normal_map = _normal_map_from_height(texture(b["height"], f"{p}.bump.height"),
-                                                     strength, flt)
+            flt = ctx.choice(
+                b.get("filter", "bilinear"), f"{p}.bump.filter", ("nearest", "bilinear")
+            )
+            mat.normal_map = _normal_map_from_height(
+                texture(b["height"], f"{p}.bump.height"), strength, flt
+            )
             mat.bump_strength = strength
         mat_index[name] = len(materials)
         materials.append(mat)
@@ -361,9 +395,18 @@ def parse_scene(obj: dict, source: str = "<scene>", base_dir: str | Path = ".") 
         raise ctx.err("meshes", f"{total} triangles; at most {MAX_TRIANGLES} allowed")
 
     return Scene(
-        width=width, height=height, camera=camera, lights=lights, materials=materials,
-        meshes=meshes, background=background, ambient=ambient, aa=aa,
-        specular_model=spec_model, cull=cull, perspective_correct=persp,
+        width=width,
+        height=height,
+        camera=camera,
+        lights=lights,
+        materials=materials,
+        meshes=meshes,
+        background=background,
+        ambient=ambient,
+        aa=aa,
+        specular_model=spec_model,
+        cull=cull,
+        perspective_correct=persp,
         name=ctx.string(obj.get("name", ""), "name") or Path(source).stem,
         description=ctx.string(obj.get("description", ""), "description"),
         subpixel_bits=sub_bits,
@@ -373,30 +416,38 @@ def parse_scene(obj: dict, source: str = "<scene>", base_dir: str | Path = ".") 
 def _normal_map_from_texture(tex):
     """A DOT3 normal map: the 8-bit texels expanded as 2x/255 - 1 (the hardware's view)."""
     from .bump import expand_normal_u8
+    from .texture import Texture
 
     u8 = tex.u8 if tex.u8 is not None else np.floor(tex.texels * 255 + 0.5).astype(np.uint8)
     if u8.shape[2] == 1:
         raise SceneError(f"normal map {tex.name!r} has one channel; a normal map needs RGB")
-    tex.texels = expand_normal_u8(u8[..., :3])
-    tex.u8 = u8[..., :3]
-    tex.mips = None
-    return tex
+    return Texture(
+        texels=expand_normal_u8(u8[..., :3]),
+        name=tex.name,
+        filter=tex.filter,
+        wrap=tex.wrap,
+        u8=u8[..., :3],
+    )
 
 
 def _normal_map_from_height(tex, strength: float, flt: str):
     """A height texture turned into an 8-bit DOT3 normal map (what the hardware stores)."""
     from .bump import encode_normal_u8, expand_normal_u8, height_to_normals
-    from .texture import Texture, grey
-
-    from .texture import build_mips
+    from .texture import Texture, build_mips, grey
 
     normals = height_to_normals(grey(tex.texels), strength, wrap=tex.wrap == "wrap")
     u8 = encode_normal_u8(normals)
     texels = expand_normal_u8(u8)
     # the height texture's mipmap flag carries over: averaged normals (renormalized when
     # sampled) keep distant bumps from sparkling
-    return Texture(texels=texels, name=f"{tex.name}:normals", filter=flt, wrap=tex.wrap, u8=u8,
-                   mips=build_mips(texels) if tex.mips is not None else None)
+    return Texture(
+        texels=texels,
+        name=f"{tex.name}:normals",
+        filter=flt,
+        wrap=tex.wrap,
+        u8=u8,
+        mips=build_mips(texels) if tex.mips is not None else None,
+    )
 
 
 # ----------------------------------------------------------------------------- meshes
@@ -422,8 +473,14 @@ def sphere(radius=1.0, segments=32, rings=16):
     t = np.stack([np.cos(phi), np.zeros_like(phi), -np.sin(phi)], -1)
     b = np.stack([np.cos(theta) * np.sin(phi), -np.sin(theta), np.cos(theta) * np.cos(phi)], -1)
     faces = _grid_faces(rings, segments)
-    return (n.reshape(-1, 3) * radius, n.reshape(-1, 3), np.stack([uu, vv], -1).reshape(-1, 2),
-            t.reshape(-1, 3), b.reshape(-1, 3), faces)
+    return (
+        n.reshape(-1, 3) * radius,
+        n.reshape(-1, 3),
+        np.stack([uu, vv], -1).reshape(-1, 2),
+        t.reshape(-1, 3),
+        b.reshape(-1, 3),
+        faces,
+    )
 
 
 def torus(major_radius=1.0, minor_radius=0.35, segments=48, rings=24):
@@ -439,8 +496,14 @@ def torus(major_radius=1.0, minor_radius=0.35, segments=48, rings=24):
     t = np.stack([np.cos(phi), np.zeros_like(phi), -np.sin(phi)], -1)
     b = -ring * np.sin(psi)[..., None] + up * np.cos(psi)[..., None]
     faces = _grid_faces(rings, segments)[:, ::-1].copy()  # counter-clockwise from outside
-    return (p.reshape(-1, 3), n.reshape(-1, 3), np.stack([uu, vv], -1).reshape(-1, 2),
-            t.reshape(-1, 3), b.reshape(-1, 3), faces)
+    return (
+        p.reshape(-1, 3),
+        n.reshape(-1, 3),
+        np.stack([uu, vv], -1).reshape(-1, 2),
+        t.reshape(-1, 3),
+        b.reshape(-1, 3),
+        faces,
+    )
 
 
 def plane(size=(2.0, 2.0), subdivisions=1):
@@ -458,17 +521,22 @@ def plane(size=(2.0, 2.0), subdivisions=1):
 
 
 def cube(size=1.0):
-    """An axis-aligned cube, 4 vertices per face (sharp edges), uv 0..1 on every face."""
+    """An axis-aligned cube, 4 vertices per face (sharp edges), uv 0..1 on every face,
+    each image upright as seen from outside (side faces: v down = -y; top and bottom: u
+    along +x)."""
     h = size / 2
     ps, ns, uvs, ts, bs, fs = [], [], [], [], [], []
+    up = np.array([0.0, 1.0, 0.0])
     for axis in range(3):
         for sign in (1.0, -1.0):
             n = np.zeros(3)
             n[axis] = sign
-            # tangent and bitangent so that (t, b, n) is a consistent frame on every face
-            t = np.zeros(3)
-            t[(axis + 1) % 3] = 1.0
-            b = np.cross(n, t)
+            if axis == 1:  # top / bottom: u along +x, v toward +z on top, -z below
+                t = np.array([1.0, 0.0, 0.0])
+                b = np.array([0.0, 0.0, sign])
+            else:  # sides: u to the right seen from outside, v down
+                t = np.cross(up, n)
+                b = -up
             base = len(ps)
             for du, dv in ((0, 0), (1, 0), (1, 1), (0, 1)):
                 ps.append(h * (n + (2 * du - 1) * t + (2 * dv - 1) * b))
@@ -476,9 +544,18 @@ def cube(size=1.0):
                 uvs.append((du, dv))
                 ts.append(t)
                 bs.append(b)
-            fs += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
-    return (np.array(ps), np.array(ns), np.array(uvs, float), np.array(ts), np.array(bs),
-            np.array(fs, np.int64))
+            quad = [(base, base + 1, base + 2), (base, base + 2, base + 3)]
+            if np.dot(np.cross(t, b), n) < 0:  # keep every face counter-clockwise outside
+                quad = [q[::-1] for q in quad]
+            fs += quad
+    return (
+        np.array(ps),
+        np.array(ns),
+        np.array(uvs, float),
+        np.array(ts),
+        np.array(bs),
+        np.array(fs, np.int64),
+    )
 
 
 def _grid_faces(rows: int, cols: int) -> np.ndarray:
@@ -487,8 +564,9 @@ def _grid_faces(rows: int, cols: int) -> np.ndarray:
     b = a + 1
     d = a + (cols + 1)
     e = d + 1
-    return np.concatenate([np.stack([a, d, b], -1).reshape(-1, 3),
-                           np.stack([b, d, e], -1).reshape(-1, 3)]).astype(np.int64)
+    return np.concatenate(
+        [np.stack([a, d, b], -1).reshape(-1, 3), np.stack([b, d, e], -1).reshape(-1, 3)]
+    ).astype(np.int64)
 
 
 def compute_tangents(positions, normals, uvs, faces):
@@ -507,8 +585,9 @@ def compute_tangents(positions, normals, uvs, faces):
     for k in range(3):
         np.add.at(t, faces[:, k], ft)
         np.add.at(b, faces[:, k], fb)
-    fallback = np.cross(normals, np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0, 0]],
-                                          [[0, 1.0, 0]]))
+    fallback = np.cross(
+        normals, np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    )
     bad = np.linalg.norm(t, axis=1) < 1e-12
     t[bad] = fallback[bad]
     badb = np.linalg.norm(b, axis=1) < 1e-12
@@ -540,8 +619,13 @@ def _load_mesh_file(ctx: _Ctx, path_str: str, path: str, base_dir):
         # no uv mapping: a spherical projection, so that textures still show something
         c = pos - pos.mean(axis=0)
         r = normalize(c)
-        uv = np.stack([0.5 + np.arctan2(r[:, 0], r[:, 2]) / (2 * np.pi),
-                       np.arccos(np.clip(r[:, 1], -1, 1)) / np.pi], -1)
+        uv = np.stack(
+            [
+                0.5 + np.arctan2(r[:, 0], r[:, 2]) / (2 * np.pi),
+                np.arccos(np.clip(r[:, 1], -1, 1)) / np.pi,
+            ],
+            -1,
+        )
     else:
         uv = np.asarray(uv, dtype=np.float64).copy()
         uv[:, 1] = 1.0 - uv[:, 1]  # OBJ/glTF-style v up -> this model's v down the rows
@@ -575,15 +659,17 @@ def _parse_mesh(ctx: _Ctx, mo, path: str, mat_index: dict, default_shading: str,
         geo = {"sphere": sphere, "plane": plane, "cube": cube, "torus": torus}[prim](**kw)
     else:
         ctx.obj(mo, path, _MESH_COMMON)
-        geo = _load_mesh_file(ctx, ctx.string(mo["file"], f"{path}.file"), f"{path}.file",
-                              base_dir)
+        geo = _load_mesh_file(ctx, ctx.string(mo["file"], f"{path}.file"), f"{path}.file", base_dir)
     pos, nrm, uv, tan, bit, faces = geo
 
     uv_scale = ctx.vec(mo.get("uv_scale", [1, 1]), 2, f"{path}.uv_scale", -1e4, 1e4)
     rot = _rotation(ctx.vec(mo.get("rotation", [0, 0, 0]), 3, f"{path}.rotation"))
     scale = mo.get("scale", 1.0)
-    s = ctx.vec(scale, 3, f"{path}.scale") if isinstance(scale, list) else np.full(
-        3, ctx.num(scale, f"{path}.scale"))
+    s = (
+        ctx.vec(scale, 3, f"{path}.scale")
+        if isinstance(scale, list)
+        else np.full(3, ctx.num(scale, f"{path}.scale"))
+    )
     if np.any(s == 0):
         raise ctx.err(f"{path}.scale", f"{scale!r}: no component may be 0")
     offset = ctx.vec(mo.get("position", [0, 0, 0]), 3, f"{path}.position")
@@ -602,13 +688,23 @@ def _parse_mesh(ctx: _Ctx, mo, path: str, mat_index: dict, default_shading: str,
         mat_i = 0
     else:
         if mat not in mat_index:
-            raise ctx.err(f"{path}.material", f"{mat!r} is not defined in materials "
-                          f"(defined: {', '.join(mat_index) or 'none'})")
+            raise ctx.err(
+                f"{path}.material",
+                f"{mat!r} is not defined in materials (defined: {', '.join(mat_index) or 'none'})",
+            )
         mat_i = mat_index[mat]
     shading = ctx.choice(mo.get("shading", default_shading), f"{path}.shading", SHADING_MODES)
-    return Mesh(positions=pos_w, normals=nrm_w, uvs=uv * uv_scale, tangents=tan_w,
-                bitangents=bit_w, faces=faces.astype(np.int64), material=mat_i, shading=shading,
-                name=ctx.string(mo.get("name", ""), f"{path}.name"))
+    return Mesh(
+        positions=pos_w,
+        normals=nrm_w,
+        uvs=uv * uv_scale,
+        tangents=tan_w,
+        bitangents=bit_w,
+        faces=faces.astype(np.int64),
+        material=mat_i,
+        shading=shading,
+        name=ctx.string(mo.get("name", ""), f"{path}.name"),
+    )
 
 
 # ----------------------------------------------------------------------------- loading
@@ -622,8 +718,9 @@ def _read_json(path: Path):
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise SceneError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, "
-                         f"column {exc.colno})") from None
+        raise SceneError(
+            f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})"
+        ) from None
 
 
 def _builtin_files() -> dict[str, Path]:
@@ -661,8 +758,7 @@ def load_scene(spec: str, size=None, aa=None) -> HwScene | Scene:
         path = Path(spec)
         if not path.exists():
             names = ", ".join(builtins) or "none"
-            raise SceneError(f"scene {spec!r}: not a built-in scene ({names}) nor an existing "
-                             "file")
+            raise SceneError(f"scene {spec!r}: not a built-in scene ({names}) nor an existing file")
     obj = _read_json(path)
     scene = parse_any(obj, str(path), path.parent)
     if isinstance(obj, dict) and not obj.get("name"):

@@ -231,7 +231,9 @@ def _check_scissor(scissor, fmt: RasterFormat, source: str) -> tuple[int, int, i
     try:
         x0, y0, x1, y1 = (int(v) for v in scissor)
     except (TypeError, ValueError):
-        raise SetupError(f"{source}: scissor must be (x0, y0, x1, y1) integers, not {scissor!r}")
+        raise SetupError(
+            f"{source}: scissor must be (x0, y0, x1, y1) integers, not {scissor!r}"
+        ) from None
     lim = fmt.max_pixel
     for name, v in zip(("x0", "y0", "x1", "y1"), (x0, y0, x1, y1)):
         if not 0 <= v <= lim:
@@ -289,14 +291,14 @@ def setup_triangles(
     missing = [n for n in names if n not in attrs]
     extra = [n for n in attrs if n not in names]
     if missing or extra:
-        raise SetupError(
-            f"{source}: attributes given {sorted(attrs)}, the format iterates {names}"
-        )
+        raise SetupError(f"{source}: attributes given {sorted(attrs)}, the format iterates {names}")
     vals = []
     for a in fmt.attrs:
         v = np.asarray(attrs[a.name], dtype=np.float64)
         if v.shape != (t, 3):
-            raise SetupError(f"{source}: attribute {a.name} must have shape ({t}, 3), not {v.shape}")
+            raise SetupError(
+                f"{source}: attribute {a.name} must have shape ({t}, 3), not {v.shape}"
+            )
         if not np.all(np.isfinite(v)):
             raise SetupError(f"{source}: attribute {a.name} has a non-finite value")
         vals.append(v * a.scale)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from .bump import tangent_to_world
-from .lighting import lighting_terms, normalize
+from .lighting import normalize, phong_terms
 
 
 def texture_lod(tex, duv_dx, duv_dy) -> np.ndarray:
@@ -36,12 +36,18 @@ def texture_lod(tex, duv_dx, duv_dy) -> np.ndarray:
     return np.maximum(np.log2(rho), 0.0)
 
 
+def _rows(a, sel):
+    """Rows ``sel`` of ``a``: a slice is free, an index array gathers with np.take (several
+    times faster than fancy indexing on (n, 3) arrays)."""
+    return a[sel] if isinstance(sel, slice) else np.take(a, sel, axis=0)
+
+
 def sample_texture(tex, frags, sel) -> np.ndarray:
     """The texture's RGB at the selected fragments (mipmapped when the texture has mips)."""
-    uv = frags.uv[sel]
+    uv = _rows(frags.uv, sel)
     lod = None
     if tex.mips is not None and frags.duv_dx is not None:
-        lod = texture_lod(tex, frags.duv_dx[sel], frags.duv_dy[sel])
+        lod = texture_lod(tex, _rows(frags.duv_dx, sel), _rows(frags.duv_dy, sel))
     t = tex.sample(uv, lod)
     return np.repeat(t, 3, axis=1) if t.shape[1] == 1 else t[:, :3]
 
@@ -50,54 +56,75 @@ def perpixel_normals(normal_map, frags, sel) -> np.ndarray:
     """World normals from a tangent-space normal map at the selected fragments."""
     lod = None
     if normal_map.mips is not None and frags.duv_dx is not None:
-        lod = texture_lod(normal_map, frags.duv_dx[sel], frags.duv_dy[sel])
-    n_ts = normalize(normal_map.sample(frags.uv[sel], lod))
-    return tangent_to_world(n_ts, frags.tangent[sel], frags.bitangent[sel], frags.normal[sel])
+        lod = texture_lod(normal_map, _rows(frags.duv_dx, sel), _rows(frags.duv_dy, sel))
+    n_ts = normalize(normal_map.sample(_rows(frags.uv, sel), lod))
+    return tangent_to_world(
+        n_ts, _rows(frags.tangent, sel), _rows(frags.bitangent, sel), _rows(frags.normal, sel)
+    )
 
 
-def lit_terms(scene, mat, normals, frags, sel):
-    """(base, specular) lit per pixel with the given normals at the selected fragments."""
+def lit_terms(scene, normals, frags, sel, materials):
+    """(base, specular), each (m, 3), lit per pixel with the given normals at the selected
+    fragments; ``materials`` (m,) the material index of each (per-fragment reflectances)."""
     from .pipeline import light_colours
 
-    lrgb = light_colours(scene, frags.position[sel])
-    if lrgb.shape[-2] == 0:
-        base = np.broadcast_to(mat.ambient * scene.ambient, normals.shape).copy()
-        return base, np.zeros_like(base)
-    return lighting_terms(normals, frags.light_vec[sel], frags.view_vec[sel], lrgb,
-                          scene.ambient, mat, scene.specular_model)
+    mats = scene.materials
+    amb = np.array([m.ambient for m in mats])[materials] * scene.ambient
+    if not scene.lights:
+        return amb, np.zeros_like(amb)
+    dif = np.array([m.diffuse for m in mats])[materials]
+    spe = np.array([m.specular for m in mats])[materials]
+    shin = np.array([m.shininess for m in mats])[materials]
+    ndotl, spec = phong_terms(
+        normals, _rows(frags.light_vec, sel), _rows(frags.view_vec, sel), scene.specular_model, shin
+    )
+    lrgb = light_colours(scene, _rows(frags.position, sel))
+    if lrgb.ndim == 3:
+        d = np.einsum("nk,nkc->nc", ndotl, lrgb)
+        s = np.einsum("nk,nkc->nc", spec, lrgb)
+    else:
+        d = ndotl @ lrgb
+        s = spec @ lrgb
+    return amb + d * dif, s * spe
 
 
 def shade_fragments(scene, frags) -> np.ndarray:
-    """Final colours (n, 3) in [0, 1] of a pass's fragments (see the module docstring)."""
+    """Final colours (n, 3) in [0, 1] of a pass's fragments (see the module docstring).
+
+    Per-pixel lighting runs once over every phong/perpixel fragment with per-fragment
+    material reflectances; only normal maps and textures are sampled per material."""
     from .scenes import SHADING_MODES
 
     n = len(frags)
-    out = np.zeros((n, 3))
     if n == 0:
-        return out
-    per_pixel = (SHADING_MODES.index("phong"), SHADING_MODES.index("perpixel"))
-    perpix = SHADING_MODES.index("perpixel")
+        return np.zeros((0, 3))
+    phong, perpix = SHADING_MODES.index("phong"), SHADING_MODES.index("perpixel")
+    mode = frags.shading
+    matidx = frags.material
+    base = frags.base_rgb.copy()
+    spec = frags.spec_rgb.copy()
+    lit = (mode == phong) | (mode == perpix)
+    if np.any(lit):
+        li = slice(None) if np.all(lit) else np.flatnonzero(lit)
+        normals = normalize(_rows(frags.normal, li))
+        lmat = _rows(matidx, li)
+        lmode = _rows(mode, li)
+        for mi, mat in enumerate(scene.materials):
+            if mat.normal_map is None:
+                continue
+            sub = np.flatnonzero((lmat == mi) & (lmode == perpix))
+            if sub.size:
+                idx = sub if isinstance(li, slice) else li[sub]
+                normals[sub] = perpixel_normals(mat.normal_map, frags, idx)
+        b, s = lit_terms(scene, normals, frags, li, lmat)
+        base[li] = b
+        spec[li] = s
     for mi, mat in enumerate(scene.materials):
-        sel_m = frags.material == mi
-        if not np.any(sel_m):
+        if mat.texture is None:
             continue
-        idx = np.nonzero(sel_m)[0]
-        mode = frags.shading[idx]
-        base = frags.base_rgb[idx].copy()
-        spec = frags.spec_rgb[idx].copy()
-        lit = np.isin(mode, per_pixel)
-        if np.any(lit):
-            li = idx[lit]
-            if mat.normal_map is not None:
-                use_map = mode[lit] == perpix
-                normals = normalize(frags.normal[li])
-                if np.any(use_map):
-                    normals[use_map] = perpixel_normals(mat.normal_map, frags, li[use_map])
-            else:
-                normals = normalize(frags.normal[li])
-            b, s = lit_terms(scene, mat, normals, frags, li)
-            base[lit] = b
-            spec[lit] = s
-        texel = sample_texture(mat.texture, frags, idx) if mat.texture is not None else 1.0
-        out[idx] = base * texel + spec
-    return np.clip(out, 0.0, 1.0)
+        sel = np.flatnonzero(matidx == mi)
+        if sel.size:
+            base[sel] *= sample_texture(mat.texture, frags, sel)
+    out = base
+    out += spec
+    return np.clip(out, 0.0, 1.0, out=out)

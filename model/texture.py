@@ -14,7 +14,8 @@ Sampling (:func:`sample`), vectorized over any number of points:
 Texture colour modulates the lit colour (see :mod:`model.shading`).
 
 A scene names a texture by a source string or a dict (see :func:`load_texture`):
-``"skimage:brick"``, ``"checker"``, ``"noise"``, ``"path/to/file.png"``, or
+``"skimage:brick"``, ``"checker"``, ``"noise"``, ``"path/to/file.png"``, a DXT1
+``"file.dds"`` (its blocks used as stored, its mip levels as the chain), or
 ``{"source": ..., "size": [W, H], "tint": [r, g, b], "dxt1": "ideal", "filter":
 "bilinear", "wrap": "wrap", "mipmap": true}``. With ``dxt1`` the texels are what the
 hardware would see: encoded by :func:`model.dxt1.encode` and decoded with the real-
@@ -23,7 +24,7 @@ arithmetic palette (:func:`model.dxt1.decode_float`); the blocks are kept for th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +58,7 @@ class Texture:
     blocks: np.ndarray | None = None
     dxt1_mode: str | None = None
     mips: list | None = None
+    _atlas: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def width(self) -> int:
@@ -71,7 +73,11 @@ class Texture:
         flt = filter or self.filter
         if self.mips is None or lod is None:
             return sample(self.texels, uv, flt, self.wrap)
-        return sample_mipmapped(self.mips, uv, lod, flt, self.wrap)
+        if self._atlas is None or self._atlas[0].shape[0] != sum(
+            m.shape[0] * m.shape[1] for m in self.mips
+        ):
+            self._atlas = mip_atlas(self.mips)
+        return sample_mipmapped(self.mips, uv, lod, flt, self.wrap, atlas=self._atlas)
 
 
 def _check_choice(value, allowed, what):
@@ -101,7 +107,7 @@ def sample(texels, uv, filter: str = "bilinear", wrap: str = "wrap") -> np.ndarr
     if filter == "nearest":
         x = _indices(np.floor(uv[:, 0] * w).astype(np.int64), w, wrap)
         y = _indices(np.floor(uv[:, 1] * h).astype(np.int64), h, wrap)
-        return flat[y * w + x]
+        return np.take(flat, y * w + x, axis=0)
     fx = uv[:, 0] * w - 0.5
     fy = uv[:, 1] * h - 0.5
     x0f = np.floor(fx)
@@ -114,9 +120,12 @@ def sample(texels, uv, filter: str = "bilinear", wrap: str = "wrap") -> np.ndarr
     xb = _indices(x0 + 1, w, wrap)
     ya = _indices(y0, h, wrap) * w
     yb = _indices(y0 + 1, h, wrap) * w
-    top = flat[ya + xa] * (1.0 - ax) + flat[ya + xb] * ax
-    bot = flat[yb + xa] * (1.0 - ax) + flat[yb + xb] * ax
-    return top * (1.0 - ay) + bot * ay
+    top = np.take(flat, ya + xa, axis=0)
+    top += (np.take(flat, ya + xb, axis=0) - top) * ax
+    bot = np.take(flat, yb + xa, axis=0)
+    bot += (np.take(flat, yb + xb, axis=0) - bot) * ax
+    top += (bot - top) * ay
+    return top
 
 
 def build_mips(texels) -> list:
@@ -133,20 +142,65 @@ def build_mips(texels) -> list:
     return levels
 
 
-def sample_mipmapped(mips, uv, lod, filter="bilinear", wrap="wrap") -> np.ndarray:
-    """Trilinear: bilinear (or nearest) in the two levels around ``lod``, then lerp."""
-    lod = np.clip(np.asarray(lod, dtype=np.float64).reshape(-1), 0.0, len(mips) - 1.0)
+def mip_atlas(mips):
+    """Every level of a mip chain in one flat texel array: ``(flat (N, C), offsets, widths,
+    heights)``, so that a per-point level can be sampled in one vectorized gather."""
+    levels = [m if m.ndim == 3 else m[..., None] for m in mips]
+    sizes = np.array([m.shape[0] * m.shape[1] for m in levels], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    flat = np.concatenate([m.reshape(-1, m.shape[2]) for m in levels])
+    widths = np.array([m.shape[1] for m in levels], dtype=np.int64)
+    heights = np.array([m.shape[0] for m in levels], dtype=np.int64)
+    return flat, offsets, widths, heights
+
+
+def _sample_levels(atlas, uv, level, filter, wrap):
+    """:func:`sample` with a per-point mip level (same rules, level sizes per point)."""
+    flat, offsets, widths, heights = atlas
+    w = widths[level]
+    h = heights[level]
+    off = offsets[level]
+    if filter == "nearest":
+        x = _indices(np.floor(uv[:, 0] * w).astype(np.int64), w, wrap)
+        y = _indices(np.floor(uv[:, 1] * h).astype(np.int64), h, wrap)
+        return np.take(flat, off + y * w + x, axis=0)
+    fx = uv[:, 0] * w - 0.5
+    fy = uv[:, 1] * h - 0.5
+    x0f = np.floor(fx)
+    y0f = np.floor(fy)
+    ax = (fx - x0f)[:, None]
+    ay = (fy - y0f)[:, None]
+    x0 = x0f.astype(np.int64)
+    y0 = y0f.astype(np.int64)
+    xa = _indices(x0, w, wrap)
+    xb = _indices(x0 + 1, w, wrap)
+    ya = _indices(y0, h, wrap) * w + off
+    yb = _indices(y0 + 1, h, wrap) * w + off
+    top = np.take(flat, ya + xa, axis=0)
+    top += (np.take(flat, ya + xb, axis=0) - top) * ax
+    bot = np.take(flat, yb + xa, axis=0)
+    bot += (np.take(flat, yb + xb, axis=0) - bot) * ax
+    top += (bot - top) * ay
+    return top
+
+
+def sample_mipmapped(mips, uv, lod, filter="bilinear", wrap="wrap", atlas=None) -> np.ndarray:
+    """Trilinear: bilinear (or nearest) in the two levels around ``lod``, then lerp.
+    ``atlas``: a precomputed :func:`mip_atlas` of ``mips`` (built here when not given)."""
+    _check_choice(filter, FILTERS, "texture filter")
+    _check_choice(wrap, WRAPS, "texture wrap")
+    atlas = atlas if atlas is not None else mip_atlas(mips)
+    top_level = len(atlas[1]) - 1
+    lod = np.clip(np.asarray(lod, dtype=np.float64).reshape(-1), 0.0, float(top_level))
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(uv)):
+        raise TextureError("texture coordinates contain NaN or infinite values")
     lo = np.floor(lod).astype(np.int64)
     frac = (lod - lo)[:, None]
-    out = np.zeros((uv.shape[0], mips[0].shape[2] if mips[0].ndim == 3 else 1))
-    for level in np.unique(lo):
-        sel = lo == level
-        a = sample(mips[level], uv[sel], filter, wrap)
-        nxt = min(level + 1, len(mips) - 1)
-        b = sample(mips[nxt], uv[sel], filter, wrap) if nxt != level else a
-        out[sel] = a * (1.0 - frac[sel]) + b * frac[sel]
-    return out
+    a = _sample_levels(atlas, uv, lo, filter, wrap)
+    b = _sample_levels(atlas, uv, np.minimum(lo + 1, top_level), filter, wrap)
+    a += (b - a) * frac
+    return a
 
 
 # ----------------------------------------------------------------------------- sources
@@ -186,8 +240,10 @@ def _skimage(name: str, where: str) -> np.ndarray:
 
     fn = getattr(skimage.data, name, None)
     if fn is None or name.startswith("_") or not callable(fn):
-        raise TextureError(f"{where}: skimage has no image {name!r} (e.g. brick, grass, "
-                           "gravel, astronaut, chelsea, coffee, rocket)")
+        raise TextureError(
+            f"{where}: skimage has no image {name!r} (e.g. brick, grass, "
+            "gravel, astronaut, chelsea, coffee, rocket)"
+        )
     try:
         img = fn()
     except Exception as exc:  # pragma: no cover - depends on skimage's data cache
@@ -206,8 +262,9 @@ def _read_png(path: Path, where: str) -> np.ndarray:
                 return np.asarray(im.convert("RGBA"))
             return np.asarray(im.convert("RGBA" if im.mode in ("RGBA", "LA", "P") else "RGB"))
     except OSError as exc:
-        raise TextureError(f"{where}: {str(path)!r} is not an image Pillow can read ({exc})") \
-            from None
+        raise TextureError(
+            f"{where}: {str(path)!r} is not an image Pillow can read ({exc})"
+        ) from None
 
 
 def to_u8(img) -> np.ndarray:
@@ -238,11 +295,15 @@ def resize_u8(img_u8: np.ndarray, size) -> np.ndarray:
 def _size(value, where) -> tuple[int, int]:
     if isinstance(value, int):
         value = [value, value]
-    if (not isinstance(value, list | tuple) or len(value) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
-            or not all(1 <= v <= MAX_TEXTURE_SIZE for v in value)):
-        raise TextureError(f"{where}.size: {value!r} must be [W, H], integers in "
-                           f"1..{MAX_TEXTURE_SIZE}")
+    if (
+        not isinstance(value, list | tuple)
+        or len(value) != 2
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+        or not all(1 <= v <= MAX_TEXTURE_SIZE for v in value)
+    ):
+        raise TextureError(
+            f"{where}.size: {value!r} must be [W, H], integers in 1..{MAX_TEXTURE_SIZE}"
+        )
     return int(value[0]), int(value[1])
 
 
@@ -272,8 +333,55 @@ def dxt1_roundtrip(rgb_u8: np.ndarray, mode: str = "ideal"):
     return golden, blocks, decoded
 
 
-def load_texture(spec, base_dir: str | Path = ".", where: str = "texture", name: str = "",
-                 default_size=(256, 256)) -> Texture:
+_CACHE: dict = {}
+_CACHE_MAX = 32
+
+
+def load_texture(
+    spec,
+    base_dir: str | Path = ".",
+    where: str = "texture",
+    name: str = "",
+    default_size=(256, 256),
+) -> Texture:
+    """Build a :class:`Texture` from a scene's texture spec; see :func:`_load_texture`.
+
+    Results are cached per process by (spec, folder, file modification time): scene files
+    that share a texture, and repeated loads of a scene, decode and DXT1-encode it once.
+    The returned object is a shallow copy; its arrays are shared and must not be modified."""
+    import copy
+    import json
+
+    try:
+        key_spec = json.dumps(spec, sort_keys=True)
+    except (TypeError, ValueError):
+        key_spec = None
+    if key_spec is None:
+        return _load_texture(spec, base_dir, where, name, default_size)
+    src = spec if isinstance(spec, str) else spec.get("source") if isinstance(spec, dict) else None
+    stamp = None
+    if isinstance(src, str) and ":" not in src and src.split(":")[0] not in PROCEDURAL:
+        p = Path(src) if Path(src).is_absolute() else Path(base_dir) / src
+        stamp = p.stat().st_mtime_ns if p.exists() else None
+    key = (key_spec, str(Path(base_dir).resolve()), stamp, tuple(default_size))
+    hit = _CACHE.get(key)
+    if hit is None:
+        hit = _load_texture(spec, base_dir, where, name, default_size)
+        if len(_CACHE) >= _CACHE_MAX:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = hit
+    tex = copy.copy(hit)
+    tex.name = name or hit.name
+    return tex
+
+
+def _load_texture(
+    spec,
+    base_dir: str | Path = ".",
+    where: str = "texture",
+    name: str = "",
+    default_size=(256, 256),
+) -> Texture:
     """Build a :class:`Texture` from a scene's texture spec (a string or a dict).
 
     Dict keys: ``source`` (required), ``size`` [W, H] (resize; procedural default
@@ -285,12 +393,28 @@ def load_texture(spec, base_dir: str | Path = ".", where: str = "texture", name:
         spec = {"source": spec}
     if not isinstance(spec, dict):
         raise TextureError(f"{where}: must be a source string or an object, not {spec!r}")
-    allowed = {"source", "size", "tint", "squares", "colors", "seed", "octaves", "dxt1",
-               "filter", "wrap", "mipmap", "channels", "description", "invert", "contrast"}
+    allowed = {
+        "source",
+        "size",
+        "tint",
+        "squares",
+        "colors",
+        "seed",
+        "octaves",
+        "dxt1",
+        "filter",
+        "wrap",
+        "mipmap",
+        "channels",
+        "description",
+        "invert",
+        "contrast",
+    }
     unknown = sorted(set(spec) - allowed)
     if unknown:
-        raise TextureError(f"{where}: unknown field {unknown[0]!r}; allowed: "
-                           f"{', '.join(sorted(allowed))}")
+        raise TextureError(
+            f"{where}: unknown field {unknown[0]!r}; allowed: {', '.join(sorted(allowed))}"
+        )
     source = spec.get("source")
     if not isinstance(source, str) or not source:
         raise TextureError(f"{where}.source: must be a non-empty string, got {source!r}")
@@ -306,8 +430,9 @@ def load_texture(spec, base_dir: str | Path = ".", where: str = "texture", name:
         if kind == "checker":
             squares = spec.get("squares", int(arg) if arg.isdigit() else 8)
             if not isinstance(squares, int) or not (1 <= squares <= min(w, h)):
-                raise TextureError(f"{where}.squares: {squares!r} must be an integer in "
-                                   f"1..{min(w, h)}")
+                raise TextureError(
+                    f"{where}.squares: {squares!r} must be an integer in 1..{min(w, h)}"
+                )
             colors = spec.get("colors", [[1, 1, 1], [0, 0, 0]])
             if not isinstance(colors, list) or len(colors) != 2:
                 raise TextureError(f"{where}.colors: must be two [r, g, b] colours")
@@ -316,8 +441,7 @@ def load_texture(spec, base_dir: str | Path = ".", where: str = "texture", name:
         elif kind == "noise":
             seed = spec.get("seed", 0)
             octaves = spec.get("octaves", 5)
-            if not isinstance(seed, int) or not isinstance(octaves, int) or not (
-                    1 <= octaves <= 8):
+            if not isinstance(seed, int) or not isinstance(octaves, int) or not (1 <= octaves <= 8):
                 raise TextureError(f"{where}: seed must be an integer and octaves in 1..8")
             img = to_u8(value_noise((w, h), seed, octaves))
         elif kind == "gradient":
@@ -330,6 +454,8 @@ def load_texture(spec, base_dir: str | Path = ".", where: str = "texture", name:
         path = Path(source)
         if not path.is_absolute():
             path = Path(base_dir) / path
+        if path.suffix.lower() == ".dds":
+            return _load_dds(path, spec, where, name or source, flt, wrap)
         img = to_u8(_read_png(path, f"{where}.source"))
     if size is not None and (img.shape[1], img.shape[0]) != size:
         img = resize_u8(img, size)
@@ -364,8 +490,60 @@ def load_texture(spec, base_dir: str | Path = ".", where: str = "texture", name:
         rgb = u8 if u8.shape[2] == 3 else np.repeat(u8, 3, axis=2)
         texels, blocks, u8 = dxt1_roundtrip(rgb, mode)
     mips = build_mips(texels) if spec.get("mipmap", False) else None
-    return Texture(texels=texels, name=name or source, filter=flt, wrap=wrap, u8=u8,
-                   blocks=blocks, dxt1_mode=mode, mips=mips)
+    return Texture(
+        texels=texels,
+        name=name or source,
+        filter=flt,
+        wrap=wrap,
+        u8=u8,
+        blocks=blocks,
+        dxt1_mode=mode,
+        mips=mips,
+    )
+
+
+def _load_dds(path: Path, spec: dict, where: str, name: str, flt: str, wrap: str) -> Texture:
+    """A DXT1 .dds file (TX's :mod:`model.dds`): the blocks are what the hardware reads, so
+    the texels are their float decode and no option that would change them is allowed; the
+    file's own mip levels become the mip chain when ``mipmap`` is set."""
+    from . import dds, dxt1
+
+    bad = sorted(
+        set(spec)
+        & {"size", "tint", "invert", "contrast", "dxt1", "squares", "colors", "seed", "octaves"}
+    )
+    if bad:
+        raise TextureError(
+            f"{where}.{bad[0]}: not allowed for a .dds texture (its DXT1 blocks are used as stored)"
+        )
+    if not path.exists():
+        raise TextureError(f"{where}.source: texture file {str(path)!r} does not exist")
+    try:
+        tex = dds.read_dds(path)
+    except dds.DDSError as exc:
+        raise TextureError(f"{where}.source: {exc}") from None
+    w, h = tex.width, tex.height
+    texels = dxt1.decode_float(tex.levels[0], w, h)[..., :3]
+    u8 = dxt1.decode(tex.levels[0], w, h, "ideal", alpha=False)[..., :3]
+    mips = None
+    if spec.get("mipmap", False):
+        if len(tex.levels) > 1:
+            mips = [
+                dxt1.decode_float(lv, *tex.level_size(k))[..., :3]
+                for k, lv in enumerate(tex.levels)
+            ]
+        else:
+            mips = build_mips(texels)
+    return Texture(
+        texels=texels,
+        name=name,
+        filter=flt,
+        wrap=wrap,
+        u8=u8,
+        blocks=tex.levels[0],
+        dxt1_mode="ideal",
+        mips=mips,
+    )
 
 
 def grey(texels: np.ndarray) -> np.ndarray:

@@ -54,7 +54,7 @@ from model.errors import AkcelError
 from .streams import StreamRun, StreamTimeout
 
 #: bump when the harness or the file format changes, so cached builds are rebuilt
-HARNESS_VERSION = 3
+HARNESS_VERSION = 4
 _MAGIC_IN = 0x414B43454C494E31  # "AKCELIN1"
 _MAGIC_OUT = 0x414B43454C4F5531  # "AKCELOU1"
 _SHELL_TOP = "akcel_sim_top"
@@ -113,7 +113,7 @@ def verilator_version() -> str:
 
 
 def _check_build_tools():
-    for tool in ("perl", "make"):
+    for tool in ("perl",):
         if shutil.which(tool) is None:
             raise ToolMissing(f"the compiled engine needs '{tool}' (apt-get install {tool})")
     if shutil.which(os.environ.get("CXX", "g++")) is None:
@@ -232,6 +232,36 @@ def _cpp_get(expr: str, width: int, dst: str) -> str:
     return f"{dst}[0] = {expr};"
 
 
+@dataclass
+class MemoryPort:
+    """A top-level ``hdl.memport.MemPortSignature`` member: the harness plays the memory
+    (:class:`sim.memory.MemoryModel`'s behaviour, cycle for cycle)."""
+
+    name: str
+    addr_width: int
+    data_width: int
+    ports: dict[str, VerilogPort]  #: "rq_valid", "rq_ready", "rq_payload", "rs_...", "wq_..."
+
+    @property
+    def data_words(self) -> int:
+        return (self.data_width + 31) // 32
+
+
+_MEM_CHANNELS = {"rq": "read_req", "rs": "read_resp", "wq": "write_req"}
+
+
+def component_memories(component) -> dict[str, tuple[int, int]]:
+    """Top-level memory-port members (initiator side): name -> (addr_width, data_width)."""
+    out = {}
+    for name, member in component.signature.members.items():
+        if not member.is_signature or member.flow != wiring.Out:
+            continue
+        sig = member.signature
+        if set(sig.members) == set(_MEM_CHANNELS.values()) and hasattr(sig, "addr_width"):
+            out[name] = (sig.addr_width, sig.data_width)
+    return out
+
+
 _HARNESS_TEMPLATE = (Path(__file__).parent / "compiled_harness" / "stream_harness.cc").read_text()
 
 
@@ -246,6 +276,7 @@ class _Layout:
     observed: list[VerilogPort]
     clk: str | None
     rst: str | None
+    memories: list[MemoryPort] = field(default_factory=list)
 
 
 def _plan(component, verilog_text: str, module: str) -> _Layout:
@@ -263,12 +294,25 @@ def _plan(component, verilog_text: str, module: str) -> _Layout:
         streams.append(
             StreamPort(name, direction, width, port("valid"), port("ready"), port("payload"))
         )
+    memories = []
+    for name, (aw, dw) in component_memories(component).items():
+        mports = {}
+        for short, chan in _MEM_CHANNELS.items():
+            for role in ("valid", "ready", "payload"):
+                p = ports.get(f"{name}__{chan}__{role}")
+                if p is None:
+                    raise CompileError(
+                        f"{module}: memory port {name} has no Verilog port {name}__{chan}__{role}"
+                    )
+                used.add(p.name)
+                mports[f"{short}_{role}"] = p
+        memories.append(MemoryPort(name, aw, dw, mports))
     clk = "clk" if "clk" in ports else None
     rst = "rst" if "rst" in ports else None
     used.update(x for x in (clk, rst) if x)
     config = [p for p in ports.values() if p.name not in used and p.direction == "input"]
     observed = [p for p in ports.values() if p.name not in used and p.direction == "output"]
-    return _Layout(module, ports, streams, config, observed, clk, rst)
+    return _Layout(module, ports, streams, config, observed, clk, rst, memories)
 
 
 def _harness_cpp(lay: _Layout) -> str:
@@ -284,6 +328,11 @@ def _harness_cpp(lay: _Layout) -> str:
         load.append(f"    fe[{j}].words = {s.words}; fe[{j}].load();")
     for j, s in enumerate(outs):
         load.append(f"    co[{j}].words = {s.words}; co[{j}].load();")
+    for j, mp in enumerate(lay.memories):
+        load.append(
+            f"    me[{j}].aw = {mp.addr_width}; me[{j}].dw = {mp.data_width}; "
+            f"me[{j}].dwords = {mp.data_words}; me[{j}].load();"
+        )
     cfg_words = sum(p.words for p in lay.config)
     set_cfg = [f"    rd(cfg, {cfg_words * 4});"] if cfg_words else []
     off = 0
@@ -321,6 +370,25 @@ def _harness_cpp(lay: _Layout) -> str:
             grab.append("            " + _cpp_get(sig(s.payload), s.payload.width, "d"))
         grab.append(f"            co[{j}].got++;")
         sample.append(f"        if (out_fire[{j}]) {{\n" + "\n".join(grab) + "\n        }")
+    mem_end = []
+    for j, mp in enumerate(lay.memories):
+        q = mp.ports
+        drive.append(f"        {sig(q['rq_ready'])} = me[{j}].rd_ok;")
+        drive.append(f"        {sig(q['wq_ready'])} = me[{j}].wr_ok;")
+        drive.append(f"        {sig(q['rs_valid'])} = me[{j}].head;")
+        drive.append(
+            f"        if (me[{j}].head) "
+            + _cpp_set(sig(q["rs_payload"]), q["rs_payload"].width, f"me[{j}].head_data()")
+        )
+        ra, wp = q["rq_payload"], q["wq_payload"]
+        sample.append(
+            f"        bool m{j}_rv = {sig(q['rq_valid'])}, m{j}_wv = "
+            f"{sig(q['wq_valid'])}, m{j}_rsr = {sig(q['rs_ready'])};"
+        )
+        sample.append(f"        uint32_t m{j}_ra[{ra.words}], m{j}_wp[{wp.words}];")
+        sample.append("        " + _cpp_get(sig(ra), ra.width, f"m{j}_ra"))
+        sample.append("        " + _cpp_get(sig(wp), wp.width, f"m{j}_wp"))
+        mem_end.append(f"        me[{j}].end_cycle(m{j}_rv, m{j}_ra, m{j}_wv, m{j}_wp, m{j}_rsr);")
     if lay.clk:
         edge = [
             f"        top->p{idx[lay.clk]} = 1; top->eval();",
@@ -328,6 +396,11 @@ def _harness_cpp(lay: _Layout) -> str:
         ]
     else:
         edge = []
+    edge += mem_end
+    wait_cases = []
+    for k, p in enumerate(lay.observed):
+        if p.width <= 64:
+            wait_cases.append(f"                case {k}: v = (uint64_t){sig(p)}; break;")
     observe = []
     obs_words = 0
     for p in lay.observed:
@@ -341,6 +414,8 @@ def _harness_cpp(lay: _Layout) -> str:
         "MAGIC_OUT": str(_MAGIC_OUT),
         "N_IN": str(len(ins)),
         "N_OUT": str(len(outs)),
+        "N_MEM": str(len(lay.memories)),
+        "WAIT_CASES": "\n".join(wait_cases),
         "CFG_WORDS": str(cfg_words),
         "OBS_WORDS": str(obs_words),
         "LOAD": "\n".join(load),
@@ -407,6 +482,8 @@ class CompiledRun(StreamRun):
     signals: dict[str, int] = field(default_factory=dict)
     #: wall-clock seconds of the harness run (without the build)
     seconds: float = 0.0
+    #: memory-port name -> MemoryResult (final contents, traffic counters)
+    memories: dict = field(default_factory=dict)
 
 
 class CompiledModel:
@@ -457,16 +534,32 @@ class CompiledModel:
         max_cycles: int | None = None,
         config: Mapping[str, int] | None = None,
         drain: int = 16,
+        memories: Mapping[str, MemoryImage] | None = None,
+        wait_for: Mapping[str, int] | None = None,
     ) -> CompiledRun:
         """Stream ``inputs`` (port -> payload ints) through, collect ``outputs`` (port ->
-        count). Same arguments and result as :func:`sim.streams.run_streams`."""
-        ins = [s for s in self.layout.streams if s.direction == "in"]
-        outs = [s for s in self.layout.streams if s.direction == "out"]
-        for kind, given, have in (("input", inputs, ins), ("output", outputs, outs)):
+        count). Same arguments and result as :func:`sim.streams.run_streams`.
+
+        ``memories``: memory-port name -> :class:`MemoryImage` (words, timing, initial
+        contents); the harness plays each like ``sim.memory.MemoryModel`` with the same
+        config, and the final contents and traffic counters come back in
+        :attr:`CompiledRun.memories`. ``wait_for``: non-stream output -> value; once every
+        stream is done the run goes on until all of them hold their value (e.g.
+        ``{"idle": 1}`` for a block whose work ends in memory writes).
+        """
+        lay = self.layout
+        ins = [s for s in lay.streams if s.direction == "in"]
+        outs = [s for s in lay.streams if s.direction == "out"]
+        memories = dict(memories or {})
+        for kind, given, have in (
+            ("input", inputs, ins),
+            ("output", outputs, outs),
+            ("memory", memories, lay.memories),
+        ):
             names = {s.name for s in have}
             if set(given) - names:
                 raise AkcelError(
-                    f"{self.name}: no {kind} stream named "
+                    f"{self.name}: no {kind} port named "
                     f"{sorted(set(given) - names)} (has {sorted(names)})"
                 )
         total_in = sum(len(v) for v in inputs.values())
@@ -475,7 +568,8 @@ class CompiledModel:
             slow = 1.0 / max(1e-3, min(valid_prob, ready_prob))
             max_cycles = int(200 + 4 * slow * (total_in + total_out)) + 1000
         seeds = _port_seeds(seed, list(inputs), list(outputs))
-        buf = bytearray(struct.pack("<4Q", _MAGIC_IN, max_cycles, drain, max_cycles + drain + 4))
+        hard_stop = max_cycles + drain + 4
+        buf = bytearray(struct.pack("<4Q", _MAGIC_IN, max_cycles, drain, hard_stop))
         for s in ins:
             items = inputs.get(s.name, [])
             n = len(items)
@@ -486,16 +580,35 @@ class CompiledModel:
             else:
                 buf += b"\x00"
         for s in outs:
-            count = int(outputs.get(s.name, 0))
-            buf += struct.pack("<Q", count)
-            if ready_prob < 1.0 and s.name in outputs:
-                nbits = max_cycles + drain + 8
+            active = s.name in outputs
+            buf += struct.pack("<BQ", int(active), int(outputs.get(s.name, 0)))
+            if ready_prob < 1.0 and active:
+                nbits = hard_stop + 8
                 bits = ready_bits(seeds[s.name], nbits, ready_prob)
                 buf += b"\x01" + struct.pack("<Q", nbits)
                 buf += np.packbits(bits, bitorder="little").tobytes()
             else:
                 buf += b"\x00"
+        for mp in lay.memories:
+            img = memories.get(mp.name)
+            if img is None:
+                buf += b"\x00"
+                continue
+            buf += b"\x01" + img.encode(mp, f"{self.name}.{mp.name}")
         buf += self._config_words(config)
+        wait = []
+        obs_index = {p.name: k for k, p in enumerate(lay.observed)}
+        for key, value in (wait_for or {}).items():
+            k = obs_index.get(key.replace(".", "__"))
+            if k is None or lay.observed[k].width > 64:
+                raise AkcelError(
+                    f"{self.name}: wait_for {key!r} is not a status output of at "
+                    f"most 64 bits (outputs: {sorted(obs_index)})"
+                )
+            wait.append((k, int(value)))
+        buf += struct.pack("<Q", len(wait))
+        for k, v in wait:
+            buf += struct.pack("<QQ", k, v)
         with tempfile.TemporaryDirectory(prefix="akcel_run_") as tmp:
             fin, fout = Path(tmp) / "in.bin", Path(tmp) / "out.bin"
             fin.write_bytes(bytes(buf))
@@ -504,6 +617,10 @@ class CompiledModel:
                 [str(self.exe), str(fin), str(fout)], capture_output=True, text=True
             )
             seconds = time.perf_counter() - t0
+            if proc.returncode == 4 and "MemoryAccessError" in proc.stderr:
+                from .memory import MemoryAccessError
+
+                raise MemoryAccessError(proc.stderr.strip().split(": ", 1)[1])
             if proc.returncode != 0:
                 raise CompileError(
                     f"{self.name}: compiled model failed (exit "
@@ -538,7 +655,23 @@ class CompiledModel:
             if s.name in outputs:
                 run.outputs[s.name] = _ints(words, s.payload_width)
                 run.out_cycles[s.name] = cyc
-        for p in self.layout.observed:
+        for mp in lay.memories:
+            img = memories.get(mp.name)
+            if img is None:
+                continue
+            counters = dict(zip(_MEM_COUNTERS, struct.unpack_from("<9Q", data, pos)))
+            pos += 72
+            n = img.words * mp.data_words
+            words = np.frombuffer(data, "<u4", n, pos).reshape(img.words, mp.data_words)
+            pos += 4 * n
+            if mp.data_width <= 64:
+                store = words[:, 0].astype(np.uint64)
+                if mp.data_words == 2:
+                    store |= words[:, 1].astype(np.uint64) << np.uint64(32)
+            else:
+                store = np.array(_ints(words, mp.data_width), dtype=object)
+            run.memories[mp.name] = MemoryResult(store, counters)
+        for p in lay.observed:
             w = np.frombuffer(data, "<u4", p.words, pos).reshape(1, p.words)
             pos += 4 * p.words
             run.signals[p.name] = _ints(w, p.width)[0]
@@ -553,7 +686,82 @@ class CompiledModel:
                 raise StreamTimeout(
                     f"{self.name}.{name}: {got} items, {got - count} more than the {count} expected"
                 )
+        if _hard and (wait or not outputs):
+            raise StreamTimeout(
+                f"{self.name}: still running after {run.cycles} cycles "
+                f"(deadline {max_cycles}; waiting for {dict(wait_for or {})})"
+            )
         return run
+
+
+#: sim.memory.MemoryModel.counters, in the harness's order
+_MEM_COUNTERS = (
+    "reads",
+    "writes",
+    "bytes_read",
+    "bytes_written",
+    "read_wait_cycles",
+    "write_wait_cycles",
+    "response_wait_cycles",
+    "stall_cycles",
+    "cycles",
+)
+
+
+@dataclass
+class MemoryImage:
+    """A memory behind one memory port of a compiled run: ``words`` words, the timing of
+    :class:`sim.memory.MemoryConfig` (default: its defaults), initial contents ``init``
+    (``words`` integers; default zeros)."""
+
+    words: int
+    config: object = None
+    init: object = None
+
+    def encode(self, mp: MemoryPort, what: str) -> bytes:
+        from .memory import MemoryConfig
+
+        cfg = self.config or MemoryConfig()
+        words = int(self.words)
+        if not 1 <= words <= (1 << mp.addr_width):
+            raise AkcelError(f"{what}: {words} words do not fit a {mp.addr_width}-bit address")
+        lo, hi = cfg.latency_range
+        seed = abs(int(cfg.seed))
+        key = []
+        while True:  # random.Random(int) seeds MT19937 with the 32-bit words of |seed|
+            key.append(seed & 0xFFFFFFFF)
+            seed >>= 32
+            if not seed:
+                break
+        out = struct.pack(
+            "<QQQddQQ",
+            words,
+            lo,
+            hi,
+            float(cfg.words_per_clock),
+            float(cfg.stall_prob),
+            int(cfg.max_outstanding),
+            len(key),
+        )
+        out += struct.pack(f"<{len(key)}I", *key)
+        if self.init is None:
+            return out + b"\x00"
+        init = np.asarray(self.init)
+        if init.shape != (words,):
+            raise AkcelError(f"{what}: init has shape {init.shape}, expected ({words},)")
+        return (
+            out
+            + b"\x01"
+            + _words(
+                list(init) if init.dtype == object else init, mp.data_words, what, mp.data_width
+            )
+        )
+
+
+@dataclass
+class MemoryResult:
+    store: np.ndarray  #: final contents (uint64, or Python ints for words over 64 bits)
+    counters: dict  #: the traffic counters of sim.memory.MemoryModel
 
 
 def _words(items: Sequence[int], words: int, what: str, width: int) -> bytes:
@@ -562,12 +770,14 @@ def _words(items: Sequence[int], words: int, what: str, width: int) -> bytes:
     if n == 0:
         return b""
     arr = np.asarray(items)
-    if arr.dtype != object and words <= 2:
-        a = arr.astype(np.int64)
-        if a.min() < 0 or (width < 63 and a.max() >= (1 << width)):
-            bad = a.min() if a.min() < 0 else a.max()
-            raise AkcelError(f"{what}: payload {int(bad)} is not a {width}-bit unsigned value")
-        u = a.astype(np.uint64)
+    if arr.dtype.kind in "iu" and words <= 2:
+        if arr.dtype.kind == "i" and arr.min() < 0:
+            raise AkcelError(
+                f"{what}: payload {int(arr.min())} is not a {width}-bit unsigned value"
+            )
+        u = arr.astype(np.uint64)
+        if width < 64 and u.max() >= np.uint64(1 << width):
+            raise AkcelError(f"{what}: payload {int(u.max())} is not a {width}-bit unsigned value")
         out = np.empty((n, words), dtype="<u4")
         out[:, 0] = (u & 0xFFFFFFFF).astype(np.uint32)
         if words == 2:
@@ -613,20 +823,91 @@ def _verilog_from_rtlil(il_text: str) -> str:
     return verilog._convert_rtlil_text(il_text)
 
 
+_DEFINES = [
+    "-DVERILATOR=1",
+    "-DVM_COVERAGE=0",
+    "-DVM_SC=0",
+    "-DVM_TIMING=0",
+    "-DVM_TRACE=0",
+    "-DVM_TRACE_FST=0",
+    "-DVM_TRACE_VCD=0",
+    "-DVM_TRACE_SAIF=0",
+]
+_RUNTIME_SOURCES = ("verilated.cpp", "verilated_threads.cpp")
+
+
+def _cxx() -> str:
+    return os.environ.get("CXX", "g++")
+
+
+def _include_dirs(argv: list[str], env: dict) -> list[str]:
+    root = env.get("VERILATOR_ROOT")
+    if root is None:  # a system Verilator: ask it
+        out = subprocess.run(
+            [*argv, "--getenv", "VERILATOR_ROOT"], env=env, capture_output=True, text=True
+        )
+        root = out.stdout.strip()
+    inc = Path(root) / "include"
+    return [f"-I{inc}", f"-I{inc / 'vltstd'}"]
+
+
+def _runtime_objects(root: Path, includes: list[str], version: str) -> list[Path]:
+    """Verilator's runtime (verilated.cpp ...) compiled once per machine and reused by
+    every build: it is most of a build's compile time (about 6 s of 9)."""
+    key = hashlib.sha256("|".join([version, _cxx(), *includes, *_DEFINES]).encode())
+    folder = root / f"_runtime-{key.hexdigest()[:16]}"
+    objs = [folder / (Path(src).stem + ".o") for src in _RUNTIME_SOURCES]
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / f"{folder.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if all(o.exists() for o in objs):
+            return objs
+        tmp = Path(tempfile.mkdtemp(prefix="_runtime-", dir=root))
+        inc = includes[0][2:]
+        procs = [
+            subprocess.Popen(
+                [
+                    _cxx(),
+                    "-O2",
+                    *includes,
+                    *_DEFINES,
+                    "-c",
+                    "-o",
+                    str(tmp / o.name),
+                    str(Path(inc) / src),
+                ],
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for src, o in zip(_RUNTIME_SOURCES, objs)
+        ]
+        for p in procs:
+            err = p.communicate()[1]
+            if p.returncode != 0:
+                raise CompileError(f"compiling the Verilator runtime failed: {err[-1500:]}")
+        if folder.exists():
+            shutil.rmtree(folder)
+        tmp.rename(folder)
+        return objs
+
+
 def compile_component(
-    component, name: str = "dut", *, threads: int | None = None, progress: bool = False
+    component, name: str = "dut", *, progress: bool = False, opt: str = "-O2"
 ) -> CompiledModel:
     """Verilate ``component`` (a ``wiring.Component`` with stream ports) once; cached.
 
     ``name`` becomes the Verilog module name. Raises :class:`ToolMissing` when Verilator
     or the C++ toolchain is not installed and :class:`CompileError` when a build fails.
+    A build is Verilator (C++ generation, well under a second) plus one C++ compile of
+    the model and harness (1-3 s for a block); Verilator's runtime is compiled once.
     """
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name) or name == _SHELL_TOP:
         raise AkcelError(f"compile_component: {name!r} is not a usable Verilog module name")
     il_text = _rtlil(component, name)
     argv, env = verilator_env()
+    version = verilator_version()
     key = hashlib.sha256()
-    for part in (il_text, str(HARNESS_VERSION), _HARNESS_TEMPLATE, verilator_version()):
+    for part in (il_text, str(HARNESS_VERSION), _HARNESS_TEMPLATE, version, opt):
         key.update(part.encode())
     digest = key.hexdigest()[:20]
     root = build_root()
@@ -640,23 +921,25 @@ def compile_component(
             return CompiledModel(name, exe, _plan(component, verilog_text, name), final, False)
         _check_build_tools()
         t0 = time.perf_counter()
+        if progress:
+            print(f"akcel: building the compiled model of {name} (Verilator)...", flush=True)
         verilog_text = _verilog_from_rtlil(il_text)
         lay = _plan(component, verilog_text, name)
+        includes = _include_dirs(argv, env)
+        runtime = _runtime_objects(root, includes, version)
         tmp = Path(tempfile.mkdtemp(prefix=f"{name}-", dir=root))
+        log = tmp / "build.log"
         try:
             (tmp / f"{name}.v").write_text(verilog_text)
             (tmp / "shell.v").write_text(_shell_verilog(name, lay.ports))
             (tmp / "harness.cc").write_text(_harness_cpp(lay))
-            jobs = str(threads or min(4, os.cpu_count() or 1))
-            cmd = [
+            verilate = [
                 *argv,
                 "--cc",
-                "--exe",
-                "--build",
-                "-j",
-                jobs,
                 "-O3",
                 "--x-assign",
+                "fast",
+                "--x-initial",
                 "fast",
                 "-Wno-fatal",
                 "-Wno-lint",
@@ -666,36 +949,146 @@ def compile_component(
                 _SHELL_TOP,
                 "--Mdir",
                 "obj",
-                "-o",
-                "sim",
-                "-CFLAGS",
-                "-O2",
                 "shell.v",
                 f"{name}.v",
-                "harness.cc",
             ]
-            if progress:
-                print(f"akcel: building compiled model of {name} (Verilator)...", flush=True)
-            proc = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
-            (tmp / "build.log").write_text(proc.stdout + proc.stderr)
-            if proc.returncode != 0 or not (tmp / "obj" / "sim").exists():
-                errors = [
-                    ln
-                    for ln in (proc.stdout + proc.stderr).splitlines()
-                    if "Error" in ln or "error" in ln
-                ]
+            proc = subprocess.run(verilate, cwd=tmp, env=env, capture_output=True, text=True)
+            log.write_text(" ".join(verilate) + "\n" + proc.stdout + proc.stderr)
+            if proc.returncode != 0:
                 raise CompileError(
-                    f"{name}: Verilator build failed (log: {tmp / 'build.log'}):"
-                    f" {' | '.join(errors[:8])}"
+                    f"{name}: Verilator rejected the Verilog (log: {log}): "
+                    + _errors(proc.stdout + proc.stderr)
                 )
-            shutil.copy2(tmp / "obj" / "sim", tmp / "sim")
+            # one translation unit: the generated model files and the harness
+            sources = sorted(p.name for p in (tmp / "obj").glob(f"V{_SHELL_TOP}*.cpp"))
+            unity = "".join(f'#include "{src}"\n' for src in sources)
+            (tmp / "obj" / "model_all.cpp").write_text(unity + '#include "../harness.cc"\n')
+            compile_cmd = [
+                _cxx(),
+                opt,
+                "-Iobj",
+                *includes,
+                *_DEFINES,
+                "obj/model_all.cpp",
+                *map(str, runtime),
+                "-o",
+                "sim",
+                "-pthread",
+            ]
+            proc = subprocess.run(compile_cmd, cwd=tmp, capture_output=True, text=True)
+            with open(log, "a") as fh:
+                fh.write(" ".join(compile_cmd) + "\n" + proc.stdout + proc.stderr)
+            if proc.returncode != 0 or not (tmp / "sim").exists():
+                raise CompileError(
+                    f"{name}: compiling the Verilated model failed (log: {log}):"
+                    " " + _errors(proc.stdout + proc.stderr)
+                )
             shutil.rmtree(tmp / "obj", ignore_errors=True)  # keep the cache small
             (tmp / "build_seconds.txt").write_text(f"{time.perf_counter() - t0:.2f}\n")
             if final.exists():
                 shutil.rmtree(final)
             tmp.rename(final)
         except BaseException:
-            if tmp.exists() and not (tmp / "build.log").exists():
+            if tmp.exists() and not log.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
             raise
         return CompiledModel(name, exe, lay, final, True)
+
+
+def _errors(text: str) -> str:
+    lines = [ln for ln in text.splitlines() if "rror" in ln]
+    return " | ".join(lines[:8]) or text.strip()[-1500:]
+
+
+# ---------------------------------------------------------------------------------------
+# One call for both engines
+
+
+def _memory_port_name(dut, mem) -> str:
+    for name in dut.signature.members:
+        if getattr(dut, name, None) is mem.port:
+            return name
+    raise AkcelError(f"{type(dut).__name__}: MemoryModel is not on a top-level memory port")
+
+
+def run_engine(
+    engine: str,
+    dut,
+    inputs: Mapping[str, Sequence[int]],
+    outputs: Mapping[str, int],
+    *,
+    name: str | None = None,
+    config: Mapping[str, int] | None = None,
+    memories: Sequence = (),
+    wait_for: Mapping[str, int] | None = None,
+    **kw,
+) -> StreamRun:
+    """``run_streams`` (``engine="pysim"``) or the compiled engine (``"compiled"``) with one
+    set of arguments, so an RTL path supports both with one call.
+
+    ``config``: input port -> value, held for the run (pysim: set before the first
+    cycle). ``memories``: :class:`sim.memory.MemoryModel` objects on the block's memory
+    ports; with the compiled engine their ``store`` is the initial contents, and their
+    ``store`` and ``counters`` are updated in place afterwards, as pysim does.
+    ``wait_for``: status output -> value that ends the run once the streams are done
+    (pysim: a ``finish`` testbench that waits for it). Other keywords go to both engines
+    (``seed``, ``valid_prob``, ``ready_prob``, ``max_cycles``, ``drain``).
+    """
+    if engine == "pysim":
+        from .streams import run_streams
+
+        setup = finish = None
+        if config:
+
+            async def setup(ctx):
+                for port, value in config.items():
+                    sig = getattr(dut, port)
+                    ctx.set(sig.as_value() if hasattr(sig, "as_value") else sig, value)
+
+        if wait_for:
+
+            async def finish(ctx):
+                sigs = [getattr(dut, k) for k in wait_for]
+                sigs = [s.as_value() if hasattr(s, "as_value") else s for s in sigs]
+                want = list(wait_for.values())
+                ins = [getattr(dut, k) for k in inputs]
+                counts = [len(v) for v in inputs.values()]
+                taken = [0] * len(ins)
+                while True:
+                    probes = [*sigs, *[p.valid for p in ins], *[p.ready for p in ins]]
+                    vals = (await ctx.tick().sample(*probes))[-len(probes) :]
+                    cur, vr = vals[: len(sigs)], vals[len(sigs) :]
+                    for k in range(len(ins)):
+                        taken[k] += int(vr[k] and vr[len(ins) + k])
+                    if taken == counts and [int(v) for v in cur] == want:
+                        return
+
+        return run_streams(
+            dut,
+            inputs,
+            outputs,
+            setup=setup,
+            finish=finish,
+            extra_processes=[m.process for m in memories],
+            **kw,
+        )
+    if engine != "compiled":
+        raise AkcelError(f"engine {engine!r}: allowed 'pysim' or 'compiled'")
+    model = compile_component(dut, name or type(dut).__name__.lower())
+    images = {
+        _memory_port_name(dut, m): (m, MemoryImage(m.words, m.config, m.store.copy()))
+        for m in memories
+    }
+    run = model.run(
+        inputs,
+        outputs,
+        config=config,
+        wait_for=wait_for,
+        memories={k: img for k, (_m, img) in images.items()},
+        **kw,
+    )
+    for k, (mem, _img) in images.items():
+        res = run.memories[k]
+        mem.store[:] = res.store
+        mem.counters.update(res.counters)
+    return run

@@ -10,7 +10,8 @@ the total weight. The resolved frame is compared with the float golden AA frame
 (:func:`model.aa.render_hw_scene`) and checked bit for bit against the integer model
 (:class:`model.accum_int.AccumBuffer`).
 
-The passes come from the float model, not from the Gouraud RTL (``report.json``:
+The passes come from the float model by default; ``render(scene, passes="gouraud-rtl")``
+draws each pass with the Gouraud rasterizer RTL instead (``report.json``:
 ``passes_source``).
 
 :func:`run_blender` is the generic driver (commands + pixel frames in, resolved pixels,
@@ -130,6 +131,7 @@ def run_blender(
         raise ValueError("run_blender: the command list must end with a RESOLVE")
     words = memory_words or cfg.base_addr + cfg.words
     if words < cfg.base_addr + cfg.words:
+        dut._MustUse__silence = True
         raise AccumConfigError(
             f"a {cfg.width}x{cfg.height} accumulation buffer at base {cfg.base_addr} needs "
             f"{cfg.base_addr + cfg.words} words; the memory holds {words}"
@@ -200,18 +202,48 @@ def _quantize(frame) -> np.ndarray:
     )
 
 
-def scene_passes(scene):
-    """(frames uint8, weight, scale) of ``scene``'s AA passes from the float model."""
+PASS_SOURCES = ("model", "gouraud-rtl")
+
+
+def scene_passes(scene, source: str = "model", engine: str = "pysim"):
+    """(frames uint8, scale) of ``scene``'s AA passes.
+
+    ``source="model"``: the float model (:func:`model.raster.render_hw_pass`), quantized
+    to RGB888. ``"gouraud-rtl"``: each pass is the scene moved by the pass offset (and
+    multiplied by the ogss scale) drawn by the Gouraud rasterizer RTL
+    (:func:`sim.rtl_gouraud.render`, ``engine`` pysim or compiled).
+    """
     from model.aa import aa_pattern
     from model.raster import render_hw_pass
 
+    if source not in PASS_SOURCES:
+        raise AkcelError(f"pass source {source!r}: allowed {', '.join(PASS_SOURCES)}")
     pat = aa_pattern(scene.aa)
-    if pat.kind == "ogss":
-        k = int(pat.scale)
-        return [_quantize(render_hw_pass(scene, scale=k))], k
+    k = int(pat.scale) if pat.kind == "ogss" else 1
     offsets = np.asarray(pat.offsets, dtype=np.float64).reshape(-1, 2)
-    frames = [_quantize(render_hw_pass(scene, offset=(float(o[0]), float(o[1])))) for o in offsets]
-    return frames, 1
+    if pat.kind == "ogss":
+        offsets = np.zeros((1, 2))
+    if source == "model":
+        return [
+            _quantize(render_hw_pass(scene, offset=(float(o[0]), float(o[1])), scale=k))
+            for o in offsets
+        ], k
+    import dataclasses
+
+    from . import rtl_gouraud
+
+    frames = []
+    for i, o in enumerate(offsets):
+        sub = dataclasses.replace(
+            scene,
+            width=scene.width * k,
+            height=scene.height * k,
+            xy=(scene.xy + o) * k,
+            aa="none",
+            name=f"{scene.name}_pass{i}",
+        )
+        frames.append(rtl_gouraud.render(sub, engine=engine, progress=False).frame)
+    return frames, k
 
 
 def render(
@@ -226,8 +258,14 @@ def render(
     max_weight: int = 256,
     rgb565: bool = False,
     dither: bool = False,
+    passes: str = "model",
+    passes_engine: str = "pysim",
 ) -> RenderResult:
-    """Accumulate and resolve ``scene``'s AA passes through the RTL; see the module doc."""
+    """Accumulate and resolve ``scene``'s AA passes through the RTL; see the module doc.
+
+    ``passes``: where the passes come from, ``"model"`` (default) or ``"gouraud-rtl"``
+    (:func:`scene_passes`; ``passes_engine`` is then the rasterizer's engine).
+    """
     from model.aa import render_hw_scene
 
     if engine != "pysim":
@@ -240,7 +278,7 @@ def render(
         raise AkcelError(
             f"scene {scene.name!r} has aa 'none': the accumulation path needs an AA mode"
         )
-    frames, scale = scene_passes(scene)
+    frames, scale = scene_passes(scene, passes, passes_engine)
     n = len(frames)
     divisor = n * scale * scale
     cfg = AccumConfig(
@@ -293,7 +331,9 @@ def render(
             "passes": n,
             "scale": scale,
             "divisor": divisor,
-            "passes_source": "float model (model.raster.render_hw_pass), quantized to RGB888",
+            "passes_source": "float model (model.raster.render_hw_pass), quantized to RGB888"
+            if passes == "model"
+            else f"Gouraud rasterizer RTL (sim.rtl_gouraud, {passes_engine})",
             "output_format": ("rgb565" + ("+dither" if dither else "")) if rgb565 else "rgb888",
             "fragments": run.pixels_in,
             "cycles_per_pass": per_cmd[:n],

@@ -102,7 +102,7 @@ def pack_config(unit: LightingUnit, cfg: li.LightingConfig) -> int:
         vals[("mat_specular", c)] = cfg.mat_specular[c]
         for k in range(unit.n_lights):
             vals[("light_rgb", k, c)] = cfg.light_rgb[k, c]
-    return pack_leaves(unit.config.shape(), vals)[0]
+    return pack_leaves(unit.regs.shape(), vals)[0]
 
 
 def unpack_outputs(unit: LightingUnit, words) -> dict:
@@ -121,7 +121,7 @@ def config_setup(unit: LightingUnit, cfg: li.LightingConfig):
     word = pack_config(unit, cfg)
 
     async def setup(ctx):
-        ctx.set(unit.config.as_value(), word)
+        ctx.set(unit.regs.as_value(), word)
         await ctx.tick().repeat(3)
 
     return setup
@@ -129,3 +129,194 @@ def config_setup(unit: LightingUnit, cfg: li.LightingConfig):
 
 class BumpSceneError(AkcelError):
     """A bump scene cannot be run through the lighting unit."""
+
+
+# ---------------------------------------------------------------------------------------
+# the render path
+
+
+#: the largest raw component the iterator scale aims at (just below 2.0 in signed 2.16)
+_VEC_FULL_SCALE = 1.99
+
+
+def _unit_inputs(scene, frags, sel, mat):
+    """What the texture unit and the iterator deliver for the selected fragments: the
+    normal-map texel (uint8, sampled as the golden samples it), tangent-space L (n, K, 3)
+    and V (n, 3) as raw signed 2.16, each vector scaled by one per-draw constant."""
+    from model.bump import encode_normal_u8, world_to_tangent
+    from model.shading import texture_lod
+
+    nm = mat.normal_map
+    lod = None
+    if nm.mips is not None and frags.duv_dx is not None:
+        lod = texture_lod(nm, frags.duv_dx[sel], frags.duv_dy[sel])
+    # the golden expands 8-bit texels to floats before filtering; re-encoding the filtered
+    # value to 8 bits is what a texture unit with 8-bit filtering delivers (exact for
+    # nearest sampling without mipmaps, within 1/2 LSB otherwise)
+    texel = encode_normal_u8(nm.sample(frags.uv[sel], lod))
+    t, b, n = frags.tangent[sel], frags.bitangent[sel], frags.normal[sel]
+    lt = world_to_tangent(frags.light_vec[sel], t, b, n)
+    vt = world_to_tangent(frags.view_vec[sel], t, b, n)
+
+    def quantize(v, what):
+        peak = np.abs(v).max(axis=tuple(range(v.ndim - 1)) if v.ndim == 3 else None)
+        peak = np.where(peak > 0, peak, 1.0)
+        scale = _VEC_FULL_SCALE / peak
+        return li.VEC_IN.to_raw(v * scale, what)
+
+    light = np.stack([quantize(lt[:, k], f"light {k} vector") for k in range(lt.shape[1])],
+                     axis=1)
+    return texel, light, quantize(vt, "view vector")
+
+
+def scene_config(scene, mat, where: str = "") -> li.LightingConfig:
+    """The unit's registers for one material of ``scene`` (errors name the field)."""
+    for k, light in enumerate(scene.lights):
+        if light.attenuation is not None:
+            raise BumpSceneError(
+                f"{where}lights[{k}].attenuation: the lighting unit takes one colour per "
+                "light per draw; distance attenuation is not supported")
+    if mat.shininess != round(mat.shininess):
+        raise BumpSceneError(f"{where}materials.{mat.name}.shininess: {mat.shininess:g}; "
+                             "the lighting unit takes integer exponents 1..255")
+    try:
+        return li.LightingConfig.from_float(
+            ambient=scene.ambient,
+            light_rgb=np.array([light.color for light in scene.lights]),
+            mat_ambient=mat.ambient, mat_diffuse=mat.diffuse, mat_specular=mat.specular,
+            shininess=int(round(mat.shininess)))
+    except li.LightingConfigError as exc:
+        raise BumpSceneError(
+            f"{where}materials.{mat.name} / lights: {exc} (material reflectances must be "
+            f"in [0, {li.MATERIAL.max_value:.4f}], light colours and ambient in "
+            f"[0, {li.LIGHT.max_value:.4f}])") from None
+
+
+def _run_unit(unit, words, n, cfg, engine, progress_bar, vcd):
+    """Stream ``words`` through ``unit``; returns (output words, cycles)."""
+    if engine == "compiled":
+        from sim.compiled import compile_component
+
+        name = f"lighting_{unit.specular}_{unit.normal_source}_{unit.n_lights}"
+        model = compile_component(unit, name, progress=progress_bar is not None)
+        run = model.run({"i": words}, {"o": n}, config={"regs": pack_config(unit, cfg)})
+        if progress_bar is not None:
+            progress_bar.update(run.cycles)
+        return run.outputs["o"], run.cycles
+    if engine != "pysim":
+        raise BumpSceneError(f"engine {engine!r} unknown; allowed: pysim, compiled")
+    from sim.streams import run_streams
+
+    extra = ()
+    if progress_bar is not None:
+
+        async def ticker(ctx):
+            while True:  # a timed wait is cheaper than waking up every clock
+                await ctx.delay(128e-8)
+                progress_bar.update(128)
+
+        extra = (ticker,)
+    run = run_streams(unit, {"i": words}, {"o": n}, setup=config_setup(unit, cfg),
+                      extra_processes=extra, vcd=vcd)
+    return run.outputs["o"], run.cycles
+
+
+def render(scene, *, engine: str = "pysim", pipes: int = 1, progress: bool = True,
+           vcd: str | None = None, vcd_window=None):
+    """Render a bump scene through the lighting unit; see the module docstring.
+
+    Every mesh must use ``perpixel`` shading with a normal map or bump height map,
+    1..4 lights without distance attenuation; the unit is elaborated with the scene's
+    specular model and the normal-map source. AA modes run one unit pass per AA pass
+    and average the 8-bit frames (ogss: box filter). ``pipes`` > 1 is not modelled by
+    this path (one unit) and is reported as such.
+    """
+    from model.aa import aa_pattern, box_downsample
+    from model.pipeline import fragments, prepare, render_golden
+    from model.scenes import SHADING_MODES, Scene
+
+    from .compare import to_u8
+    from .report import RenderResult
+
+    name = getattr(scene, "name", "")
+    where = f"scene {name!r}: "
+    if not isinstance(scene, Scene):
+        raise BumpSceneError(f"{where}the bump RTL path needs a full scene (camera, lights, "
+                             "materials with bump maps), not a hardware-level triangle list")
+    if not 1 <= len(scene.lights) <= li.MAX_LIGHTS:
+        raise BumpSceneError(f"{where}{len(scene.lights)} lights; the lighting unit takes "
+                             f"1..{li.MAX_LIGHTS}")
+    if scene.specular_model not in li.SPECULAR_MODELS:
+        raise BumpSceneError(f"{where}specular_model {scene.specular_model!r} unknown")
+    perpixel = SHADING_MODES.index("perpixel")
+    configs = {}
+    for mi, mat in enumerate(scene.materials):
+        configs[mi] = scene_config(scene, mat, where)
+    if vcd and engine != "pysim":
+        raise BumpSceneError("--vcd: waveforms are dumped by the pysim engine only")
+    if vcd and vcd_window is not None and progress:
+        print("akcel: note: the pysim waveform covers the first draw (--vcd-window ignored)")
+    pattern = aa_pattern(scene.aa)
+    passes = ([((0.0, 0.0), pattern.scale)] if pattern.kind != "accum"
+              else [(tuple(off), 1) for off in pattern.offsets])
+    prep = prepare(scene)
+    pass_frags = [fragments(scene, off, scale, prep) for off, scale in passes]
+    for frags in pass_frags:
+        bad = np.nonzero(frags.shading != perpixel)[0]
+        if bad.size:
+            mesh = SHADING_MODES[int(frags.shading[bad[0]])]
+            raise BumpSceneError(f"{where}a mesh with {mesh!r} shading is visible; the bump "
+                                 "path lights perpixel meshes only")
+        for mi in np.unique(frags.material):
+            if scene.materials[mi].normal_map is None:
+                raise BumpSceneError(f"{where}materials.{scene.materials[mi].name}: no "
+                                     "normal_map or bump; the bump path needs one")
+    unit = LightingUnit(len(scene.lights), scene.specular_model, "map")
+    total = sum(len(f) for f in pass_frags)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total + 64 * len(pass_frags), unit="cyc", desc=f"{name} lighting",
+                   leave=False)
+    cycles = 0
+    draws = 0
+    frames = []
+    bg = to_u8(scene.background.reshape(1, 1, 3))[0, 0]
+    try:
+        for frags, (_, scale) in zip(pass_frags, passes):
+            frame = np.empty((frags.height, frags.width, 3), np.uint8)
+            frame[:] = bg
+            for mi in np.unique(frags.material):
+                sel = np.nonzero(frags.material == mi)[0]
+                texel, light, view = _unit_inputs(scene, frags, sel, scene.materials[mi])
+                words = pack_fragments(unit, light, view, texel=texel)
+                out_words, cyc = _run_unit(unit, words, len(sel), configs[int(mi)], engine,
+                                           bar, vcd if draws == 0 else None)
+                cycles += cyc
+                draws += 1
+                frame[frags.y[sel], frags.x[sel]] = unpack_outputs(unit, out_words)["color"]
+            frames.append(box_downsample(frame.astype(np.float64), scale) if scale > 1
+                          else frame.astype(np.float64))
+    finally:
+        if bar is not None:
+            bar.close()
+    frame = to_u8(np.mean(frames, axis=0) / 255.0) if len(frames) > 1 or passes[0][1] > 1 \
+        else frames[0].astype(np.uint8)
+    golden = render_golden(scene).frame
+    return RenderResult(
+        frame=frame, golden=golden, cycles=cycles, backend="rtl", engine=engine, scene=name,
+        extra={
+            "block": "hdl.lighting.LightingUnit",
+            "specular_model": scene.specular_model,
+            "lights": len(scene.lights),
+            "fragments": total,
+            "passes": len(passes),
+            "draws": draws,
+            "latency": unit.latency,
+            "multipliers": unit.multipliers,
+            "fragments_per_cycle": round(total / cycles, 4) if cycles else 0.0,
+            "pipes": 1,
+            "pipes_requested": pipes,
+        },
+    )

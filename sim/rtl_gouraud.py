@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from model.errors import AkcelError
-from model.raster_int import rasterize_commands
+from model.raster_int import rasterize_commands, stream_cycles
 from model.setup import RasterCommands, RasterFormat, setup_hw_scene
 
 from .report import RenderResult
@@ -33,7 +33,9 @@ class RasterRun:
     """One run of the rasterizer RTL over a command batch."""
 
     fields: dict  #: fragment payload field -> (n,) int64, in stream order
-    cycles: int  #: clocks from the first command offered to the last fragment taken
+    #: clocks from the first command offered until the last fragment is taken and the
+    #: walker is idle
+    cycles: int
     busy: int  #: walker clocks doing work
     stall: int  #: walker clocks waiting for frag.ready
     idle: int  #: clocks without a command (cycles - busy - stall)
@@ -72,20 +74,25 @@ def run_rasterizer(
 
         model = compile_component(dut, "akcel_raster", progress=progress)
         t0 = time.perf_counter()
-        run = model.run({"cmd": words}, {"frag": expected}, seed=seed,
-                        valid_prob=valid_prob, ready_prob=ready_prob)
-        busy, stall = run.signals["busy_cycles"], run.signals["stall_cycles"]
+        run = model.run(
+            {"cmd": words},
+            {"frag": expected},
+            seed=seed,
+            valid_prob=valid_prob,
+            ready_prob=ready_prob,
+        )
+        signals = run.signals
     else:
-        counters = {"busy": 0, "stall": 0}
+        counters = {}
 
         async def sample_counters(ctx):
-            # background: the last sample lands after the walker finished (the harness
-            # runs 16 drain clocks after the last fragment)
+            # background: the harness runs 16 drain clocks after the last fragment, so the
+            # last sample is taken after the walker finished
+            names = ("busy_cycles", "stall_cycles", "finish_cycle")
             while True:
                 for _ in range(4):
                     await ctx.tick()
-                counters["busy"] = ctx.get(dut.busy_cycles)
-                counters["stall"] = ctx.get(dut.stall_cycles)
+                counters.update({n: ctx.get(getattr(dut, n)) for n in names})
 
         bar = None
         if progress:
@@ -98,20 +105,34 @@ def run_rasterizer(
                 bar.update(done - bar.n)
 
         try:
-            run = run_streams(dut, {"cmd": words}, {"frag": expected}, seed=seed,
-                              valid_prob=valid_prob, ready_prob=ready_prob, vcd=vcd,
-                              progress=on_progress, extra_processes=[sample_counters])
+            run = run_streams(
+                dut,
+                {"cmd": words},
+                {"frag": expected},
+                seed=seed,
+                valid_prob=valid_prob,
+                ready_prob=ready_prob,
+                vcd=vcd,
+                progress=on_progress,
+                extra_processes=[sample_counters],
+            )
         finally:
             if bar is not None:
                 bar.update(expected - bar.n)
                 bar.close()
-        busy, stall = counters["busy"], counters["stall"]
+        signals = counters
     seconds = time.perf_counter() - t0
+    busy, stall = signals.get("busy_cycles", 0), signals.get("stall_cycles", 0)
+    # the block is done when the last fragment is taken and the walker is idle
+    finish = signals.get("finish_cycle", 0)
     last = [c[-1] for c in (run.out_cycles.get("frag", []), run.in_cycles.get("cmd", [])) if c]
-    cycles = int(max(last) + 1) if last else 0
+    # counted from the clock the first command is offered (the harness's clock 0 or 1)
+    start = run.in_cycles["cmd"][0] if run.in_cycles.get("cmd") else 0
+    cycles = int(max([c + 1 for c in last] + [finish + 1])) - start if last else 0
     fields = unpack(fragment_layout(fmt), run.outputs["frag"])
-    return RasterRun(fields, cycles, int(busy), int(stall), int(max(0, cycles - busy - stall)),
-                     seconds, engine)
+    return RasterRun(
+        fields, cycles, int(busy), int(stall), int(max(0, cycles - busy - stall)), seconds, engine
+    )
 
 
 def resolve_fragments(fields: dict, width: int, height: int, background, depth_test: bool):
@@ -144,8 +165,16 @@ def resolve_fragments(fields: dict, width: int, height: int, background, depth_t
     return frame
 
 
-def render(scene, *, engine="pysim", pipes=1, progress=True, vcd=None, vcd_window=None,
-           fmt: RasterFormat | None = None) -> RenderResult:
+def render(
+    scene,
+    *,
+    engine="pysim",
+    pipes=1,
+    progress=True,
+    vcd=None,
+    vcd_window=None,
+    fmt: RasterFormat | None = None,
+) -> RenderResult:
     """Render a :class:`model.hwscene.HwScene` (``aa`` none) through the rasterizer RTL."""
     from model.aa import render_hw_scene
 
@@ -168,6 +197,9 @@ def render(scene, *, engine="pysim", pipes=1, progress=True, vcd=None, vcd_windo
     extra = {
         "fragments": n,
         "fragments_per_cycle": round(n / run.cycles, 4) if run.cycles else 0.0,
+        # the integer model's cycle count (model.raster_int.stream_cycles), exact for this
+        # full-rate run: a check of the traversal and a fast estimate for big frames
+        "cycles_model": stream_cycles(cmds),
         "triangles": int(scene.num_triangles),
         "commands": len(cmds),
         "busy": {"rasterizer": run.busy},
@@ -176,8 +208,16 @@ def render(scene, *, engine="pysim", pipes=1, progress=True, vcd=None, vcd_windo
         "sim_seconds": round(run.seconds, 3),
         "fragments_per_second": round(n / run.seconds, 1) if run.seconds > 0 else None,
         "pixel_engine": "software stand-in: 16-bit Z less-than, no blend"
-        if depth else "software stand-in: no depth test, later triangles overwrite",
+        if depth
+        else "software stand-in: no depth test, later triangles overwrite",
         "golden": "model.aa.render_hw_scene (float, model.raster rules)",
     }
-    return RenderResult(frame=frame, golden=golden, cycles=run.cycles, backend="rtl",
-                        engine=engine, scene=scene.name, extra=extra)
+    return RenderResult(
+        frame=frame,
+        golden=golden,
+        cycles=run.cycles,
+        backend="rtl",
+        engine=engine,
+        scene=scene.name,
+        extra=extra,
+    )

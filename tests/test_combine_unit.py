@@ -1,7 +1,11 @@
 """Colour-combine unit: integer model against exact arithmetic, RTL against the model."""
 
+import gc
+import warnings
+
 import numpy as np
 import pytest
+from amaranth.hdl import UnusedElaboratable
 
 from hdl.combine import ColourCombine, CombineModeLayout, Rgb8, Rgba8
 from model.combine_int import SHADING_MODES, CombineMode, combine, div255
@@ -193,7 +197,140 @@ def test_rtl_one_fragment_per_clock_latency_4():
     assert oc[0] - ic[0] == ColourCombine.LATENCY
 
 
-@pytest.mark.filterwarnings("ignore::amaranth.hdl.UnusedElaboratable")
 def test_rtl_rejects_bad_layout_parameters():
-    with pytest.raises(ConfigError, match="z_bits=20"):
-        ColourCombine(z_bits=20)
+    with warnings.catch_warnings():  # the half-built component warns when collected
+        warnings.simplefilter("ignore", UnusedElaboratable)
+        with pytest.raises(ConfigError, match="z_bits=20"):
+            ColourCombine(z_bits=20)
+        gc.collect()
+
+
+# ---- slow: the compiled engine, every mode, every product -------------------------------
+
+
+@pytest.mark.slow
+def test_compiled_engine_every_mode_exhaustive_and_same_cycles_as_pysim():
+    from sim.compiled import compile_component
+
+    dut = ColourCombine()
+    model = compile_component(dut, "akcel_combine")
+    t, c = np.meshgrid(np.arange(256), np.arange(256), indexing="ij")
+    t, c = t.reshape(-1, 4), c.reshape(-1, 4)
+    n = t.shape[0]
+    rng = np.random.default_rng(21)
+    diffuse = rng.integers(0, 256, (n, 3))
+    specular = rng.integers(0, 256, (n, 3))
+    xyz = (rng.integers(0, 2048, n), rng.integers(0, 2048, n), rng.integers(0, 1 << 24, n))
+
+    def words(shade, texel):
+        def rgb_words(layout, arr):
+            return pack(layout, {ch: arr[:, k] for k, ch in enumerate("rgba"[: arr.shape[1]])})
+
+        return pack(
+            dut.in_layout,
+            {
+                "x": xyz[0],
+                "y": xyz[1],
+                "z": xyz[2],
+                "shade": rgb_words(Rgba8, shade),
+                "texel": rgb_words(Rgba8, texel),
+                "diffuse": rgb_words(Rgb8, diffuse),
+                "specular": rgb_words(Rgb8, specular),
+            },
+        )
+
+    items = words(c, t)
+    for mode in ALL_MODES:
+        value = CombineModeLayout.const(mode.fields()).as_value().value
+        run = model.run(
+            {"i": items}, {"o": n}, seed=3, valid_prob=0.8, ready_prob=0.7, config={"mode": value}
+        )
+        out = unpack(dut.out_layout, run.outputs["o"])
+        col = unpack(Rgba8, out["color"])
+        ref_rgb, ref_a = reference(mode, c, t, diffuse, specular)
+        assert np.array_equal(np.stack([col[ch] for ch in "rgb"], axis=1), ref_rgb), mode
+        assert np.array_equal(col["a"], ref_a), mode
+        assert np.array_equal(out["z"], xyz[2])
+    # identical stimulus on both engines: identical outputs and transfer cycles
+    mode = CombineMode.named("phong", texture=True, specular=True)
+    value = CombineModeLayout.const(mode.fields()).as_value().value
+    small = items[:500]
+    fast = model.run(
+        {"i": small}, {"o": 500}, seed=5, valid_prob=0.7, ready_prob=0.6, config={"mode": value}
+    )
+    sim_dut = ColourCombine()
+    slow = run_streams(
+        sim_dut,
+        {"i": small},
+        {"o": 500},
+        seed=5,
+        valid_prob=0.7,
+        ready_prob=0.6,
+        setup=mode_setup(sim_dut, mode),
+    )
+    assert fast.outputs["o"] == slow.outputs["o"]
+    assert fast.out_cycles["o"] == slow.out_cycles["o"]
+
+
+def test_rtl_mode_is_sampled_with_each_fragment():
+    """The mode register changes right after each draw's last fragment is accepted, while
+    earlier fragments are still in the pipeline: each fragment uses its own draw's mode."""
+    rng = np.random.default_rng(8)
+    modes = [
+        CombineMode.named("gouraud", texture=True),
+        CombineMode.named("phong", specular=True),
+        CombineMode.named("flat"),
+        CombineMode.named("perpixel", True, "decal", True),
+    ]
+    sizes = [37, 1, 50, 40]
+    bounds = np.cumsum(sizes)
+    ins = random_inputs(rng, int(bounds[-1]))
+    dut = ColourCombine()
+    values = [CombineModeLayout.const(m.fields()).as_value().value for m in modes]
+
+    async def switcher(ctx):
+        accepted, draw = 0, 0
+        while True:
+            *_, v, r = await ctx.tick().sample(dut.i.valid, dut.i.ready)
+            if v and r:
+                accepted += 1
+                if draw + 1 < len(values) and accepted == bounds[draw]:
+                    draw += 1
+                    ctx.set(dut.mode.as_value(), values[draw])
+
+    async def setup(ctx):
+        ctx.set(dut.mode.as_value(), values[0])
+
+    n = int(bounds[-1])
+    shade, texel, diffuse, specular = ins
+    words = pack(
+        dut.in_layout,
+        {
+            "x": np.arange(n) % 2048,
+            "y": np.zeros(n, int),
+            "z": np.zeros(n, int),
+            "shade": pack(Rgba8, {ch: shade[:, k] for k, ch in enumerate("rgba")}),
+            "texel": pack(Rgba8, {ch: texel[:, k] for k, ch in enumerate("rgba")}),
+            "diffuse": pack(Rgb8, {ch: diffuse[:, k] for k, ch in enumerate("rgb")}),
+            "specular": pack(Rgb8, {ch: specular[:, k] for k, ch in enumerate("rgb")}),
+        },
+    )
+    run = run_streams(
+        dut,
+        {"i": words},
+        {"o": n},
+        setup=setup,
+        extra_processes=[switcher],
+        valid_prob=0.8,
+        ready_prob=0.5,
+        seed=4,
+    )
+    col = unpack(Rgba8, unpack(dut.out_layout, run.outputs["o"])["color"])
+    got = np.stack([col[ch] for ch in "rgba"], axis=1)
+    start = 0
+    for mode, stop in zip(modes, bounds):
+        part = [a[start:stop] for a in ins]
+        rgb, a = combine(mode, *part)
+        assert np.array_equal(got[start:stop, :3], rgb), mode
+        assert np.array_equal(got[start:stop, 3], a), mode
+        start = stop

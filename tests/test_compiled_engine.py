@@ -188,7 +188,7 @@ def test_build_is_cached(addpipe):
 def test_bad_inputs_are_named(addpipe):
     with pytest.raises(AkcelError, match="config names \\['nope'\\]"):
         addpipe.run({"i": []}, {"o": 0}, config={"nope": 1})
-    with pytest.raises(AkcelError, match="no input stream named \\['x'\\]"):
+    with pytest.raises(AkcelError, match="no input port named \\['x'\\]"):
         addpipe.run({"x": [1]}, {"o": 1})
     with pytest.raises(AkcelError, match="payload 131072 is not a 17-bit"):
         addpipe.run({"i": [1 << 17]}, {"o": 1})

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hdl.dxt1 import FORMS, csd_digits
+from hdl.dxt1 import FORMS, adder_count, plan_eval
 from model import dxt1
 from model.dxt1 import DXT1_MODES
 
@@ -24,10 +24,34 @@ def test_linear_forms_equal_model_formulas(mode, bits):
 
 
 @pytest.mark.parametrize(
-    "k", [0, 1, 3, 7, 22, 33, 43, 85, 171, 259, 321, 351, 527, 683, 703, 1053, 2763, 4145]
+    "k",
+    [
+        0,
+        1,
+        2,
+        3,
+        7,
+        22,
+        33,
+        43,
+        85,
+        128,
+        171,
+        259,
+        321,
+        351,
+        511,
+        513,
+        527,
+        683,
+        703,
+        1053,
+        2763,
+        4145,
+    ],
 )
-def test_csd_digits(k):
-    digits = csd_digits(k)
-    assert sum(d << s for s, d in digits) == k
-    shifts = [s for s, _ in digits]
-    assert all(b - a >= 2 for a, b in zip(shifts, shifts[1:]))  # no two adjacent non-zeros
+def test_adder_chains(k):
+    for x in (0, 1, 5, 255, 1023):
+        assert plan_eval(k, x) == k * x
+    # a chain never needs more adders than the binary form's
+    assert adder_count(k) <= max(0, bin(k).count("1") - 1)

@@ -108,12 +108,30 @@ def test_ideal_equals_pillow_bcn_on_random_blocks():
     assert np.array_equal(dxt1.decode(b, 256, 256, "ideal"), pil)
 
 
-@pytest.mark.parametrize("name", ["astronaut", "coffee", "chelsea"])
-def test_ideal_equals_pillow_and_texture2ddecoder_on_photographs(name):
+def pillow_encoded_blocks(img):
+    """Blocks from Pillow's own DXT1 encoder (another tool's blocks), whole blocks only."""
+    import io
+
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, "DDS", pixel_format="DXT1")
+    raw = buf.getvalue()[128:]
+    h, w = img.shape[:2]
+    return np.frombuffer(raw, "<u8").astype(np.uint64).reshape(h // 4, w // 4)
+
+
+@pytest.mark.parametrize(
+    "name,encoder",
+    [("astronaut", "pillow"), ("coffee", "pillow"), ("chelsea", "akcel"), ("rocket", "akcel")],
+)
+def test_ideal_equals_pillow_and_texture2ddecoder_on_photographs(name, encoder):
     img = photo(name)
     h, w = img.shape[:2]
     w4, h4 = w - w % 4, h - h % 4  # Pillow's raw bcn decoder wants whole blocks
-    blocks = dxt1.encode(img[:h4, :w4])
+    img = np.ascontiguousarray(img[:h4, :w4])
+    if encoder == "pillow":
+        blocks = pillow_encoded_blocks(img)
+    else:  # ours, quick settings: it uses 3-colour blocks too
+        blocks = dxt1.encode(img, refine=1, search=0)
     raw = blocks.astype("<u8").tobytes()
     pil = np.asarray(Image.frombytes("RGBA", (w4, h4), raw, "bcn", 1))
     ours = dxt1.decode(blocks, w4, h4, "ideal")
@@ -269,3 +287,10 @@ def test_decode_float_is_the_real_arithmetic_palette():
 def test_bad_input_is_named(call, match):
     with pytest.raises(DXT1Error, match=match):
         call()
+
+
+@pytest.mark.parametrize("mode", DXT1_MODES)
+def test_fast_palette_table_equals_palette(mode):
+    b = dxt1.sweep_blocks()
+    c0, c1, _ = dxt1.block_fields(b)
+    assert np.array_equal(dxt1.rgb_palette_fast(c0, c1, mode), dxt1.palette(c0, c1, mode)[..., :3])

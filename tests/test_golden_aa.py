@@ -195,8 +195,10 @@ def test_supersampled_coverage_converges_to_the_triangle_area():
     for mode in ("none", "rgss4", "grid16", "jitter64"):
         scene = white_polygon_scene(xy, 32, 24, mode)
         err[mode] = abs(render_hw_scene(scene).frame[..., 0].sum() - area)
-    assert err["grid16"] < 0.05 * perim and err["jitter64"] < 0.05 * perim
-    assert err["rgss4"] < 0.15 * perim
+    # measured: none 0.026, rgss4 0.0047, jitter64 0.0011, grid16 0.0004 x perimeter
+    assert err["grid16"] < 0.005 * perim and err["jitter64"] < 0.005 * perim
+    assert err["rgss4"] < 0.02 * perim
+    assert err["grid16"] < err["rgss4"] < err["none"]
 
 
 def test_generic_pass_loop_calls_the_renderer_per_pass():

@@ -164,8 +164,8 @@ def test_clipping_keeps_exactly_the_visible_part():
     want = bary_ok & (s >= near)
     mismatch = np.count_nonzero(want != (got == 1))
     assert want.sum() > 500
-    # differences only where the ray passes within a sliver of an edge (snapping)
-    assert mismatch <= 0.01 * want.sum()
+    # differences could only come from snapping slivers along an edge
+    assert mismatch <= 2  # measured: 0 of 1173
 
 
 def test_back_face_culling():
@@ -228,3 +228,34 @@ def test_clip_far_and_generic_planes():
     assert len(both.source) == 1 and np.all(both.clip[..., 2] <= both.clip[..., 3] + 1e-12)
     gone = clip_triangles(clip + [0, 0, 5, 0], None, (FAR_PLANE,))
     assert len(gone.source) == 0 and gone.clip.shape == (0, 3, 4)
+
+
+def test_guard_band_clipping_changes_no_visible_pixel():
+    """Triangles reaching far outside the frame, clipped to a 2x guard band: the pixels
+    inside the frame are the same as without side clipping (up to the snapping of the new
+    vertices, which lie on the original edges), and no vertex stays far away."""
+    rng = np.random.default_rng(8)
+    w, h = 48, 32
+    proj = perspective(60, w / h, 0.5, 50)
+    pos = np.column_stack([rng.uniform(-30, 30, (60, 2)), rng.uniform(-20, -2, 60)])
+    faces = rng.integers(0, 60, (40, 3))
+    faces = faces[
+        (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    ]
+    plain = project_triangles(pos, faces, proj, w, h, cull="none")
+    guard = project_triangles(pos, faces, proj, w, h, cull="none", guard_band=2.0)
+    assert np.abs(plain.xy).max() > 4 * w  # the test reaches far outside
+    assert np.all(guard.xy[..., 0] >= -w / 2 - 1e-6) and np.all(guard.xy[..., 0] <= 1.5 * w + 1e-6)
+    assert np.all(guard.xy[..., 1] >= -h / 2 - 1e-6) and np.all(guard.xy[..., 1] <= 1.5 * h + 1e-6)
+
+    def per_face(st):
+        f = rasterize_triangles(snap(st.xy, 8), w, h, subpixel_bits=8)
+        c = np.zeros((faces.shape[0], h, w), int)
+        np.add.at(c, (st.source[f.tri], f.y, f.x), 1)
+        return c
+
+    a, b = per_face(plain), per_face(guard)
+    assert b.max() <= 1 and a.sum() > 1000
+    assert np.count_nonzero(a != b) <= 0.01 * a.sum()
+    with pytest.raises(AkcelError, match="guard band"):
+        project_triangles(pos, faces, proj, w, h, guard_band=0.5)

@@ -23,7 +23,7 @@ def test_ndotl_is_cosine_of_angle_and_clamped_at_zero():
 def test_three_specular_variants_on_known_vectors():
     # N = z, L at 45 degrees in the xz plane, V at 30 degrees on the other side.
     N = one([0, 0, 1])
-    L = one([[1, 0, 1]])[None][0][None] if False else np.array([[[1.0, 0, 1.0]]])
+    L = np.array([[[1.0, 0, 1.0]]])
     a = np.radians(30)
     V = one([-np.sin(a), 0, np.cos(a)])
     h = 4.0
@@ -78,8 +78,9 @@ def test_lights_add_per_channel_and_ambient_is_separate():
     L = np.array([[[0, 0, 1.0], [1.0, 0, 1.0]]])  # N.L = 1 and S
     lights = [[0.2, 0, 0], [0, 0.4, 0]]
     out = shade(N, L, N, lights, [0.1, 0.2, 0.3], mat)
-    expected = 0.5 * np.array([0.1, 0.2, 0.3]) + 0.5 * (np.array([0.2, 0, 0]) * 1
-                                                         + np.array([0, 0.4, 0]) * S)
+    expected = 0.5 * np.array([0.1, 0.2, 0.3]) + 0.5 * (
+        np.array([0.2, 0, 0]) * 1 + np.array([0, 0.4, 0]) * S
+    )
     np.testing.assert_allclose(out[0], expected, atol=1e-12)
 
 

@@ -5,6 +5,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from model.errors import AkcelError, SceneError
 from model.hwscene import hw_scene_to_json, is_hw_scene, load_hw_scene, parse_hw_scene
@@ -33,9 +35,10 @@ EXAMPLE = {
 }
 
 
-def coverage_count(tris_xy, width, height, bits=4):
+def coverage_count(tris_xy, width, height, bits=4, method="spans"):
     """How many of the triangles cover each pixel (H, W)."""
-    f = rasterize_triangles(snap(np.asarray(tris_xy, float), bits), width, height, bits)
+    xy = snap(np.asarray(tris_xy, float), bits)
+    f = rasterize_triangles(xy, width, height, bits, method=method)
     count = np.zeros((height, width), np.int64)
     np.add.at(count, (f.y, f.x), 1)
     return count
@@ -137,6 +140,95 @@ def test_jittered_mesh_covers_every_pixel_exactly_once(quantum):
         assert count.min() == 1 and count.max() == 1, step
 
 
+def _convex(q):
+    cross = [
+        (q[(i + 1) % 4][0] - q[i][0]) * (q[(i + 2) % 4][1] - q[(i + 1) % 4][1])
+        - (q[(i + 1) % 4][1] - q[i][1]) * (q[(i + 2) % 4][0] - q[(i + 1) % 4][0])
+        for i in range(4)
+    ]
+    return all(c > 0 for c in cross) or all(c < 0 for c in cross)
+
+
+@st.composite
+def convex_quads(draw):
+    """4 points in angular order on an ellipse (always convex), on the 1/16 pixel grid."""
+    c = draw(st.tuples(st.floats(-2, 26), st.floats(-2, 26)))
+    r = draw(st.tuples(st.floats(0.5, 20), st.floats(0.5, 20)))
+    ang = sorted(draw(st.lists(st.floats(0, 2 * np.pi), min_size=4, max_size=4)))
+    rot = draw(st.floats(0, np.pi))
+    q = []
+    for t in ang:
+        x, y = r[0] * np.cos(t), r[1] * np.sin(t)
+        x, y = x * np.cos(rot) - y * np.sin(rot), x * np.sin(rot) + y * np.cos(rot)
+        q.append((round((c[0] + x) * 16) / 16, round((c[1] + y) * 16) / 16))
+    return q
+
+
+@settings(max_examples=150, deadline=None)
+@given(convex_quads(), st.booleans())
+def test_both_diagonals_of_a_convex_quad_cover_the_same_pixels_once(quad, flip):
+    """A convex quad split along either diagonal (any winding) covers the same pixel set,
+    each pixel exactly once: the shared edge is neither dropped nor drawn twice."""
+    assume(_convex(quad))  # grid rounding can flatten a nearly straight corner
+    a, b, c, d = quad
+    one = [(a, b, c), (a, c, d)]
+    two = [(a, b, d), (b, c, d)]
+    if flip:
+        one = [t[::-1] for t in one]
+    c1 = coverage_count(one, 24, 24)
+    c2 = coverage_count(two, 24, 24)
+    assert c1.max() <= 1 and c2.max() <= 1
+    assert np.array_equal(c1, c2)
+
+
+def _exhaustive_convex_quads(n, spacing, frame, seed):
+    """Every set of 4 points of an n x n lattice (spacing px: 0.5 puts them on pixel centres
+    and pixel corners) in strictly convex position, split along both diagonals with random
+    windings: both splits must cover the same pixels, each exactly once."""
+    from itertools import combinations
+
+    g = np.arange(n) * spacing
+    pts = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    q = pts[np.array(list(combinations(range(len(pts)), 4)))]  # (Q, 4, 2)
+    ctr = q.mean(axis=1, keepdims=True)
+    ang = np.arctan2(q[..., 1] - ctr[..., 1], q[..., 0] - ctr[..., 0])
+    q = np.take_along_axis(q, np.argsort(ang, axis=1)[..., None], axis=1)
+    e = np.roll(q, -1, axis=1) - q
+    cross = (
+        e[:, :, 0] * np.roll(e, -1, axis=1)[:, :, 1] - e[:, :, 1] * np.roll(e, -1, axis=1)[:, :, 0]
+    )
+    q = q[np.all(cross > 0, axis=1)]
+    rng = np.random.default_rng(seed)
+    a, b, c, d = (q[:, i] for i in range(4))
+    splits = [
+        np.stack([np.stack([a, b, c], 1), np.stack([a, c, d], 1)], 1),
+        np.stack([np.stack([a, b, d], 1), np.stack([b, c, d], 1)], 1),
+    ]
+    keys = []
+    for tris in splits:  # (Q, 2, 3, 2)
+        tris = tris.reshape(-1, 3, 2)
+        rev = rng.random(len(tris)) < 0.5
+        tris[rev] = tris[rev][:, ::-1]
+        f = rasterize_triangles(snap(tris), frame, frame)
+        k = (f.tri // 2) * frame * frame + f.y * frame + f.x
+        k.sort()
+        assert np.all(np.diff(k) > 0)  # no pixel twice within one quad
+        keys.append(k)
+    assert np.array_equal(keys[0], keys[1])
+    return len(q), len(keys[0])
+
+
+def test_exhaustive_convex_quads_on_centres_and_corners():
+    quads, frags = _exhaustive_convex_quads(5, 0.5, 3, seed=0)
+    assert quads > 3000 and frags > 5000
+
+
+@pytest.mark.slow
+def test_exhaustive_convex_quads_on_a_larger_lattice():
+    quads, frags = _exhaustive_convex_quads(7, 0.5, 4, seed=1)
+    assert quads > 100000
+
+
 def test_random_fans_cover_every_pixel_exactly_once():
     """Fans around one vertex (inside or on a pixel centre) whose rim encloses the frame."""
     rng = np.random.default_rng(3)
@@ -167,6 +259,21 @@ def test_random_fans_cover_every_pixel_exactly_once():
             tris.append(tri if rng.random() < 0.5 else tri[::-1])
         count = coverage_count(np.array(tris), w, h)
         assert count.min() == 1 and count.max() == 1, trial
+
+
+def test_huge_triangles_near_the_coordinate_limit_stay_exact():
+    """Vertices ~2**25 px away (the int64 limit with 4 sub-pixel bits): a huge quad split along
+    a diagonal through the frame still covers every pixel exactly once (no overflow)."""
+    big = 33_000_000.0
+    quad = [(-big, -big + 7.3), (big, -big), (big - 1.7, big), (-big, big)]
+    a, b, c, d = quad
+    count = coverage_count([(a, b, c), (a, c, d)], 48, 32)
+    assert count.min() == 1 and count.max() == 1
+    # a huge triangle whose edge passes just right of pixel column 20's centres: exact cut
+    edge_x = 20.5 + 1 / 16
+    tri = [(edge_x, -big), (edge_x, big), (-big, 0.0)]
+    count = coverage_count([tri], 48, 32)
+    assert np.all(count[:, :21] == 1) and np.all(count[:, 21:] == 0)
 
 
 def test_degenerate_triangles_cover_nothing():
@@ -221,6 +328,25 @@ def test_batched_rasterization_matches_one_at_a_time():
         assert np.array_equal(one.x, batch.x[sel]) and np.array_equal(one.y, batch.y[sel])
         assert np.array_equal(one.bary, batch.bary[sel])
     assert np.all(np.diff(batch.tri) >= 0)
+
+
+@pytest.mark.parametrize("bits", [0, 4, 8])
+def test_span_and_grid_rasterizers_agree_exactly(bits):
+    """Two independent implementations of the same rules: per-row spans from integer
+    divisions (the default) and the bounding-box grid test."""
+    rng = np.random.default_rng(40 + bits)
+    centres = rng.uniform(-20, 140, (600, 1, 2))
+    size = rng.choice([0.2, 0.7, 3, 12, 60, 150], (600, 1, 1))
+    xy = snap(centres + rng.uniform(-1, 1, (600, 3, 2)) * size, bits)
+    xy[::17, 2] = xy[::17, 1]  # some degenerate
+    xy[::13, 1, 1] = xy[::13, 0, 1]  # some with an exactly horizontal edge
+    xy[::11, 2, 0] = xy[::11, 0, 0]  # some with an exactly vertical edge
+    for sc in (None, (7, 3, 90, 61)):
+        a = rasterize_triangles(xy, 120, 90, bits, sc)
+        b = rasterize_triangles(xy, 120, 90, bits, sc, method="grid")
+        assert len(a) > 10000
+        for k in ("tri", "x", "y", "bary"):
+            assert np.array_equal(getattr(a, k), getattr(b, k)), k
 
 
 # --- Gouraud colour ------------------------------------------------------------------------
@@ -477,3 +603,73 @@ def test_hw_scene_file_errors(tmp_path):
         load_hw_scene(p)
     with pytest.raises(SceneError, match="JSON object"):
         parse_hw_scene([1, 2])
+
+
+# --- long randomized sweeps (slow suite) ---------------------------------------------------
+
+
+@pytest.mark.slow
+def test_watertight_sweep_over_subpixel_bits_and_vertex_grids():
+    """Many jittered meshes at every sub-pixel precision 0..8, vertices on pixel centres,
+    pixel corners, the sub-pixel grid or anywhere: every pixel covered exactly once."""
+    rng = np.random.default_rng(99)
+    for bits in range(9):
+        for quantum in (1.0, 0.5, 1 / 16, 1e-9):
+            for step in (2, 3, 7, 16):
+                tris = jittered_mesh(rng, 96, 64, step, step / 5, quantum)
+                for method in ("spans", "grid"):
+                    count = coverage_count(tris, 96, 64, bits, method)
+                    assert count.min() == 1 and count.max() == 1, (bits, quantum, step, method)
+
+
+@pytest.mark.slow
+def test_depth_buffer_long_random_sequences():
+    rng = np.random.default_rng(1234)
+    for trial in range(40):
+        compare = DEPTH_COMPARES[trial % len(DEPTH_COMPARES)]
+        write = bool(trial % 3)
+        w, h, n = 7, 5, 3000
+        x = rng.integers(0, w, n)
+        y = rng.integers(0, h, n)
+        d = rng.integers(0, 9, n) / 8.0
+        clear = float(rng.integers(0, 9)) / 8.0
+        owner, buf = sequential_depth(x, y, d, w, h, compare, clear, write)
+        db = DepthBuffer(w, h, compare, clear, write)
+        win = db.resolve(x, y, d)
+        got = np.full((h, w), -1)
+        got[y[win], x[win]] = win
+        assert np.array_equal(got, owner) and np.array_equal(db.values, buf), compare
+
+
+@pytest.mark.slow
+def test_batched_equals_single_on_many_random_triangles():
+    rng = np.random.default_rng(77)
+    xy = snap(
+        rng.uniform(-30, 230, (2000, 1, 2))
+        + rng.normal(0, 1, (2000, 3, 2)) * rng.choice([0.3, 2, 8, 40, 120], (2000, 1, 1))
+    )
+    batch = rasterize_triangles(xy, 200, 150)
+    starts = np.searchsorted(batch.tri, np.arange(2001))
+    for t in range(2000):
+        one = rasterize_triangle(xy[t], 200, 150)
+        s, e = starts[t], starts[t + 1]
+        assert np.array_equal(one.x, batch.x[s:e]) and np.array_equal(one.y, batch.y[s:e])
+
+
+def test_hw_scenes_built_in_code_are_checked_too():
+    from model.hwscene import HwScene
+
+    ok = HwScene(8, 8, [0, 0, 0], [[[0, 0], [4, 0], [0, 4]]], [[[1, 0, 0]] * 3], None)
+    assert ok.xy.dtype == np.float64 and ok.xy.shape == (1, 3, 2) and ok.background.shape == (3,)
+    with pytest.raises(SceneError, match=r"xy has shape \(1, 3, 3\), expected \(T, 3, 2\)"):
+        HwScene(8, 8, np.zeros(3), np.zeros((1, 3, 3)), np.zeros((1, 3, 3)), None)
+    with pytest.raises(SceneError, match=r"rgb has shape \(2, 3, 3\), expected \(1, 3, 3\)"):
+        HwScene(8, 8, np.zeros(3), np.zeros((1, 3, 2)), np.zeros((2, 3, 3)), None)
+    with pytest.raises(SceneError, match=r"rgb value 2 is outside the allowed range \[0, 1\]"):
+        HwScene(8, 8, np.zeros(3), np.zeros((1, 3, 2)), np.full((1, 3, 3), 2.0), None)
+    with pytest.raises(SceneError, match="z contains a non-finite"):
+        HwScene(
+            8, 8, np.zeros(3), np.zeros((1, 3, 2)), np.zeros((1, 3, 3)), np.full((1, 3), np.nan)
+        )
+    with pytest.raises(SceneError, match="width = 0"):
+        HwScene(0, 8, np.zeros(3), np.zeros((0, 3, 2)), np.zeros((0, 3, 3)), None)

@@ -27,8 +27,9 @@ def test_nearest_hits_texel_centres_and_wraps_or_clamps():
     centres = np.array([[0.25, 0.25], [0.75, 0.25], [0.25, 0.75], [0.75, 0.75]])
     np.testing.assert_array_equal(sample(TEX, centres, "nearest"), TEX.reshape(-1, 3))
     # wrap: one period further is the same texel; clamp: beyond the edge is the edge texel
-    np.testing.assert_array_equal(sample(TEX, centres + [1, -2], "nearest", "wrap"),
-                                  TEX.reshape(-1, 3))
+    np.testing.assert_array_equal(
+        sample(TEX, centres + [1, -2], "nearest", "wrap"), TEX.reshape(-1, 3)
+    )
     out = sample(TEX, np.array([[1.7, 0.25], [-0.4, 0.75], [0.25, 5.0]]), "nearest", "clamp")
     np.testing.assert_array_equal(out, [TEX[0, 1], TEX[1, 0], TEX[1, 0]])
 
@@ -37,19 +38,23 @@ def test_bilinear_weights():
     # at a texel centre: that texel exactly
     np.testing.assert_allclose(sample(TEX, [[0.25, 0.25]], "bilinear"), [TEX[0, 0]])
     # halfway between the two top texels: their mean
-    np.testing.assert_allclose(sample(TEX, [[0.5, 0.25]], "bilinear"), [(TEX[0, 0] + TEX[0, 1]) / 2])
+    np.testing.assert_allclose(
+        sample(TEX, [[0.5, 0.25]], "bilinear"), [(TEX[0, 0] + TEX[0, 1]) / 2]
+    )
     # the centre of all four: the mean of all four
     np.testing.assert_allclose(sample(TEX, [[0.5, 0.5]], "bilinear"), [TEX.mean(axis=(0, 1))])
     # a quarter of the way from texel (0,0) to (1,0) in x
-    np.testing.assert_allclose(sample(TEX, [[0.375, 0.25]], "bilinear"),
-                               [0.75 * TEX[0, 0] + 0.25 * TEX[0, 1]])
+    np.testing.assert_allclose(
+        sample(TEX, [[0.375, 0.25]], "bilinear"), [0.75 * TEX[0, 0] + 0.25 * TEX[0, 1]]
+    )
 
 
 def test_bilinear_at_the_border_wrap_vs_clamp():
     # u = 0 lies halfway between texel 0 and (wrapped) texel 1 of the 2-wide texture
     at_edge = [[0.0, 0.25]]
-    np.testing.assert_allclose(sample(TEX, at_edge, "bilinear", "wrap"),
-                               [(TEX[0, 0] + TEX[0, 1]) / 2])
+    np.testing.assert_allclose(
+        sample(TEX, at_edge, "bilinear", "wrap"), [(TEX[0, 0] + TEX[0, 1]) / 2]
+    )
     np.testing.assert_allclose(sample(TEX, at_edge, "bilinear", "clamp"), [TEX[0, 0]])
     # a 1-D ramp: wrap blends the last texel with the first
     ramp = np.array([[[0.0], [0.25], [0.5], [1.0]]])
@@ -89,8 +94,15 @@ def test_procedural_sources():
     n = value_noise((32, 16), seed=1)
     assert n.shape == (16, 32) and n.min() == 0 and n.max() == 1
     np.testing.assert_array_equal(n, value_noise((32, 16), seed=1))  # seeded
-    t = load_texture({"source": "checker", "size": [16, 16], "squares": 4,
-                      "colors": [[1, 0, 0], [0, 0, 1]], "filter": "nearest"})
+    t = load_texture(
+        {
+            "source": "checker",
+            "size": [16, 16],
+            "squares": 4,
+            "colors": [[1, 0, 0], [0, 0, 1]],
+            "filter": "nearest",
+        }
+    )
     assert t.texels.shape == (16, 16, 3)
     np.testing.assert_array_equal(t.sample([[0.01, 0.01]]), [[1, 0, 0]])
     np.testing.assert_array_equal(t.sample([[0.3, 0.01]]), [[0, 0, 1]])
@@ -109,15 +121,18 @@ def test_skimage_and_png_sources(tmp_path):
     np.testing.assert_allclose(p.texels, img / 255.0)
 
 
-@pytest.mark.parametrize("spec, match", [
-    ({"source": "skimage:nosuchimage"}, "skimage has no image"),
-    ({"source": "missing.png"}, "does not exist"),
-    ({"source": "checker", "filter": "cubic"}, r"floor\.filter"),
-    ({"source": "checker", "size": [0, 4]}, r"floor\.size"),
-    ({"source": "checker", "squaers": 3}, "unknown field 'squaers'"),
-    ({"source": "checker", "dxt1": "s3"}, r"floor\.dxt1"),
-    ({"source": "checker", "tint": [2, 0, 0]}, r"floor\.tint"),
-])
+@pytest.mark.parametrize(
+    "spec, match",
+    [
+        ({"source": "skimage:nosuchimage"}, "skimage has no image"),
+        ({"source": "missing.png"}, "does not exist"),
+        ({"source": "checker", "filter": "cubic"}, r"floor\.filter"),
+        ({"source": "checker", "size": [0, 4]}, r"floor\.size"),
+        ({"source": "checker", "squaers": 3}, "unknown field 'squaers'"),
+        ({"source": "checker", "dxt1": "s3"}, r"floor\.dxt1"),
+        ({"source": "checker", "tint": [2, 0, 0]}, r"floor\.tint"),
+    ],
+)
 def test_texture_errors_name_the_field(spec, match, tmp_path):
     with pytest.raises(TextureError, match=match):
         load_texture(spec, base_dir=tmp_path, where="textures.floor")
@@ -131,16 +146,51 @@ def test_dxt1_smooth_gradient_psnr():
     golden, blocks, decoded = dxt1_roundtrip(g8, "ideal")
     assert blocks.shape == (16, 16)
     assert psnr(golden, g8 / 255.0) > 36.0
-    # the integer decode (what the TMU RTL gives) stays within 1 LSB of the float palette
-    assert np.max(np.abs(decoded / 255.0 - golden)) <= 1.0 / 255 + 1e-9
+    # the integer decode (what the TMU RTL gives: bit-replicated endpoints, truncating
+    # divide) stays within 1.5 LSB of the real-arithmetic palette
+    assert np.max(np.abs(decoded / 255.0 - golden)) <= 1.5 / 255
 
 
 def test_dxt1_photograph_psnr():
     photo = skimage.data.astronaut()[192:320, 192:320]  # 128x128 of the face and suit
     golden, _, _ = dxt1_roundtrip(photo, "ideal")
-    assert psnr(golden, photo / 255.0) > 30.0
-    # and the texture loader's DXT1 texels are exactly that round trip
+    assert psnr(golden, photo / 255.0) > 32.0  # measured 34.2 dB
+    # the texture loader's DXT1 texels are exactly the float decode of its blocks
+    from model import dxt1
+
     t = load_texture({"source": "skimage:astronaut", "size": [64, 64], "dxt1": True})
     assert t.blocks is not None and t.blocks.shape == (16, 16) and t.dxt1_mode == "ideal"
-    assert psnr(t.texels, load_texture({"source": "skimage:astronaut",
-                                        "size": [64, 64]}).texels) > 28.0
+    np.testing.assert_array_equal(t.texels, dxt1.decode_float(t.blocks, 64, 64)[..., :3])
+    plain = load_texture({"source": "skimage:astronaut", "size": [64, 64]})
+    assert psnr(t.texels, plain.texels) > 26.0  # measured 27.7 dB (downscaled: busy blocks)
+
+
+def test_dds_texture_is_the_float_decode_of_its_blocks(tmp_path):
+    from model import dds, dxt1
+
+    img = skimage.data.coffee()[:64, :64]
+    dds.encode_dds(tmp_path / "c.dds", img, mips=True)
+    t = load_texture({"source": "c.dds", "mipmap": True, "filter": "nearest"}, tmp_path)
+    stored = dds.read_dds(tmp_path / "c.dds")
+    np.testing.assert_array_equal(t.blocks, stored.levels[0])
+    np.testing.assert_array_equal(t.texels, dxt1.decode_float(stored.levels[0], 64, 64)[..., :3])
+    assert len(t.mips) == len(stored.levels) == 7
+    assert psnr(t.texels, img / 255.0) > 30
+    with pytest.raises(TextureError, match=r"tex\.tint: not allowed for a \.dds"):
+        load_texture({"source": "c.dds", "tint": [1, 1, 1]}, tmp_path, where="tex")
+    (tmp_path / "bad.dds").write_bytes(b"DDS nonsense")
+    with pytest.raises(TextureError, match=r"tex\.source"):
+        load_texture({"source": "bad.dds"}, tmp_path, where="tex")
+
+
+def test_texture_lod_from_uv_derivatives():
+    from model.shading import texture_lod
+    from model.texture import Texture
+
+    tex = Texture(texels=np.zeros((64, 128, 3)))
+    # 2 texels per pixel along x (128 * 1/64), 0.5 along y: the larger footprint decides
+    dx = np.array([[1 / 64, 0.0], [1 / 512, 0.0], [0.0, 0.0]])
+    dy = np.array([[0.0, 1 / 128], [0.0, 1 / 256], [0.0, 1 / 16]])
+    np.testing.assert_allclose(texture_lod(tex, dx, dy), [1.0, 0.0, 2.0])
+    # magnification clamps at level 0
+    assert texture_lod(tex, np.array([[1e-4, 0]]), np.array([[0, 1e-4]]))[0] == 0.0

@@ -1,11 +1,14 @@
 """Pixel engine RTL against its integer model, through sim.memory under random latency,
 stalls, bandwidth limits, input gaps; same-pixel bursts; full rate; draw-boundary configs."""
 
+import gc
 import itertools
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from amaranth.hdl import UnusedElaboratable
 
 from hdl.combine import Rgba8
 from hdl.pixel import PixelEngine, PixelStatsLayout
@@ -260,7 +263,7 @@ def test_one_fragment_per_clock_when_memory_keeps_up(latency):
     )
     got, _ = check_against_model([(frags, cfg)], **mem)
     assert got.in_cycles[-1] - got.in_cycles[0] == n - 1
-    assert got.first_write_delay == latency + 7
+    assert got.first_write_delay == latency + 10
     assert got.stats["hazard_stall_cycles"] == 0
 
 
@@ -336,10 +339,17 @@ def test_overlapping_rectangles_depth_ordering():
     assert tuple(img[0, 0]) == (255, 0, 0)
 
 
-@pytest.mark.filterwarnings("ignore::amaranth.hdl.UnusedElaboratable")
 def test_engine_rejects_bad_parameters():
-    with pytest.raises(ConfigError, match="queue_depth=12"):
-        PixelEngine(queue_depth=12)
+    with warnings.catch_warnings():  # the half-built component warns when collected
+        warnings.simplefilter("ignore", UnusedElaboratable)
+        for kw, msg in (
+            ({"queue_depth": 12}, "queue_depth=12"),
+            ({"addr_bits": 40}, "addr_bits=40"),
+            ({"z_bits": 20}, "z_bits=20"),
+        ):
+            with pytest.raises(ConfigError, match=msg):
+                PixelEngine(**kw)
+        gc.collect()
 
 
 # ---- slow: every depth function x format x depth width x blend --------------------------

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hdl.raster import Rasterizer, command_layout, fragment_layout
-from model.raster_int import rasterize_commands
+from model.raster_int import rasterize_commands, stream_cycles, walk_cycles
 from model.setup import (
     GOURAUD_ATTRS,
     LIGHT_ATTRS,
@@ -22,17 +22,27 @@ from sim.streams import pack, run_streams, unpack
 def _commands(xy, rng, scissor, fmt=None):
     t = len(xy)
     return setup_triangles(
-        xy, gouraud_attributes(rng.uniform(0, 1, (t, 3, 3)), rng.uniform(0, 1, (t, 3)),
-                               rng.uniform(0, 1, (t, 3))), fmt, scissor=scissor)
+        xy,
+        gouraud_attributes(
+            rng.uniform(0, 1, (t, 3, 3)), rng.uniform(0, 1, (t, 3)), rng.uniform(0, 1, (t, 3))
+        ),
+        fmt,
+        scissor=scissor,
+    )
 
 
 def _assert_bit_exact(cmds, seed, valid_prob, ready_prob, min_frags=1):
     want = rasterize_commands(cmds)
     assert len(want) >= min_frags
     dut = Rasterizer(cmds.fmt)
-    run = run_streams(dut, {"cmd": pack(command_layout(cmds.fmt), cmds.fields())},
-                      {"frag": len(want)}, seed=seed, valid_prob=valid_prob,
-                      ready_prob=ready_prob)
+    run = run_streams(
+        dut,
+        {"cmd": pack(command_layout(cmds.fmt), cmds.fields())},
+        {"frag": len(want)},
+        seed=seed,
+        valid_prob=valid_prob,
+        ready_prob=ready_prob,
+    )
     got = unpack(fragment_layout(cmds.fmt), run.outputs["frag"])
     for name, v in want.fields().items():
         bad = np.nonzero(got[name] != v)[0]
@@ -76,12 +86,14 @@ def test_random_small_triangles(valid_prob, ready_prob):
 
 def test_fans_strips_slivers_under_backpressure():
     rng = np.random.default_rng(21)
-    xy = np.concatenate([
-        _fan([9.3, 7.7], 7.0, 9, rng),
-        _strip(1.5, 1.25, 20, 3.5, 5, rng),
-        _slivers(rng, 20, 0, 22),
-        rng.uniform(0, 22, (10, 1, 2)) + rng.uniform(-1, 1, (10, 3, 2)),  # tiny
-    ])
+    xy = np.concatenate(
+        [
+            _fan([9.3, 7.7], 7.0, 9, rng),
+            _strip(1.5, 1.25, 20, 3.5, 5, rng),
+            _slivers(rng, 20, 0, 22),
+            rng.uniform(0, 22, (10, 1, 2)) + rng.uniform(-1, 1, (10, 3, 2)),  # tiny
+        ]
+    )
     _assert_bit_exact(_commands(xy, rng, (0, 0, 24, 16)), 2, 0.7, 0.6, 200)
 
 
@@ -109,8 +121,13 @@ def test_extra_attributes_bit_exact():
 def test_other_formats_bit_exact():
     # 2 sub-pixel bits, 10-bit coordinates, an 8.4 colour with 5-bit output
     rng = np.random.default_rng(24)
-    fmt = RasterFormat(coord_int_bits=10, subpixel_bits=2, attrs=(
-        GOURAUD_ATTRS[0].__class__("r", GOURAUD_ATTRS[0].fmt.__class__(8, 4, True), 31.0, 5),))
+    fmt = RasterFormat(
+        coord_int_bits=10,
+        subpixel_bits=2,
+        attrs=(
+            GOURAUD_ATTRS[0].__class__("r", GOURAUD_ATTRS[0].fmt.__class__(8, 4, True), 31.0, 5),
+        ),
+    )
     xy = rng.uniform(-4, 20, (16, 3, 2))
     cmds = setup_triangles(xy, {"r": rng.uniform(0, 1, (16, 3))}, fmt, scissor=(0, 0, 16, 16))
     _assert_bit_exact(cmds, 6, 0.8, 0.7, 200)
@@ -132,6 +149,29 @@ def test_one_fragment_per_clock_and_counters():
         assert np.array_equal(rb.fields[k], r.fields[k])
 
 
+@pytest.mark.parametrize("seed", [40, 41, 42])
+def test_cycle_model_matches_rtl_clock_for_clock(seed):
+    rng = np.random.default_rng(seed)
+    xy = np.concatenate(
+        [
+            rng.uniform(-6, 30, (12, 3, 2)),
+            _slivers(rng, 6, 0, 24),  # boxes with rows that cover nothing
+            rng.choice([-2048.0, 2047.9375], (3, 3, 2)),
+            # one-pixel triangles: single-clock commands, each followed by a buffer bubble
+            rng.integers(0, 20, (6, 1, 2)) + 0.5 + rng.uniform(-0.6, 0.6, (6, 3, 2)),
+        ]
+    )
+    rng.shuffle(xy)
+    cmds = _commands(xy, rng, (0, 0, 24, 20))
+    r = run_rasterizer(cmds)
+    assert r.busy == walk_cycles(cmds).sum()
+    assert r.cycles == stream_cycles(cmds)
+    # command by command: the walker's clocks for each command alone
+    for k in (0, len(cmds) - 1):
+        one = cmds.select(slice(k, k + 1))
+        assert run_rasterizer(one).busy == walk_cycles(one)[0]
+
+
 def test_empty_command_stream():
     cmds = _commands(np.zeros((0, 3, 2)), np.random.default_rng(0), (0, 0, 8, 8))
     r = run_rasterizer(cmds)
@@ -141,12 +181,14 @@ def test_empty_command_stream():
 @pytest.mark.slow
 def test_many_random_triangles_pysim_slow():
     rng = np.random.default_rng(30)
-    xy = np.concatenate([
-        rng.uniform(-8, 72, (120, 3, 2)),
-        _slivers(rng, 100, 0, 64),
-        _fan([32.4, 24.1], 30.0, 24, rng),
-        rng.choice([-2048.0, 2047.9375], (30, 3, 2)),
-    ])
+    xy = np.concatenate(
+        [
+            rng.uniform(-8, 72, (120, 3, 2)),
+            _slivers(rng, 100, 0, 64),
+            _fan([32.4, 24.1], 30.0, 24, rng),
+            rng.choice([-2048.0, 2047.9375], (30, 3, 2)),
+        ]
+    )
     _assert_bit_exact(_commands(xy, rng, (0, 0, 64, 48)), 31, 0.8, 0.6, 30_000)
 
 
@@ -159,5 +201,43 @@ def test_compiled_engine_matches_model_slow():
     want = rasterize_commands(cmds)
     r = run_rasterizer(cmds, engine="compiled", valid_prob=0.8, ready_prob=0.7, seed=3)
     assert r.fragments == len(want) > 200_000
+    # the cycle model is exact on the whole frame too (full-rate run, same counters)
+    rf = run_rasterizer(cmds, engine="compiled")
+    assert rf.busy == walk_cycles(cmds).sum() and rf.stall == 0
     for k, v in want.fields().items():
         assert np.array_equal(r.fields[k], v), k
+
+
+def _subpixel_sweep():
+    """Three shapes (axis-aligned edges, a diagonal through pixel centres, a generic one), in
+    both windings, at every one of the 16 x 16 sub-pixel phases."""
+    shapes = np.array(
+        [
+            [[1.0, 1.0], [6.0, 1.0], [1.0, 5.0]],
+            [[0.5, 0.5], [5.5, 5.5], [0.5, 5.5]],
+            [[0.3, 2.1], [6.2, 0.4], [3.9, 5.8]],
+        ]
+    )
+    shapes = np.concatenate([shapes, shapes[:, ::-1]])
+    ph = np.stack(np.meshgrid(np.arange(16), np.arange(16)), -1).reshape(-1, 2) / 16.0
+    return (shapes[:, None] + ph[None, :, None, :]).reshape(-1, 3, 2)
+
+
+def test_subpixel_sweep_coverage_matches_golden():
+    from model.raster import rasterize_triangle, snap
+
+    xy = _subpixel_sweep()
+    cmds = _commands(xy, np.random.default_rng(50), (0, 0, 8, 8))
+    frags = rasterize_commands(cmds)
+    assert len(cmds) == len(xy)
+    for k in range(len(cmds)):
+        cov = rasterize_triangle(snap(xy[k]), 8, 8)
+        sel = frags.cmd == k
+        assert np.array_equal(frags.x[sel], cov.x) and np.array_equal(frags.y[sel], cov.y)
+
+
+@pytest.mark.slow
+def test_subpixel_sweep_rtl_slow():
+    xy = _subpixel_sweep()
+    cmds = _commands(xy, np.random.default_rng(51), (0, 0, 8, 8))
+    _assert_bit_exact(cmds, 52, 0.8, 0.7, 15_000)

@@ -93,7 +93,7 @@ def test_slivers_and_tiny_triangles():
 def test_limits_of_coordinate_range_with_scissor():
     rng = np.random.default_rng(12)
     vmax = 2047.9  # signed 12.4 holds -2048 .. 2047.9375
-    xy = rng.choice([-2048.0, vmax], (60, 3, 2)) + rng.uniform(-0.0, 0.0, (60, 3, 2))
+    xy = rng.choice([-2048.0, vmax], (60, 3, 2))
     xy[:20] = rng.uniform(-2048, vmax, (20, 3, 2))
     rgb = rng.uniform(0, 1, (60, 3, 3))
     z = rng.uniform(0, 1, (60, 3))
@@ -102,9 +102,13 @@ def test_limits_of_coordinate_range_with_scissor():
 
 
 def test_box_cut_to_scissor_and_offscreen_triangles_dropped():
-    xy = np.array([[[-30.0, -20.0], [100.0, 5.0], [10.0, 90.0]],
-                   [[70.0, 70.0], [90.0, 70.0], [80.0, 95.0]],  # wholly outside
-                   [[5.0, 5.0], [10.0, 10.0], [15.0, 15.0]]])  # degenerate (collinear)
+    xy = np.array(
+        [
+            [[-30.0, -20.0], [100.0, 5.0], [10.0, 90.0]],
+            [[70.0, 70.0], [90.0, 70.0], [80.0, 95.0]],  # wholly outside
+            [[5.0, 5.0], [10.0, 10.0], [15.0, 15.0]],
+        ]
+    )  # degenerate (collinear)
     rgb = np.full((3, 3, 3), 0.5)
     cmds = setup_triangles(xy, gouraud_attributes(rgb), scissor=(0, 0, 64, 48))
     assert cmds.tri.tolist() == [0]
@@ -113,8 +117,9 @@ def test_box_cut_to_scissor_and_offscreen_triangles_dropped():
 
 
 def _coverage_count(xy, width, height):
-    cmds = setup_triangles(xy, gouraud_attributes(np.zeros((len(xy), 3, 3))),
-                           scissor=(0, 0, width, height))
+    cmds = setup_triangles(
+        xy, gouraud_attributes(np.zeros((len(xy), 3, 3))), scissor=(0, 0, width, height)
+    )
     f = rasterize_commands(cmds)
     count = np.zeros((height, width), dtype=np.int64)
     np.add.at(count, (f.y, f.x), 1)
@@ -138,7 +143,9 @@ def test_strip_mesh_shared_edges_cover_once():
     # a jittered grid of vertices (edges exactly through pixel centres included) split
     # into triangle pairs: the union is a polygon, every inner pixel covered exactly once
     gx, gy = np.meshgrid(np.linspace(4, 60, 8), np.linspace(4, 44, 6))
-    jit = rng.choice([0.0, 0.5, 0.25, 1 / 16], gx.shape + (2,)) * rng.choice([-1, 1], gx.shape + (2,))
+    jit = rng.choice([0.0, 0.5, 0.25, 1 / 16], gx.shape + (2,)) * rng.choice(
+        [-1, 1], gx.shape + (2,)
+    )
     jit[0, :] = jit[-1, :] = 0
     jit[:, 0] = jit[:, -1] = 0
     v = np.stack([gx, gy], -1) + jit
@@ -187,13 +194,17 @@ def test_extra_attributes_within_stated_bound():
     "xy,match",
     [
         ([[[0, 0], [2048.0, 5], [3, 9]]], r"vertex 1 x = 2048 px does not fit the signed 12\.4"),
-        ([[[0, 0], [5, -2048.1], [3, 9]]], r"vertex 1 y = -2048\.1 px .*allowed \[-2048, 2047\.94\]"),
+        (
+            [[[0, 0], [5, -2048.1], [3, 9]]],
+            r"vertex 1 y = -2048\.1 px .*allowed \[-2048, 2047\.94\]",
+        ),
     ],
 )
 def test_refuses_coordinates_out_of_range(xy, match):
     with pytest.raises(SetupError, match=match):
-        setup_triangles(np.array(xy, float), gouraud_attributes(np.zeros((1, 3, 3))),
-                        scissor=(0, 0, 64, 48))
+        setup_triangles(
+            np.array(xy, float), gouraud_attributes(np.zeros((1, 3, 3))), scissor=(0, 0, 64, 48)
+        )
 
 
 def test_refuses_bad_attributes_and_scissor():

@@ -1,0 +1,93 @@
+"""Gouraud rasterizer figures: fragments per clock of the RTL traversal on the test scenes
+and on meshes of small triangles, simulation speed (fragments per second) of pysim and
+of the compiled engine, and the speed of the setup and the integer model.
+
+Run: .venv/bin/python bench/bench_gouraud.py [--no-compiled]
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from model.hwscene import HwScene, load_hw_scene
+from model.raster_int import rasterize_commands
+from model.scenes import load_scene
+from model.setup import gouraud_attributes, setup_hw_scene, setup_triangles
+from sim.rtl_gouraud import run_rasterizer
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def mesh_scene(width, height, step, seed=0) -> HwScene:
+    """A jittered grid triangulation covering the frame (every pixel covered once)."""
+    rng = np.random.default_rng(seed)
+    xs = np.arange(0, width + step, step, dtype=float)
+    ys = np.arange(0, height + step, step, dtype=float)
+    gx, gy = np.meshgrid(xs, ys)
+    gx[1:-1, 1:-1] += rng.uniform(-step / 5, step / 5, gx[1:-1, 1:-1].shape)
+    gy[1:-1, 1:-1] += rng.uniform(-step / 5, step / 5, gy[1:-1, 1:-1].shape)
+    a = np.stack([gx[:-1, :-1], gy[:-1, :-1]], -1).reshape(-1, 2)
+    b = np.stack([gx[:-1, 1:], gy[:-1, 1:]], -1).reshape(-1, 2)
+    c = np.stack([gx[1:, 1:], gy[1:, 1:]], -1).reshape(-1, 2)
+    d = np.stack([gx[1:, :-1], gy[1:, :-1]], -1).reshape(-1, 2)
+    xy = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    rgb = rng.uniform(0, 1, (len(xy), 3, 3))
+    return HwScene(width, height, np.zeros(3), xy, rgb, None, name=f"mesh{step}")
+
+
+def row(name, cmds, engine):
+    r = run_rasterizer(cmds, engine=engine)
+    fpc = r.fragments / r.cycles if r.cycles else 0.0
+    fps = r.fragments / r.seconds if r.seconds else 0.0
+    print(
+        f"{name:24s} {engine:8s} {len(cmds):6d} {r.fragments:8d} {r.cycles:8d} "
+        f"{fpc:9.3f} {r.cycles / max(1, len(cmds)):8.1f} {fps:12.0f}"
+    )
+    return r
+
+
+def main():
+    compiled = "--no-compiled" not in sys.argv
+    print("RTL traversal (no backpressure):")
+    print(
+        f"{'scene':24s} {'engine':8s} {'tris':>6s} {'frags':>8s} {'cycles':>8s} "
+        f"{'frag/clk':>9s} {'clk/tri':>8s} {'sim frag/s':>12s}"
+    )
+    scenes = [
+        load_scene("gouraud_tri"),
+        load_scene("gouraud_fan"),
+        load_hw_scene(ROOT / "tests/data/hw_layers.json"),
+        load_hw_scene(ROOT / "tests/data/hw_depth.json"),
+    ]
+    for sc in scenes:
+        row(sc.name, setup_hw_scene(sc), "pysim")
+    for step in (16, 8, 4):
+        sc = mesh_scene(64, 48, step)
+        row(f"mesh {step}px 64x48", setup_hw_scene(sc), "pysim")
+    if compiled:
+        try:
+            for step in (32, 16, 8, 4):
+                sc = mesh_scene(320, 240, step)
+                row(f"mesh {step}px 320x240", setup_hw_scene(sc), "compiled")
+            sc = mesh_scene(640, 480, 8)
+            row("mesh 8px 640x480", setup_hw_scene(sc), "compiled")
+        except Exception as exc:  # no Verilator / compiler here: say so, keep the rest
+            print(f"compiled engine not available: {exc}")
+
+    print("\nSetup and integer model (640x480, 8 px mesh):")
+    sc = mesh_scene(640, 480, 8)
+    t0 = time.perf_counter()
+    cmds = setup_triangles(sc.xy, gouraud_attributes(sc.rgb), scissor=(0, 0, 640, 480))
+    t1 = time.perf_counter()
+    frags = rasterize_commands(cmds)
+    t2 = time.perf_counter()
+    print(f"setup        {len(cmds) / (t1 - t0):12.0f} triangles/s ({len(cmds)} triangles)")
+    print(f"integer model {len(frags) / (t2 - t1):11.0f} fragments/s ({len(frags)} fragments)")
+
+
+if __name__ == "__main__":
+    main()

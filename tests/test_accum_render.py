@@ -1,0 +1,95 @@
+"""akcel render of AA hardware-level scenes through the accumulation RTL (sim.rtl_accum)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from model.accum_int import AccumConfigError
+from model.errors import AkcelError
+from model.hwscene import HwScene
+from sim.cli import main
+from sim.compare import compare_images, load_rgb
+
+
+def _scene(aa, w=16, h=12):
+    xy = np.array([[[1.3, 0.7], [15.2, 3.1], [6.1, 11.6]], [[14.9, 11.8], [3.3, 9.2], [12.5, 0.4]]])
+    rgb = np.array([[[1, 1, 1]] * 3, [[1, 0.2, 0], [0, 1, 0.3], [0.1, 0.2, 1]]], dtype=float)
+    return HwScene(w, h, np.array([0.0, 0.0, 0.1]), xy, rgb, None, aa=aa, name=f"two_{aa}")
+
+
+def test_cli_rgss4_end_to_end(tmp_path):
+    out = tmp_path / "aa"
+    rc = main(["render", "aa_lines", "--backend", "rtl", "--size", "32x24", "--out", str(out),
+               "--no-progress"])
+    assert rc == 0
+    rep = json.loads((out / "report.json").read_text())
+    for name in ("frame.png", "golden.png", "diff.png"):
+        assert (out / name).exists()
+    assert rep["path"] == "sim.rtl_accum" and rep["aa"] == "rgss4" and rep["passes"] == 4
+    assert rep["bit_exact_vs_integer_model"] is True
+    # the RTL frame against the float golden AA frame, recomputed from the written files
+    stats = compare_images(load_rgb(out / "frame.png"), load_rgb(out / "golden.png"))
+    assert stats["psnr_db"] >= 40 and rep["psnr_db"] == pytest.approx(stats["psnr_db"])
+    assert stats["max_abs_error"] <= 1  # rounding of the passes and of the resolve
+    assert rep["memory_bytes_read"] == 8 * 32 * 24 * 4  # 3 accumulates + 1 resolve
+    assert rep["memory_bytes_written"] == 8 * 32 * 24 * 4
+    assert len(rep["cycles_per_pass"]) == 4 and rep["cycles"] > 5 * 32 * 24
+
+
+def test_ogss2_downsamples_through_the_accumulator():
+    from sim.rtl_accum import render
+
+    res = render(_scene("ogss2"), progress=False)
+    assert res.extra["scale"] == 2 and res.extra["divisor"] == 4
+    assert res.extra["bit_exact_vs_integer_model"]
+    stats = compare_images(res.frame, res.golden)
+    assert stats["psnr_db"] >= 40 and stats["max_abs_error"] <= 1
+
+
+def test_rgb565_dithered_output():
+    from sim.rtl_accum import render
+
+    res = render(_scene("rgss2"), progress=False, rgb565=True, dither=True)
+    assert res.extra["output_format"] == "rgb565+dither"
+    assert res.extra["bit_exact_vs_integer_model"]
+    assert compare_images(res.frame, res.golden)["psnr_db"] > 30  # 5/6-bit channels
+
+
+def test_refusals_before_simulating():
+    from sim.rtl_accum import render
+
+    with pytest.raises(AccumConfigError, match="holds 1..128"):
+        render(_scene("jitter200"), progress=False, max_weight=128)
+    with pytest.raises(AkcelError, match="needs an AA mode"):
+        render(_scene("none"), progress=False)
+    with pytest.raises(AkcelError, match="not available"):
+        render(_scene("rgss2"), engine="compiled", progress=False)
+
+
+@pytest.mark.slow
+def test_cli_full_aa_lines(tmp_path):
+    out = tmp_path / "full"
+    assert main(["render", "aa_lines", "--backend", "rtl", "--out", str(out),
+                 "--no-progress"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["width"] == 96 and rep["psnr_db"] >= 40 and rep["bit_exact_vs_integer_model"]
+
+
+@pytest.mark.slow
+def test_jitter16_scene():
+    from sim.rtl_accum import render
+
+    res = render(_scene("jitter16", 12, 9), progress=False)
+    assert res.extra["passes"] == 16 and res.extra["bit_exact_vs_integer_model"]
+    assert compare_images(res.frame, res.golden)["psnr_db"] >= 40
+
+
+def test_passes_from_the_gouraud_rtl():
+    from sim.rtl_accum import render
+
+    res = render(_scene("rgss2", 12, 8), progress=False, passes="gouraud-rtl")
+    assert res.extra["passes_source"].startswith("Gouraud rasterizer RTL")
+    assert res.extra["bit_exact_vs_integer_model"]
+    stats = compare_images(res.frame, res.golden)
+    assert stats["psnr_db"] >= 40 and stats["max_abs_error"] <= 2

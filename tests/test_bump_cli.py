@@ -1,0 +1,70 @@
+"""`akcel render bump_sphere --backend rtl` end to end: files, report.json, PSNR >= 40 dB,
+and one-line errors for scenes the bump path cannot run."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from model.scenes import SCENES_DIR, list_scenes
+from sim.cli import main
+
+
+def render_rtl(tmp_path, *args):
+    out = tmp_path / "out"
+    code = main(["render", *args, "--backend", "rtl", "--no-progress", "--out", str(out)])
+    return code, out
+
+
+def check_report(out: Path, min_fragments: int):
+    for name in ("frame.png", "golden.png", "diff.png", "report.json"):
+        assert (out / name).exists(), name
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["backend"] == "rtl" and rep["block"] == "hdl.lighting.LightingUnit"
+    psnr = float("inf") if rep["psnr_db"] == "inf" else rep["psnr_db"]
+    assert psnr >= 40.0, rep
+    assert rep["max_abs_error"] <= 2, rep
+    assert rep["fragments"] >= min_fragments
+    assert rep["cycles"] >= rep["fragments"] + rep["latency"]
+    return rep
+
+
+def test_bump_scene_is_listed():
+    names = [n for n, _ in list_scenes()]
+    assert any("bump" in n for n in names)
+
+
+def test_cli_render_bump_scene_small(tmp_path):
+    code, out = render_rtl(tmp_path, "bump_sphere", "--size", "32x24")
+    assert code == 0
+    rep = check_report(out, min_fragments=300)
+    assert rep["width"] == 32 and rep["height"] == 24
+
+
+def bad_scene(tmp_path, edit):
+    obj = json.loads((SCENES_DIR / "bump_sphere.json").read_text())
+    edit(obj)
+    path = tmp_path / "bump_bad.json"
+    path.write_text(json.dumps(obj))
+    return str(path)
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda o: o["lights"][0].update(attenuation=[1, 0, 0.1]), "attenuation"),
+    (lambda o: o["materials"]["stone"].update(diffuse=[3, 3, 3]), "mat_diffuse"),
+    (lambda o: o["meshes"][1].update(shading="gouraud"), "gouraud"),
+    (lambda o: o["lights"].extend([o["lights"][0]] * 3), "5 lights"),
+])
+def test_cli_errors_are_one_line(tmp_path, capsys, edit, message):
+    code, _ = render_rtl(tmp_path, bad_scene(tmp_path, edit), "--size", "16x12")
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("akcel: error:") and message in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_cli_render_bump_scene_full_size(tmp_path):
+    code, out = render_rtl(tmp_path, "bump_sphere")
+    assert code == 0
+    rep = check_report(out, min_fragments=8000)
+    assert rep["width"] == 160
