@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import random
+import resource
 import sys
 import tempfile
 import time
@@ -26,6 +27,15 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 
+def _child_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _cpu() -> float:
+    return time.process_time() + _child_cpu()
+
+
 def _engine_case(label, factory, name, width, n_pysim, n_compiled, vp=0.9, rp=0.8):
     from sim.compiled import compile_component
     from sim.streams import run_streams
@@ -33,19 +43,23 @@ def _engine_case(label, factory, name, width, n_pysim, n_compiled, vp=0.9, rp=0.
     rng = random.Random(1)
     items = [rng.getrandbits(width) for _ in range(max(n_pysim, n_compiled))]
     kw = dict(seed=3, valid_prob=vp, ready_prob=rp)
-    t0 = time.perf_counter()
+    # CPU seconds as well as wall seconds: the figures stay meaningful on a busy machine
+    t0, c0 = time.perf_counter(), time.process_time()
     ref = run_streams(factory(), {"i": items[:n_pysim]}, {"o": n_pysim}, **kw)
-    t_py = time.perf_counter() - t0
+    t_py, c_py = time.perf_counter() - t0, time.process_time() - c0
     with tempfile.TemporaryDirectory() as tmp:
         old = os.environ.get("AKCEL_BUILD_DIR")
         os.environ["AKCEL_BUILD_DIR"] = tmp
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu()
         compile_component(factory(), name)
-        t_cold = time.perf_counter() - t0
+        t_cold, c_cold = time.perf_counter() - t0, _cpu() - c0
         if old is None:
             del os.environ["AKCEL_BUILD_DIR"]
         else:
             os.environ["AKCEL_BUILD_DIR"] = old
+    t0, c0 = time.perf_counter(), _cpu()
+    model = compile_component(factory(), name)
+    t_build, c_build = time.perf_counter() - t0, _cpu() - c0
     t0 = time.perf_counter()
     model = compile_component(factory(), name)
     t_warm = time.perf_counter() - t0
@@ -55,24 +69,31 @@ def _engine_case(label, factory, name, width, n_pysim, n_compiled, vp=0.9, rp=0.
         and small.cycles == ref.cycles
         and small.out_cycles == ref.out_cycles
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     big = model.run({"i": items[:n_compiled]}, {"o": n_compiled}, **kw)
-    t_big = time.perf_counter() - t0
+    t_big, c_big = time.perf_counter() - t0, _cpu() - c0
+    h0 = _child_cpu()
+    model.run({"i": items[:n_compiled]}, {"o": n_compiled}, **kw)
+    c_harness = _child_cpu() - h0
     print(f"{label}:")
     print(
-        f"  pysim     {n_pysim:8d} items {ref.cycles:9d} cycles {t_py:7.2f} s "
-        f"{ref.cycles / t_py:12,.0f} cycles/s"
+        f"  pysim     {n_pysim:8d} items {ref.cycles:9d} cycles {t_py:7.2f} s wall "
+        f"{c_py:7.2f} s CPU {ref.cycles / c_py:12,.0f} cycles per CPU second"
     )
     print(
         f"  compiled  {n_pysim:8d} items {small.cycles:9d} cycles, identical to pysim "
         f"(outputs, transfer cycles, cycle count): {same}"
     )
     print(
-        f"  compiled  {n_compiled:8d} items {big.cycles:9d} cycles {t_big:7.2f} s "
-        f"{big.cycles / t_big:12,.0f} cycles/s end to end, {big.cycles / big.seconds:12,.0f}"
-        f" cycles/s in the harness"
+        f"  compiled  {n_compiled:8d} items {big.cycles:9d} cycles {t_big:7.2f} s wall "
+        f"{c_big:7.2f} s CPU {big.cycles / c_big:12,.0f} cycles per CPU second end to end "
+        f"(file I/O, packing); harness alone {big.cycles / max(c_harness, 1e-6):12,.0f}"
     )
-    print(f"  build: cold {t_cold:.1f} s (incl. Verilator runtime), cached {t_warm:.2f} s")
+    print(
+        f"  build: cold {t_cold:.1f} s wall / {c_cold:.1f} s CPU (incl. the Verilator "
+        f"runtime), with the runtime cached {t_build:.1f} s / {c_build:.1f} s CPU, "
+        f"cache hit {t_warm:.2f} s"
+    )
     return same
 
 

@@ -226,13 +226,18 @@ class AccumBlender(wiring.Component):
         inflight = Signal(range(F + 1))  # items issued whose write is not yet accepted
         credit_ok = inflight != F
 
-        # address match against every item in flight (read-after-write hazard)
-        cam_addr = [Signal(A, name=f"cam_addr{i}") for i in range(F)]
+        # address match against every item in flight (read-after-write hazard), on the low
+        # cam_bits of the address only: an alias only makes a read wait (never a wrong
+        # result), and the items in flight span a few words of one or two rows, so aliases
+        # are rare; the narrower compare is what keeps the match off the critical path
+        cam_bits = min(A, max(6, (F - 1).bit_length() + 2))
+        cam_addr = [Signal(cam_bits, name=f"cam_addr{i}") for i in range(F)]
         cam_valid = [Signal(name=f"cam_valid{i}") for i in range(F)]
         issue_ptr = Signal(range(F))
         retire_ptr = Signal(range(F))
         def in_flight(address):
-            return Cat(*[v & (ca == address) for v, ca in zip(cam_valid, cam_addr)]).any()
+            key = address[:cam_bits]
+            return Cat(*[v & (ca == key) for v, ca in zip(cam_valid, cam_addr)]).any()
 
         # Registered hazard flag of the item in stage A (the address match was the critical
         # path when it fed the issue logic directly). It is conservative: while an item waits
@@ -289,7 +294,9 @@ class AccumBlender(wiring.Component):
                             m.d.sync += [oy.eq(0), in_done.eq(1)]
 
         with m.If(px_fire):
-            m.d.sync += cam_hit.eq(in_flight(addr) | (a_issue & (a.addr == addr)))
+            m.d.sync += cam_hit.eq(
+                in_flight(addr) | (a_issue & (a.addr[:cam_bits] == addr[:cam_bits]))
+            )
         with m.Else():
             m.d.sync += cam_hit.eq(in_flight(a.addr))
         with m.If(px_fire):
@@ -343,7 +350,7 @@ class AccumBlender(wiring.Component):
             m.d.sync += retire_ptr.eq(retire_ptr + 1)
         for i in range(F):
             with m.If(a_issue & (issue_ptr == i)):
-                m.d.sync += [cam_valid[i].eq(1), cam_addr[i].eq(a.addr)]
+                m.d.sync += [cam_valid[i].eq(1), cam_addr[i].eq(a.addr[:cam_bits])]
             with m.Elif(write_fire & (retire_ptr == i)):
                 m.d.sync += cam_valid[i].eq(0)
 

@@ -230,9 +230,9 @@ class DXT1Decoder(wiring.Component):
     Latency ``LATENCY`` = 4 clocks, throughput one request (``lanes`` texels) per clock,
     globally stalled by ``o.ready`` (:class:`hdl.pipe.PipeCtrl`).
 
-    Stages: (1) select the texel's 2-bit code, compare ``c0 > c1`` (block mode), swap the
-    endpoints for codes 1 and 3 so that one datapath computes colours 0/1 and 2/3;
-    (2) each linear form's ``ka*p + kb*q`` (shift-add); (3) its ``* km + kc``;
+    Stages: (1) select the texel's 2-bit code, compare ``c0 > c1`` (block mode);
+    (2) swap the endpoints for codes 1 and 3 so that one datapath computes colours 0/1
+    and 2/3, and each linear form's ``ka*p + kb*q`` (adder chains); (3) its ``* km + kc``;
     (4) the shift (wiring) and the colour select (endpoint / four / half / black).
     """
 
@@ -279,22 +279,26 @@ def decode_texel(m: Module, ctl, block, x, y, mode: str, alpha: bool, name: str)
     later. Only ``ctl.en`` is used (any object with an ``en`` signal works).
     """
     c0, c1 = block[0:16], block[16:32]
-    index = Cat(x, y)  # 4*y + x
-    code_now = block[32:64].word_select(index, 2)
+    # texel (x, y)'s code: byte 4+y holds row y, x = 0 in its two low bits. Two levels of
+    # 4:1 multiplexers (a variable word_select would become a barrel shifter)
+    rows = [block[32 + 8 * k : 40 + 8 * k] for k in range(4)]
+    row = Mux(y[1], Mux(y[0], rows[3], rows[2]), Mux(y[0], rows[1], rows[0]))
+    fields = [row[2 * k : 2 * k + 2] for k in range(4)]
+    code_now = Mux(x[1], Mux(x[0], fields[3], fields[2]), Mux(x[0], fields[1], fields[0]))
 
-    # stage 1: code, block mode, endpoints ordered so that codes 1 and 3 swap them
+    # stage 1: the code, the block mode, the raw endpoints
     code = Signal(2, name=f"{name}_code")
     four = Signal(name=f"{name}_four")
+    e0 = Signal(16, name=f"{name}_c0")
+    e1 = Signal(16, name=f"{name}_c1")
+    with m.If(ctl.en):
+        m.d.sync += [code.eq(code_now), four.eq(c0 > c1), e0.eq(c0), e1.eq(c1)]
+    # stage 2 input: endpoints ordered so that codes 1 and 3 swap them (one datapath for
+    # colours 0/1 and 2/3). The swap follows the code register, not the 16:1 code select:
+    # otherwise synthesis copies the select tree into each of the 32 swap multiplexers.
     p = Signal(16, name=f"{name}_p")
     q = Signal(16, name=f"{name}_q")
-    swap = code_now[0]
-    with m.If(ctl.en):
-        m.d.sync += [
-            code.eq(code_now),
-            four.eq(c0 > c1),
-            p.eq(Mux(swap, c1, c0)),
-            q.eq(Mux(swap, c0, c1)),
-        ]
+    m.d.comb += [p.eq(Mux(code[0], e1, e0)), q.eq(Mux(code[0], e0, e1))]
     code3 = delay(m, ctl, code, 2, f"{name}_code")
     four3 = delay(m, ctl, four, 2, f"{name}_four")
 

@@ -33,6 +33,9 @@ class Block:
     cls: str | tuple[str, ...]  #: class name (or candidates, first found wins)
     summary: str  #: one line for ``--help`` and docs/fpga.md
     params: dict = field(default_factory=dict)  #: defaults that differ from the class's
+    #: function of the other keyword arguments giving the ones that cannot come from the
+    #: command line (e.g. the sampler's texture contents), or None
+    derived: object = None
 
     def load(self) -> type:
         """Import the block's class, or raise :class:`RegistryError` saying why not."""
@@ -79,6 +82,9 @@ class Block:
             params = parse_params(self, params)
         kwargs = dict(self.params)
         kwargs.update(params or {})
+        if self.derived is not None:
+            for k, v in self.derived(kwargs).items():
+                kwargs.setdefault(k, v)
         missing = [
             k
             for k, p in self.constructor_params().items()
@@ -90,6 +96,17 @@ class Block:
                 f"give them with --params"
             )
         return self.load()(**kwargs)
+
+
+def _sampler_texture(kwargs: dict) -> dict:
+    """A seeded random DXT1 texture of the requested size (synthesis only needs its shape;
+    the contents go into the block RAM's init)."""
+    import numpy as np
+
+    w, h = int(kwargs.get("width", 64)), int(kwargs.get("height", 64))
+    rng = np.random.default_rng(0)
+    blocks = rng.integers(0, 1 << 63, (max(1, h // 4), max(1, w // 4)), dtype=np.uint64)
+    return {"blocks": blocks * np.uint64(2) + np.uint64(1)}
 
 
 #: every block by command-line name. ``top`` is the whole accelerator (issue 7).
@@ -137,8 +154,10 @@ BLOCKS: dict[str, Block] = {
         Block(
             "sampler",
             "hdl.sampler",
-            ("TextureSampler", "Sampler"),
-            "texture sampler: address generation and texel fetch",
+            "TextureSampler",
+            "texture sampler: 64x64 DXT1 texture in block RAM, bilinear, 4 decoder lanes",
+            {"width": 64, "height": 64},
+            _sampler_texture,
         ),
         Block(
             "top",
@@ -196,8 +215,7 @@ def _convert(block: Block, key: str, text: str, default):
     except ValueError:
         kind = {int: "an integer", bool: "true or false", float: "a number"}.get(want, "valid")
         raise RegistryError(
-            f"block {block.name!r}: --params {key}={text!r} is not {kind} "
-            f"(default {default!r})"
+            f"block {block.name!r}: --params {key}={text!r} is not {kind} (default {default!r})"
         ) from None
     raise RegistryError(
         f"block {block.name!r}: parameter {key!r} (default {default!r}, a "

@@ -20,15 +20,23 @@ top-level ``triangles``) or a full scene, parsed here into a :class:`Scene`::
                  "material": "floor", "shading": "perpixel", "uv_scale": [2, 1]},
                 {"file": "bunny.obj", "material": "floor"}]}
 
-- ``lights``: ``point`` (``position``) or ``directional`` (``direction``: the way the
-  light travels, so the surface->light vector is ``-direction``); ``color`` per channel.
+- ``lights``: ``point`` (``position``, optional ``attenuation`` [c, l, q]: the colour is
+  divided by ``c + l*d + q*d^2`` at distance d) or ``directional`` (``direction``: the
+  way the light travels, so the surface->light vector is ``-direction``); ``color`` per
+  channel (an intensity: values above 1 are allowed, the result is clamped).
 - ``materials``: ``ambient``/``diffuse``/``specular`` [r, g, b] (a single number means
   grey), ``shininess`` 1..128, ``texture`` (modulates the lit colour), ``normal_map`` (a
   tangent-space DOT3 map, 8-bit channels expanded as 2x-1) or ``bump`` (a height texture
   and a ``strength``, turned into a normal map by finite differences).
 - ``meshes``: ``primitive`` sphere / plane / cube / torus, or ``file`` (OBJ, PLY, glTF
   ... through trimesh, relative to the scene file). ``shading``: flat / gouraud / phong /
-  perpixel (default: the scene's ``shading``).
+  perpixel (default: the scene's ``shading``). ``position``, ``rotation`` (degrees about
+  X, then Y, then Z), ``scale``, ``uv_scale`` (texture repeats), ``flip_normals``.
+  Every primitive is counter-clockwise seen from outside; uv: sphere u = longitude,
+  v = colatitude (0 at the top); plane u along +x, v along +z; cube faces upright seen
+  from outside; torus u along the ring, v around the tube.
+- Defaults: material ambient 1, diffuse 0.8, specular 0, shininess 16; scene ambient
+  light 0.1, specular model ``blinn``, shading ``phong``, cull ``none``, aa ``none``.
 - Textures: see :func:`model.texture.load_texture`.
 
 Every error is a :class:`SceneError` naming the file and the field path

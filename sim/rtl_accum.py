@@ -117,12 +117,16 @@ def run_blender(
     valid_prob: float = 1.0,
     ready_prob: float = 1.0,
     progress=None,
+    engine: str = "pysim",
+    vcd: str | None = None,
 ) -> BlenderRun:
     """Run ``commands`` (list of :class:`Command`) on ``dut`` in pysim.
 
     ``frames``: one uint8 (kH, kW, 3) frame per LOAD/ACCUMULATE, in order.
     ``init_words``: the accumulation buffer's initial memory words (raster order).
-    ``progress(cycles)``: called every 512 cycles (e.g. a tqdm update).
+    ``progress(cycles)``: called every 512 cycles (e.g. a tqdm update; pysim only).
+    ``engine``: ``"pysim"`` or ``"compiled"`` (:func:`sim.compiled.run_engine`, Verilator,
+    with the same memory model in its harness).
     """
     cfg = dut.config
     if not commands or commands[-1].op != OP_RESOLVE:
@@ -170,16 +174,32 @@ def run_blender(
                 progress(n)
 
         extra.append(ticker)
-    run = run_streams(
-        dut,
-        inputs,
-        outputs,
-        seed=seed,
-        valid_prob=valid_prob,
-        ready_prob=ready_prob,
-        extra_processes=extra,
-        max_cycles=None,
-    )
+    if engine == "pysim":
+        run = run_streams(
+            dut,
+            inputs,
+            outputs,
+            seed=seed,
+            valid_prob=valid_prob,
+            ready_prob=ready_prob,
+            extra_processes=extra,
+            vcd=vcd,
+        )
+    else:
+        # FP's compiled engine plays the same memory model in its C++ harness
+        from .compiled import run_engine
+
+        run = run_engine(
+            engine,
+            dut,
+            inputs,
+            outputs,
+            name="akcel_accum",
+            memories=[mem],
+            seed=seed,
+            valid_prob=valid_prob,
+            ready_prob=ready_prob,
+        )
     frames_out = []
     if n_resolve:
         got = unpack(RGB888, run.outputs["resolved"])
@@ -268,12 +288,14 @@ def render(
     """
     from model.aa import render_hw_scene
 
-    if engine != "pysim":
-        raise AkcelError(
-            f"engine {engine!r}: not available for the accumulation path yet (use pysim)"
-        )
-    if vcd is not None:
-        raise AkcelError("--vcd: not available for the accumulation path yet")
+    if engine not in ("pysim", "compiled"):
+        raise AkcelError(f"engine {engine!r}: allowed pysim or compiled")
+    if vcd is not None and engine != "pysim":
+        raise AkcelError("--vcd: waveforms are dumped by the pysim engine only")
+    if pipes != 1:
+        raise AkcelError(f"--pipes {pipes}: the accumulation path has one blender")
+    if vcd_window is not None and progress:
+        print("akcel: note: the pysim waveform covers the whole run (--vcd-window ignored)")
     if getattr(scene, "aa", "none") == "none":
         raise AkcelError(
             f"scene {scene.name!r} has aa 'none': the accumulation path needs an AA mode"
@@ -295,7 +317,7 @@ def render(
 
     bar = None
     cb = None
-    if progress:
+    if progress and engine == "pysim":
         from tqdm import tqdm
 
         est = sum(f.shape[0] * f.shape[1] for f in frames) + cfg.words + 40 * (n + 1)
@@ -305,7 +327,9 @@ def render(
             bar.update(cycles - bar.n)
 
     try:
-        run = run_blender(dut, commands, frames, memory=mem_cfg, progress=cb)
+        run = run_blender(
+            dut, commands, frames, memory=mem_cfg, progress=cb, engine=engine, vcd=vcd
+        )
     finally:
         if bar is not None:
             bar.close()
@@ -323,7 +347,7 @@ def render(
         golden=golden,
         cycles=run.cycles,
         backend="rtl",
-        engine="pysim",
+        engine=engine,
         scene=scene.name,
         extra={
             "path": "sim.rtl_accum",

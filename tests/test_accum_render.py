@@ -63,8 +63,10 @@ def test_refusals_before_simulating():
         render(_scene("jitter200"), progress=False, max_weight=128)
     with pytest.raises(AkcelError, match="needs an AA mode"):
         render(_scene("none"), progress=False)
-    with pytest.raises(AkcelError, match="not available"):
-        render(_scene("rgss2"), engine="compiled", progress=False)
+    with pytest.raises(AkcelError, match="pysim engine only"):
+        render(_scene("rgss2"), engine="compiled", vcd="x.vcd", progress=False)
+    with pytest.raises(AkcelError, match="one blender"):
+        render(_scene("rgss2"), pipes=2, progress=False)
 
 
 @pytest.mark.slow
@@ -93,3 +95,24 @@ def test_passes_from_the_gouraud_rtl():
     assert res.extra["bit_exact_vs_integer_model"]
     stats = compare_images(res.frame, res.golden)
     assert stats["psnr_db"] >= 40 and stats["max_abs_error"] <= 2
+
+
+@pytest.mark.slow
+def test_compiled_engine_matches_pysim_cycle_for_cycle():
+    from sim.rtl_accum import render
+
+    scene = _scene("rgss4")
+    a = render(scene, progress=False)
+    b = render(scene, progress=False, engine="compiled")
+    assert b.engine == "compiled" and np.array_equal(a.frame, b.frame)
+    assert a.cycles == b.cycles and a.extra["cycles_per_pass"] == b.extra["cycles_per_pass"]
+    assert a.extra["memory_bytes_read"] == b.extra["memory_bytes_read"]
+
+
+@pytest.mark.slow
+def test_vcd_dump(tmp_path):
+    from sim.rtl_accum import render
+
+    vcd = tmp_path / "accum.vcd"
+    render(_scene("rgss2", 6, 4), progress=False, vcd=str(vcd))
+    assert vcd.stat().st_size > 1000 and b"resolved" in vcd.read_bytes()[:200000]

@@ -25,6 +25,13 @@ def _rand_words(rng: random.Random, width: int, n: int) -> list[int]:
     return [rng.getrandbits(width) for _ in range(n)]
 
 
+def _probe(block, params=None):
+    """An instance built only to read its port shapes (never simulated)."""
+    comp = block.build(params)
+    comp._MustUse__silence = True
+    return comp
+
+
 def _stream_width(component, name: str) -> int:
     return Shape.cast(component.signature.members[name].signature.members["payload"].shape).width
 
@@ -168,18 +175,20 @@ def test_lint_reports_a_real_defect(tmp_path):
 def test_dxt1_verilog_simulates_like_amaranth():
     block = get_block("dxt1")
     rng = random.Random(5)
-    width = _stream_width(block.build(), "i")
+    width = _stream_width(_probe(block), "i")
     items = _rand_words(rng, width, 400)
     _same_as_pysim(block.build, "dxt1", {"i": items}, {"o": 400}, seed=2)
 
 
 def test_registered_wrapper_counts_its_overhead():
-    w = RegisteredWrapper(get_block("dxt1").build())
+    w = RegisteredWrapper(_probe(get_block("dxt1")))
+    w._MustUse__silence = True
     assert (w.in_bits, w.out_bits) == (68 + 2, 32 + 2)
     # 34 output bits -> 9 -> 3 -> 1 XOR4 nodes
     assert w.overhead_luts == 9 + 3 + 1
     assert set(w.port_map()) == {"si", "so"}
-    direct = RegisteredWrapper(get_block("dxt1").build(), pins="direct")
+    direct = RegisteredWrapper(_probe(get_block("dxt1")), pins="direct")
+    direct._MustUse__silence = True
     assert "i__payload" in direct.port_map()
 
 
@@ -212,7 +221,7 @@ def test_dxt1_variants_lint_and_cross_simulate(tmp_path, params):
     block = get_block("dxt1")
     _lint_ok(export_block("dxt1", params, tmp_path)["lint"])
     kw = parse_params(block, params)
-    width = _stream_width(block.build(kw), "i")
+    width = _stream_width(_probe(block, kw), "i")
     items = _rand_words(random.Random(9), width, 600)
     _same_as_pysim(lambda: block.build(kw), "dxt1", {"i": items}, {"o": 600}, seed=4)
 
@@ -221,7 +230,7 @@ def test_dxt1_variants_lint_and_cross_simulate(tmp_path, params):
 def test_combine_lint_and_cross_simulate(tmp_path):
     _lint_ok(export_block("combine", None, tmp_path)["lint"])
     block = get_block("combine")
-    items = _rand_words(random.Random(1), _stream_width(block.build(), "i"), 500)
+    items = _rand_words(random.Random(1), _stream_width(_probe(block), "i"), 500)
     for mode in (0b00001, 0b10111, 0b01011):
         _same_as_pysim(
             block.build, "combine", {"i": items}, {"o": 500}, config={"mode": mode}, seed=mode
@@ -233,7 +242,7 @@ def test_bump_lint_and_cross_simulate(tmp_path):
     _lint_ok(export_block("bump", None, tmp_path)["lint"])
     block = get_block("bump")
     rng = random.Random(2)
-    dut = block.build()
+    dut = _probe(block)
     items = _rand_words(rng, _stream_width(dut, "i"), 150)
     regs = rng.getrandbits(len(dut.regs.as_value()))
     _same_as_pysim(
@@ -274,3 +283,13 @@ def test_synth_dxt1_for_ecp5(tmp_path):
     cp = rep["critical_path"]
     assert cp["start"] and cp["end"] and cp["delay_ns"] > 0
     assert abs(1000 / cp["delay_ns"] - rep["fmax_mhz"]) / rep["fmax_mhz"] < 0.25
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("params", [None, "filter=nearest,address=clamp"])
+def test_sampler_lint_and_cross_simulate(tmp_path, params):
+    _lint_ok(export_block("sampler", params, tmp_path)["lint"])
+    block = get_block("sampler")
+    kw = parse_params(block, params)
+    items = _rand_words(random.Random(4), _stream_width(_probe(block, kw), "i"), 300)
+    _same_as_pysim(lambda: block.build(kw), "sampler", {"i": items}, {"o": 300}, seed=6)
