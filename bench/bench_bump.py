@@ -30,6 +30,15 @@ def vectors(rng, shape, lo=0.3, hi=1.99):
     return li.VEC_IN.to_raw(v * rng.uniform(lo, hi, (*shape, 1)))
 
 
+def unit_texels(rng, n):
+    """A realistic normal map: unit normals within 60 degrees of +z, as 8-bit texels."""
+    from model.bump import encode_normal_u8
+
+    v = rng.normal(size=(n, 3))
+    v[:, 2] = np.abs(v[:, 2]) + 1.2
+    return encode_normal_u8(v / np.linalg.norm(v, axis=1, keepdims=True))
+
+
 def config(rng, k, h):
     return li.LightingConfig.from_float(
         ambient=rng.uniform(0, 0.3, 3), light_rgb=rng.uniform(0, 1, (k, 3)),
@@ -61,21 +70,37 @@ def errors(n=100_000):
             print(f"{specular:6s} {h:4d} {np.abs(r.ndotl * LSB17 - ndotl).max() / LSB17:10.2f} "
                   f"{np.abs(r.spec * LSB17 - spec).max() * 255:10.3f} {int(d.max()):10d} "
                   f"{100 * np.mean(d.max(axis=1) > 0):16.2f}%")
-    # what not renormalizing costs: vectors interpolated halfway between two unit vectors
+    # what not renormalizing costs: the iterator interpolates unit vertex vectors, so a
+    # fragment halfway between two vertices whose vectors are theta apart sees a vector
+    # of length cos(theta/2); the normal-map texel is not unit either (8-bit rounding)
     cfg = li.LightingConfig.from_float(ambient=0, light_rgb=[[1, 1, 1]], mat_ambient=0,
                                        mat_diffuse=1, mat_specular=0.5, shininess=16)
-    d = rng.normal(size=(n, 2, 3))
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    L = li.VEC_IN.to_raw(((d[:, 0] + d[:, 1]) / 2 * 0.999)[:, None, :])
-    V = li.VEC_IN.to_raw(np.tile([0, 0, 0.999], (n, 1)))
-    tex = rng.integers(0, 256, (n, 3))
-    good = li.light_fragments(cfg, L, V, texel=tex, specular="blinn")
-    bad = li.light_fragments(cfg, L, V, texel=tex, specular="blinn", renormalize_inputs=False)
-    diff = np.abs(good.color.astype(int) - bad.color)
-    mse = np.mean(diff.astype(float) ** 2)
-    print(f"no renormalization (L halfway between two random unit vectors): colour error max "
-          f"{diff.max()} LSB, mean {diff.mean():.2f} LSB, PSNR {10 * np.log10(255**2 / mse):.1f} dB"
-          f" against the renormalized unit")
+    print("no renormalization (model what-if), L and V halfway between two unit vectors "
+          "theta apart, blinn h=16:")
+    for theta in (0, 10, 30, 60, 90):
+        a = rng.normal(size=(n, 3))
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        # a second unit vector theta away from a, in a random direction
+        p = np.cross(a, rng.normal(size=(n, 3)))
+        p /= np.linalg.norm(p, axis=1, keepdims=True)
+        t = np.radians(theta)
+        b = a * np.cos(t) + p * np.sin(t)
+        vecs = [(a + b) / 2]
+        a2 = np.tile([0.0, 0.0, 1.0], (n, 1))
+        p2 = np.cross(a2, rng.normal(size=(n, 3)))
+        p2 /= np.linalg.norm(p2, axis=1, keepdims=True)
+        vecs.append((a2 + a2 * np.cos(t) + p2 * np.sin(t)) / 2)
+        L = li.VEC_IN.to_raw(vecs[0][:, None, :])
+        V = li.VEC_IN.to_raw(vecs[1])
+        tex = unit_texels(rng, n)
+        good = li.light_fragments(cfg, L, V, texel=tex, specular="blinn")
+        bad = li.light_fragments(cfg, L, V, texel=tex, specular="blinn",
+                                 renormalize_inputs=False)
+        diff = np.abs(good.color.astype(int) - bad.color)
+        mse = max(np.mean(diff.astype(float) ** 2), 1e-12)
+        print(f"  theta {theta:3d} deg (|v| = {np.cos(t / 2):.3f}): colour error max "
+              f"{diff.max():3d} LSB, mean {diff.mean():5.2f} LSB, PSNR "
+              f"{10 * np.log10(255**2 / mse):5.1f} dB against the renormalizing unit")
 
 
 def speed(quick: bool):

@@ -42,7 +42,9 @@ def mesh_scene(width, height, step, seed=0) -> HwScene:
 def row(name, cmds, engine):
     r = run_rasterizer(cmds, engine=engine)
     fpc = r.fragments / r.cycles if r.cycles else 0.0
-    fps = r.fragments / r.seconds if r.seconds else 0.0
+    # pysim: per CPU second of this process (the machine may be shared); compiled: wall
+    secs = r.cpu_seconds if engine == "pysim" else r.seconds
+    fps = r.fragments / secs if secs else 0.0
     print(
         f"{name:24s} {engine:8s} {len(cmds):6d} {r.fragments:8d} {r.cycles:8d} "
         f"{fpc:9.3f} {r.cycles / max(1, len(cmds)):8.1f} {fps:12.0f}"

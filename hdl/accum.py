@@ -235,6 +235,7 @@ class AccumBlender(wiring.Component):
         cam_valid = [Signal(name=f"cam_valid{i}") for i in range(F)]
         issue_ptr = Signal(range(F))
         retire_ptr = Signal(range(F))
+
         def in_flight(address):
             key = address[:cam_bits]
             return Cat(*[v & (ca == key) for v, ca in zip(cam_valid, cam_addr)]).any()
@@ -411,12 +412,11 @@ class AccumBlender(wiring.Component):
                 m.d.sync += q[k].eq(Mux(fine[8:].any(), 255, fine[:8]))
 
         # stage 5: RGB888, or RGB565 through the Voodoo dither formulas
-        matrix = Const(
-            sum(int(v) << (4 * i) for i, v in enumerate(DITHER_MATRIX.reshape(-1))), 64
-        )
+        matrix = Const(sum(int(v) << (4 * i) for i, v in enumerate(DITHER_MATRIX.reshape(-1))), 64)
         dterm = Signal(4)
-        m.d.comb += dterm.eq(Mux(dither, matrix.word_select(Cat(dpos[:2], dpos[2:4]), 4),
-                                 NO_DITHER_TERM))
+        m.d.comb += dterm.eq(
+            Mux(dither, matrix.word_select(Cat(dpos[:2], dpos[2:4]), 4), NO_DITHER_TERM)
+        )
         out = Signal(RGB888)
         f565 = []
         for k, (up, low) in enumerate(((1, 7), (2, 6), (1, 7))):

@@ -9,13 +9,14 @@ channels or their 8-bit bit-replicated expansions (``src``):
   swapped, so one datapath serves both codes),
 - ``half``: colour 2 of a 3-colour block.
 
-The constants are the documented vendor formulas rearranged, with no divider: a ``/3`` is
-``*683 >> 11`` (exact for the numerators below 768 that occur), and NVIDIA's green
+The constants are the documented vendor formulas rearranged, with no divider: a ``/3``
+of ``s = 2*ea + eb`` is ``(341*s + 255) >> 10`` (exact for every ``s <= 765``; found by
+searching the multipliers for the numerators that occur), and NVIDIA's green
 ``(256*ea + (eb-ea)/4 + 128 + 80*(eb-ea)) / 256`` is ``(703*ea + 321*eb + 512) >> 10``
 (``floor(floor(x/4)/256) == floor(x/1024)``; truncating and flooring ``/4`` agree on all
 4096 green pairs). ``tests/test_dxt1_forms.py`` checks every form against the model's
-formulas over every input, and the RTL against the model bit for bit.
-Constant multiplies are shift-and-add trees (canonical signed digits), so synthesis
+formulas over every input, and the RTL is checked against the model bit for bit.
+Constant multiplies are chains of two-input adders (:func:`const_mul`), so synthesis
 needs no DSP block.
 """
 
@@ -66,8 +67,13 @@ _HALF_UP = LinearForm(1, 1, 1, 1, 1)
 
 #: mode -> bits (5, 6) -> (endpoint, four, half)
 FORMS: dict[str, dict[int, tuple[LinearForm, LinearForm, LinearForm]]] = {
-    "ideal": {b: (_REPLICATE, LinearForm(2, 1, 683, 0, 11), _HALF) for b in (5, 6)},
-    "round4": {b: (_REPLICATE, LinearForm(2, 1, 683, 683, 11), _HALF) for b in (5, 6)},
+    # floor(s / 3) == (341*s + 255) >> 10 for every s = 2*ea + eb <= 765 (one adder fewer
+    # than s*683 >> 11); found by searching every multiplier for the numerators that occur
+    "ideal": {b: (_REPLICATE, LinearForm(2, 1, 341, 255, 10), _HALF) for b in (5, 6)},
+    "round4": {
+        5: (_REPLICATE, LinearForm(2, 1, 341, 591, 10), _HALF),
+        6: (_REPLICATE, LinearForm(2, 1, 341, 595, 10), _HALF),
+    },
     "exact": {
         5: (
             LinearForm(1, 0, 527, 23, 6, "raw"),
@@ -81,7 +87,8 @@ FORMS: dict[str, dict[int, tuple[LinearForm, LinearForm, LinearForm]]] = {
         ),
     },
     "nvidia": {
-        5: (_REPLICATE, LinearForm(2, 1, 22, 0, 3, "raw"), LinearForm(1, 1, 33, 0, 3, "raw")),
+        # ((2a + b) * 22) >> 3 == ((2a + b) * 11) >> 2
+        5: (_REPLICATE, LinearForm(2, 1, 11, 0, 2, "raw"), LinearForm(1, 1, 33, 0, 3, "raw")),
         6: (_REPLICATE, LinearForm(703, 321, 1, 512, 10), LinearForm(511, 513, 1, 512, 10)),
     },
     "amd": {b: (_REPLICATE, LinearForm(43, 21, 1, 32, 6), _HALF_UP) for b in (5, 6)},

@@ -135,6 +135,8 @@ class PixelEngine(wiring.Component):
         self.x_bits, self.y_bits, self.z_bits = x_bits, y_bits, z_bits
         self.addr_bits = addr_bits
         self.queue_depth = queue_depth
+        #: hazard-ring slots: the queue plus the resolve stages, rounded up to a power of 2
+        self.cam_slots = 1 << (queue_depth + self.RESOLVE_STAGES - 1).bit_length()
         self.frag_layout = pixel_fragment_layout(x_bits, y_bits, z_bits)
         self.cfg_layout = pixel_config_layout(addr_bits)
         super().__init__(
@@ -208,6 +210,7 @@ class PixelEngine(wiring.Component):
                 "csel": 1,
                 "need_zr": 1,
                 "need_cr": 1,
+                "dxy": 4,  # x & 3, y & 3 for the dither
             }
         )
         n = self.queue_depth
@@ -215,44 +218,35 @@ class PixelEngine(wiring.Component):
         zresp = m.submodules.zresp = fifo.SyncFIFO(width=WORD_BITS, depth=n)
         cresp = m.submodules.cresp = fifo.SyncFIFO(width=WORD_BITS, depth=n)
 
-        # (x, y) of each queue entry, in the same ring order as the queue FIFO
-        cam_valid = Signal(n)
-        cam_x = Array(Signal(self.x_bits, name=f"cam_x{k}") for k in range(n))
-        cam_y = Array(Signal(self.y_bits, name=f"cam_y{k}") for k in range(n))
-        head = Signal(range(n))
-        tail = Signal(range(n))
+        # Hazard tracking: every fragment from issue until its writes are accepted holds a
+        # slot of a ring (allocated in issue order, freed in retire order) with its (x, y).
+        # The fragment entering E3 is compared with every slot while it is in E2, and the
+        # match vector is registered, so the issue decision is only an AND-OR of registers.
+        c = self.cam_slots
+        cam_valid = Signal(c)
+        cam_x = Array(Signal(self.x_bits, name=f"cam_x{k}") for k in range(c))
+        cam_y = Array(Signal(self.y_bits, name=f"cam_y{k}") for k in range(c))
+        cam_tail = Signal(range(c))
+        cam_head = Signal(range(c))
+        e3_match = Signal(c)
 
         func2 = ei_flags.depth_func
         need_zr = (func2 != 0) & (func2 != 7)
         need_cr = ei_flags.blend & ei_flags.color_write & (func2 != 0)
 
-        # the resolve pipeline R1..R6 (defined below) also holds in-flight fragments
+        # the resolve pipeline R1..R6 (defined below)
         r_in = _Handshake("resolve")
         w_out = _Handshake("write")
         rs = self.RESOLVE_STAGES
         rctl = PipeCtrl(m, r_in, w_out, depth=rs, name="resolve")
-
         head_entry = data.View(entry_layout, queue.r_data)
-        pop_x = cam_x[head]
-        pop_y = cam_y[head]
-        # (x, y) of the fragments in R1..R6, for the hazard check and the dither
-        r_x, r_y = [], []
-        for k in range(rs):
-            r_x.append(delay(m, rctl, r_x[-1] if r_x else pop_x, 1, f"r{k + 1}_x"))
-            r_y.append(delay(m, rctl, r_y[-1] if r_y else pop_y, 1, f"r{k + 1}_y"))
 
-        matches = [
-            cam_valid[k] & (cam_x[k] == ei_frag.x) & (cam_y[k] == ei_frag.y) for k in range(n)
-        ]
-        matches += [
-            rctl.valid[k] & (r_x[k] == ei_frag.x) & (r_y[k] == ei_frag.y) for k in range(rs)
-        ]
         hazard = Signal()
-        m.d.comb += hazard.eq(Cat(*matches).any() & (need_zr | need_cr))
+        m.d.comb += hazard.eq((e3_match & cam_valid).any() & (need_zr | need_cr))
 
         zr_sent = Signal()
         cr_sent = Signal()
-        can_issue = ectl.valid[-1] & ~hazard & queue.w_rdy
+        can_issue = ectl.valid[-1] & ~hazard & queue.w_rdy & ~cam_valid.bit_select(cam_tail, 1)
         zr_req = self.depth_mem.read_req
         cr_req = self.color_mem.read_req
         m.d.comb += [
@@ -284,6 +278,7 @@ class PixelEngine(wiring.Component):
             new_entry.csel.eq(ei_csel),
             new_entry.need_zr.eq(need_zr),
             new_entry.need_cr.eq(need_cr),
+            new_entry.dxy.eq(Cat(ei_frag.x[0:2], ei_frag.y[0:2])),
             queue.w_data.eq(new_entry),
             queue.w_en.eq(issue),
         ]
@@ -308,13 +303,27 @@ class PixelEngine(wiring.Component):
             zresp.r_en.eq(pop & h.need_zr),
             cresp.r_en.eq(pop & h.need_cr),
         ]
-        set_mask = Mux(issue, Const(1, n) << tail, 0)
-        clr_mask = Mux(pop, Const(1, n) << head, 0)
+
+        # ---- hazard ring: allocate at issue, free at retire (writes accepted) ----------
+        retire = w_out.valid & w_out.ready
+        set_mask = Mux(issue, Const(1, c) << cam_tail, 0)
+        clr_mask = Mux(pop, Const(1, c) << cam_head, 0)
         m.d.sync += cam_valid.eq((cam_valid | set_mask) & ~clr_mask)
         with m.If(issue):
-            m.d.sync += [cam_x[tail].eq(ei_frag.x), cam_y[tail].eq(ei_frag.y), tail.eq(tail + 1)]
-        with m.If(pop):
-            m.d.sync += head.eq(head + 1)
+            m.d.sync += [
+                cam_x[cam_tail].eq(ei_frag.x),
+                cam_y[cam_tail].eq(ei_frag.y),
+                cam_tail.eq(cam_tail + 1),
+            ]
+        with m.If(retire):
+            m.d.sync += cam_head.eq(cam_head + 1)
+        # E2's fragment against every slot; the slot E3 takes on this very edge holds
+        # E3's (x, y) from the next cycle on, so compare with E3 for that one
+        e3_same = (ei_frag.x == e2_frag.x) & (ei_frag.y == e2_frag.y)
+        with m.If(ectl.en):
+            for k in range(c):
+                slot_same = (cam_x[k] == e2_frag.x) & (cam_y[k] == e2_frag.y)
+                m.d.sync += e3_match[k].eq(Mux(issue & (cam_tail == k), e3_same, slot_same))
 
         # ---- R1: depth compare, destination colour unpack ---------------------------
         zword = zresp.r_data
@@ -374,11 +383,10 @@ class PixelEngine(wiring.Component):
 
         # ---- R5: RGB565 quantization (dithered or rounded) --------------------------
         rr, gg, bb = r4_rgb
-        dx, dy = r_x[3][0:2], r_y[3][0:2]
         dither_rom = Array(
             Const(v, 4) for v in (0, 8, 2, 10, 12, 4, 14, 6, 3, 11, 1, 9, 15, 7, 13, 5)
         )
-        d = dither_rom[Cat(dx, dy)]
+        d = dither_rom[r4.dxy]
 
         def div255(x):
             t = x + 128
@@ -447,7 +455,6 @@ class PixelEngine(wiring.Component):
                 (~w_need_z | zw_sent | zw_req.ready) & (~w_need_c | cw_sent | cw_req.ready)
             ),
         ]
-        retire = w_out.valid & w_out.ready
         with m.If(retire):
             m.d.sync += [zw_sent.eq(0), cw_sent.eq(0)]
         with m.Else():

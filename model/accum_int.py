@@ -26,7 +26,7 @@ a frame that does not fit the memory's address space or channels that do not fit
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -140,7 +140,7 @@ def _reciprocal_exact(divisor: int, mult: int, shift: int, t_max: int) -> bool:
     return bool(np.all(ok))
 
 
-@lru_cache(maxsize=None)
+@cache
 def reciprocal(divisor: int) -> tuple[int, int]:
     """``(M, S)`` with ``(t*M) >> S == t // divisor`` for all ``t <= 255*divisor + divisor//2``.
 
@@ -161,7 +161,7 @@ def reciprocal(divisor: int) -> tuple[int, int]:
     raise AssertionError(f"no reciprocal for {d}")  # unreachable: s = 2*log2(t_max*d) works
 
 
-@lru_cache(maxsize=None)
+@cache
 def division_table(max_weight: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(M, S, is_pow2)`` arrays indexed by divisor 0..max_weight (entry 0 unused: 1, 0)."""
     mult = np.ones(max_weight + 1, dtype=np.int64)
@@ -270,9 +270,9 @@ class AccumBuffer:
         c = cfg.channel_bits
         w = np.asarray(words, dtype=np.uint64).reshape(cfg.height, cfg.width)
         mask = np.uint64((1 << c) - 1)
-        self.sums = np.stack(
-            [(w >> np.uint64(k * c)) & mask for k in range(3)], axis=-1
-        ).astype(np.int64)
+        self.sums = np.stack([(w >> np.uint64(k * c)) & mask for k in range(3)], axis=-1).astype(
+            np.int64
+        )
         self.weight = int(weight)
 
     # -- checks -----------------------------------------------------------------------

@@ -129,9 +129,11 @@ def light_vectors(scene, points) -> np.ndarray:
     return out
 
 
-def light_colours(scene, points=None) -> np.ndarray:
+def light_colours(scene, points=None, light_vec=None) -> np.ndarray:
     """Light colours IL: (K, 3), or (n, K, 3) at world ``points`` when a point light has
-    distance attenuation ``1 / (c + l*d + q*d^2)`` (OpenGL's fixed-function form)."""
+    distance attenuation ``1 / (c + l*d + q*d^2)`` (OpenGL's fixed-function form).
+    ``light_vec`` (n, K, 3), when given, is the points' surface->light vectors (saves
+    recomputing them)."""
     base = np.array([li.color for li in scene.lights], dtype=np.float64).reshape(-1, 3)
     if points is None or not any(li.attenuation is not None for li in scene.lights):
         return base
@@ -139,7 +141,8 @@ def light_colours(scene, points=None) -> np.ndarray:
     for k, li in enumerate(scene.lights):
         if li.attenuation is not None and li.kind == "point":
             c, l, q = li.attenuation
-            d = np.linalg.norm(li.position - points, axis=1)
+            v = light_vec[:, k] if light_vec is not None else li.position - points
+            d = np.sqrt(np.einsum("ni,ni->n", v, v))
             out[:, k] *= (1.0 / np.maximum(c + l * d + q * d * d, 1e-12))[:, None]
     return out
 

@@ -42,21 +42,31 @@ def _rows(a, sel):
     return a[sel] if isinstance(sel, slice) else np.take(a, sel, axis=0)
 
 
-def sample_texture(tex, frags, sel) -> np.ndarray:
+def _lod_for(tex, frags, sel, cache):
+    """The mip LOD of ``tex`` at ``sel`` (None without mips); ``cache`` (a dict or None)
+    shares it between maps of the same size sampled at the same fragments."""
+    if tex.mips is None or frags.duv_dx is None:
+        return None
+    key = (tex.width, tex.height, sel.size if hasattr(sel, "size") else None)
+    if cache is not None and key in cache and cache[key][0] is sel:
+        return cache[key][1]
+    lod = texture_lod(tex, _rows(frags.duv_dx, sel), _rows(frags.duv_dy, sel))
+    if cache is not None:
+        cache[key] = (sel, lod)
+    return lod
+
+
+def sample_texture(tex, frags, sel, _cache=None) -> np.ndarray:
     """The texture's RGB at the selected fragments (mipmapped when the texture has mips)."""
     uv = _rows(frags.uv, sel)
-    lod = None
-    if tex.mips is not None and frags.duv_dx is not None:
-        lod = texture_lod(tex, _rows(frags.duv_dx, sel), _rows(frags.duv_dy, sel))
+    lod = _lod_for(tex, frags, sel, _cache)
     t = tex.sample(uv, lod)
     return np.repeat(t, 3, axis=1) if t.shape[1] == 1 else t[:, :3]
 
 
-def perpixel_normals(normal_map, frags, sel) -> np.ndarray:
+def perpixel_normals(normal_map, frags, sel, _cache=None) -> np.ndarray:
     """World normals from a tangent-space normal map at the selected fragments."""
-    lod = None
-    if normal_map.mips is not None and frags.duv_dx is not None:
-        lod = texture_lod(normal_map, _rows(frags.duv_dx, sel), _rows(frags.duv_dy, sel))
+    lod = _lod_for(normal_map, frags, sel, _cache)
     n_ts = normalize(normal_map.sample(_rows(frags.uv, sel), lod))
     return tangent_to_world(
         n_ts, _rows(frags.tangent, sel), _rows(frags.bitangent, sel), _rows(frags.normal, sel)
@@ -78,7 +88,7 @@ def lit_terms(scene, normals, frags, sel, materials):
     ndotl, spec = phong_terms(
         normals, _rows(frags.light_vec, sel), _rows(frags.view_vec, sel), scene.specular_model, shin
     )
-    lrgb = light_colours(scene, _rows(frags.position, sel))
+    lrgb = light_colours(scene, _rows(frags.position, sel), _rows(frags.light_vec, sel))
     if lrgb.ndim == 3:
         d = np.einsum("nk,nkc->nc", ndotl, lrgb)
         s = np.einsum("nk,nkc->nc", spec, lrgb)
@@ -104,6 +114,9 @@ def shade_fragments(scene, frags) -> np.ndarray:
     base = frags.base_rgb.copy()
     spec = frags.spec_rgb.copy()
     lit = (mode == phong) | (mode == perpix)
+    per_mat = [np.flatnonzero(matidx == mi) for mi in range(len(scene.materials))]
+    # a normal map and a colour texture of one size share their mip LOD
+    lod_cache = [{} for _ in scene.materials]
     if np.any(lit):
         li = slice(None) if np.all(lit) else np.flatnonzero(lit)
         normals = normalize(_rows(frags.normal, li))
@@ -115,16 +128,16 @@ def shade_fragments(scene, frags) -> np.ndarray:
             sub = np.flatnonzero((lmat == mi) & (lmode == perpix))
             if sub.size:
                 idx = sub if isinstance(li, slice) else li[sub]
-                normals[sub] = perpixel_normals(mat.normal_map, frags, idx)
+                if idx.size == per_mat[mi].size:  # the whole material: the same rows
+                    idx = per_mat[mi]
+                normals[sub] = perpixel_normals(mat.normal_map, frags, idx, lod_cache[mi])
         b, s = lit_terms(scene, normals, frags, li, lmat)
         base[li] = b
         spec[li] = s
     for mi, mat in enumerate(scene.materials):
-        if mat.texture is None:
-            continue
-        sel = np.flatnonzero(matidx == mi)
-        if sel.size:
-            base[sel] *= sample_texture(mat.texture, frags, sel)
+        sel = per_mat[mi]
+        if mat.texture is not None and sel.size:
+            base[sel] *= sample_texture(mat.texture, frags, sel, lod_cache[mi])
     out = base
     out += spec
     return np.clip(out, 0.0, 1.0, out=out)

@@ -94,6 +94,10 @@ class MemoryModel:
                 raise ValueError(f"memory init has shape {init.shape}, expected ({self.words},)")
             self.store[:] = init
         self._byte_mask = [0xFF << (8 * i) for i in range(self.data_width // 8)]
+        #: optional ``progress(cycles)``, called every :attr:`progress_every` cycles (a cheap
+        #: place for a progress bar: this process runs every cycle anyway)
+        self.progress = None
+        self.progress_every = 1024
         self.counters = {
             "reads": 0,
             "writes": 0,
@@ -197,6 +201,8 @@ class MemoryModel:
                 else:
                     c["response_wait_cycles"] += 1
             cycle += 1
+            if self.progress is not None and cycle % self.progress_every == 0:
+                self.progress(cycle)
 
     def _check(self, addr: int, what: str):
         if addr >= self.words:

@@ -99,9 +99,7 @@ def model_run(config: AccumConfig, commands, frames, init_words=None, init_weigh
         elif c.op == OP_ACCUMULATE:
             buf.accumulate(next(frames), c.weight, c.scale)
         else:
-            out.append(
-                buf.resolve(c.divisor, "rgb565" if c.rgb565 else "rgb888", c.dither)
-            )
+            out.append(buf.resolve(c.divisor, "rgb565" if c.rgb565 else "rgb888", c.dither))
     return out, buf.words()
 
 
@@ -124,7 +122,7 @@ def run_blender(
 
     ``frames``: one uint8 (kH, kW, 3) frame per LOAD/ACCUMULATE, in order.
     ``init_words``: the accumulation buffer's initial memory words (raster order).
-    ``progress(cycles)``: called every 512 cycles (e.g. a tqdm update; pysim only).
+    ``progress(cycles)``: called every 1024 cycles (e.g. a tqdm update; pysim only).
     ``engine``: ``"pysim"`` or ``"compiled"`` (:func:`sim.compiled.run_engine`, Verilator,
     with the same memory model in its harness).
     """
@@ -163,17 +161,8 @@ def run_blender(
         inputs["pixels"] = pack(RGB888, {"r": pix[:, 0], "g": pix[:, 1], "b": pix[:, 2]})
     n_resolve = sum(1 for c in commands if c.op == OP_RESOLVE)
     outputs = {"resolved": n_resolve * cfg.words}
+    mem.progress = progress
     extra = [mem.process]
-    if progress is not None:
-
-        async def ticker(ctx):
-            n = 0
-            while True:
-                await ctx.tick().repeat(512)
-                n += 512
-                progress(n)
-
-        extra.append(ticker)
     if engine == "pysim":
         run = run_streams(
             dut,
@@ -303,14 +292,10 @@ def render(
     frames, scale = scene_passes(scene, passes, passes_engine)
     n = len(frames)
     divisor = n * scale * scale
-    cfg = AccumConfig(
-        scene.width, scene.height, max_weight=max_weight, max_scale=max(2, scale)
-    )
+    cfg = AccumConfig(scene.width, scene.height, max_weight=max_weight, max_scale=max(2, scale))
     check_sequence(cfg, n, 1, scale)
     check_resolve(cfg, divisor, "rgb565" if rgb565 else "rgb888")
-    dut = AccumBlender(
-        scene.width, scene.height, max_weight=max_weight, max_scale=max(2, scale)
-    )
+    dut = AccumBlender(scene.width, scene.height, max_weight=max_weight, max_scale=max(2, scale))
     commands = [load(1, scale)] + [accumulate(1, scale) for _ in frames[1:]]
     commands.append(resolve(divisor, rgb565, dither))
     mem_cfg = memory or MemoryConfig(latency=8, words_per_clock=2.0, seed=1)
@@ -330,6 +315,9 @@ def render(
         run = run_blender(
             dut, commands, frames, memory=mem_cfg, progress=cb, engine=engine, vcd=vcd
         )
+        if bar is not None:  # the estimate was approximate: end the bar at the true count
+            bar.total = run.cycles
+            bar.update(run.cycles - bar.n)
     finally:
         if bar is not None:
             bar.close()

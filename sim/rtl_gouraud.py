@@ -41,6 +41,9 @@ class RasterRun:
     idle: int  #: clocks without a command (cycles - busy - stall)
     seconds: float  #: wall-clock simulation time
     engine: str
+    #: CPU seconds of this process (pysim's cost on a loaded machine; the compiled engine
+    #: runs in a child process, not counted)
+    cpu_seconds: float = 0.0
 
     @property
     def fragments(self) -> int:
@@ -67,6 +70,7 @@ def run_rasterizer(
     words = pack(command_layout(fmt), cmds.fields()) if len(cmds) else []
     dut = Rasterizer(fmt)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     if engine == "compiled":
         if vcd:
             raise AkcelError("--vcd: waveforms are dumped by the pysim engine only")
@@ -122,6 +126,7 @@ def run_rasterizer(
                 bar.close()
         signals = counters
     seconds = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     busy, stall = signals.get("busy_cycles", 0), signals.get("stall_cycles", 0)
     # the block is done when the last fragment is taken and the walker is idle
     finish = signals.get("finish_cycle", 0)
@@ -130,9 +135,8 @@ def run_rasterizer(
     start = run.in_cycles["cmd"][0] if run.in_cycles.get("cmd") else 0
     cycles = int(max([c + 1 for c in last] + [finish + 1])) - start if last else 0
     fields = unpack(fragment_layout(fmt), run.outputs["frag"])
-    return RasterRun(
-        fields, cycles, int(busy), int(stall), int(max(0, cycles - busy - stall)), seconds, engine
-    )
+    idle = int(max(0, cycles - busy - stall))
+    return RasterRun(fields, cycles, int(busy), int(stall), idle, seconds, engine, cpu)
 
 
 def resolve_fragments(fields: dict, width: int, height: int, background, depth_test: bool):

@@ -20,8 +20,19 @@ def _scene(aa, w=16, h=12):
 
 def test_cli_rgss4_end_to_end(tmp_path):
     out = tmp_path / "aa"
-    rc = main(["render", "aa_lines", "--backend", "rtl", "--size", "32x24", "--out", str(out),
-               "--no-progress"])
+    rc = main(
+        [
+            "render",
+            "aa_lines",
+            "--backend",
+            "rtl",
+            "--size",
+            "32x24",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     rep = json.loads((out / "report.json").read_text())
     for name in ("frame.png", "golden.png", "diff.png"):
@@ -72,8 +83,7 @@ def test_refusals_before_simulating():
 @pytest.mark.slow
 def test_cli_full_aa_lines(tmp_path):
     out = tmp_path / "full"
-    assert main(["render", "aa_lines", "--backend", "rtl", "--out", str(out),
-                 "--no-progress"]) == 0
+    assert main(["render", "aa_lines", "--backend", "rtl", "--out", str(out), "--no-progress"]) == 0
     rep = json.loads((out / "report.json").read_text())
     assert rep["width"] == 96 and rep["psnr_db"] >= 40 and rep["bit_exact_vs_integer_model"]
 

@@ -152,8 +152,14 @@ def test_n_passes_bigger_frame(n):
     frames = _frames(rng, n, h, w)
     cmds = [load()] + [accumulate() for _ in range(n - 1)]
     cmds += [resolve(n), resolve(n, rgb565=True, dither=True)]
-    _check(dut, cmds, frames, MemoryConfig(latency=(2, 20), words_per_clock=1.5,
-                                           stall_prob=0.1, seed=n), seed=n, **BUSY)
+    _check(
+        dut,
+        cmds,
+        frames,
+        MemoryConfig(latency=(2, 20), words_per_clock=1.5, stall_prob=0.1, seed=n),
+        seed=n,
+        **BUSY,
+    )
 
 
 @pytest.mark.slow
@@ -166,8 +172,14 @@ def test_256_passes_the_maximum():
         f[1, 2] = 255  # the largest sum: 255 * 256 = 65280 in 16-bit channels
     cmds = [load()] + [accumulate() for _ in range(255)]
     cmds += [resolve(256), resolve(255), resolve(256, rgb565=True, dither=True)]
-    _check(dut, cmds, frames, MemoryConfig(latency=(1, 6), stall_prob=0.05, seed=2),
-           valid_prob=0.8, ready_prob=0.7)
+    _check(
+        dut,
+        cmds,
+        frames,
+        MemoryConfig(latency=(1, 6), stall_prob=0.05, seed=2),
+        valid_prob=0.8,
+        ready_prob=0.7,
+    )
 
 
 @pytest.mark.slow
@@ -178,6 +190,41 @@ def test_downsample_bigger(scale):
     dut = AccumBlender(w, h, max_weight=64, max_scale=4, outstanding=16)
     frames = _frames(rng, 2, h, w, scale)
     k2 = scale * scale
-    cmds = [load(1, scale), accumulate(3, scale), resolve(4 * k2),
-            resolve(4 * k2, rgb565=True, dither=True)]
+    cmds = [
+        load(1, scale),
+        accumulate(3, scale),
+        resolve(4 * k2),
+        resolve(4 * k2, rgb565=True, dither=True),
+    ]
     _check(dut, cmds, frames, HOSTILE, **BUSY)
+
+
+@pytest.mark.slow
+def test_resolve_rtl_exhaustive_every_divisor_every_sum():
+    """The RTL divider on every sum 0..255*256 (every sum N <= 256 passes can make), for
+    every divisor 1..256, on the compiled engine: 256 RESOLVEs of one memory image."""
+    from sim.compiled import ToolMissing
+
+    smax = 255 * 256
+    side = 148  # 148 * 148 * 3 = 65712 channel slots >= 65281 sums
+    sums = np.arange(side * side * 3) % (smax + 1)
+    dut = AccumBlender(side, side, max_weight=256, outstanding=16)
+    buf = AccumBuffer(dut.config)
+    buf.sums = sums.reshape(side, side, 3)
+    cmds = [resolve(d) for d in range(1, 257)]
+    try:
+        run = run_blender(
+            dut,
+            cmds,
+            [],
+            init_words=buf.words(),
+            engine="compiled",
+            ready_prob=0.9,
+            memory=MemoryConfig(latency=(1, 5), seed=9),
+        )
+    except ToolMissing as exc:
+        pytest.skip(f"compiled engine unavailable: {exc}")
+    for d, got in zip(range(1, 257), run.resolved):
+        s = buf.sums
+        exact = np.minimum((2 * s + d) // (2 * d), 255)  # independent: round half up, clamp
+        assert np.array_equal(got, exact), d

@@ -63,8 +63,20 @@ def test_cli_errors_are_one_line(tmp_path, capsys, edit, message):
 
 
 @pytest.mark.slow
-def test_cli_render_bump_scene_full_size(tmp_path):
-    code, out = render_rtl(tmp_path, "bump_sphere")
+def test_cli_render_bump_scene_full_size_compiled(tmp_path):
+    code, out = render_rtl(tmp_path, "bump_sphere", "--engine", "compiled")
     assert code == 0
     rep = check_report(out, min_fragments=8000)
-    assert rep["width"] == 160
+    assert rep["width"] == 160 and rep["engine"] == "compiled"
+
+
+@pytest.mark.slow
+def test_pysim_and_compiled_frames_are_identical():
+    from model.scenes import load_scene
+    from sim.rtl_bump import render
+
+    scene = load_scene("bump_sphere", size=(48, 36))
+    a = render(scene, engine="pysim", progress=False)
+    b = render(scene, engine="compiled", progress=False)
+    assert (a.frame == b.frame).all()
+    assert abs(a.cycles - b.cycles) <= 2 * 64  # the same stream, per-draw overheads aside

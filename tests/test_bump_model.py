@@ -180,23 +180,43 @@ def test_final_colour_error_height_source():
     assert np.abs(r.color - np.floor(col * 255 + 0.5)).max() <= 2
 
 
-def test_skipping_renormalization_costs_measurably():
-    """Interpolated vectors are short (|v| ~ cos of half the angle between vertices): the
-    no-renormalization what-if darkens the diffuse term by exactly that factor."""
+def unit_texels(rng, n):
+    """A realistic normal map: unit normals within ~60 degrees of +z, as 8-bit texels."""
+    from model.bump import encode_normal_u8
+
+    v = rng.normal(size=(n, 3))
+    v[:, 2] = np.abs(v[:, 2]) + 1.2
+    return encode_normal_u8(v / np.linalg.norm(v, axis=1, keepdims=True))
+
+
+@pytest.mark.parametrize("theta,min_max_err,min_mean_err", [(0, 3, 0.05), (60, 20, 3.0)])
+def test_skipping_renormalization_costs_measurably(theta, min_max_err, min_mean_err):
+    """The iterator interpolates unit vertex vectors: halfway between two vectors theta
+    apart the length is cos(theta/2). Without renormalization (the model's what-if) the
+    colour moves by tens of LSB at 60 degrees, and even at 0 degrees the 8-bit normal
+    texel's length error shows in the highlight; with it, the error stays <= 2 LSB."""
     rng = np.random.default_rng(5)
     n = 20000
     cfg = li.LightingConfig.from_float(ambient=0.0, light_rgb=[[1, 1, 1]], mat_ambient=0,
                                        mat_diffuse=1.0, mat_specular=0.5, shininess=16)
-    d = rng.normal(size=(n, 2, 3))
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    mid = (d[:, 0] + d[:, 1]) / 2  # halfway between two unit vertex vectors
-    L = li.VEC_IN.to_raw(mid[:, None, :] * 0.999)
-    V = li.VEC_IN.to_raw(np.tile([0, 0, 0.999], (n, 1)))
-    tex = rng.integers(0, 256, (n, 3))
+    t = np.radians(theta)
+
+    def halfway(a):
+        p = np.cross(a, rng.normal(size=a.shape))
+        p /= np.linalg.norm(p, axis=1, keepdims=True)
+        return (a + a * np.cos(t) + p * np.sin(t)) / 2
+
+    a = rng.normal(size=(n, 3))
+    L = li.VEC_IN.to_raw(halfway(a / np.linalg.norm(a, axis=1, keepdims=True))[:, None, :])
+    V = li.VEC_IN.to_raw(halfway(np.tile([0.0, 0.0, 1.0], (n, 1))))
+    tex = unit_texels(rng, n)
     good = li.light_fragments(cfg, L, V, texel=tex, specular="blinn")
     bad = li.light_fragments(cfg, L, V, texel=tex, specular="blinn", renormalize_inputs=False)
-    err = np.abs(good.color.astype(int) - bad.color).max()
-    assert err > 40  # tens of LSB: renormalization is not optional
+    err = np.abs(good.color.astype(int) - bad.color)
+    assert err.max() >= min_max_err and err.mean() >= min_mean_err, (err.max(), err.mean())
+    _, _, col = float_colour(cfg, li.expand_texel(tex) / 65536.0, L / 65536.0, V / 65536.0,
+                             "blinn")
+    assert np.abs(good.color - np.floor(col * 255 + 0.5)).max() <= 2
 
 
 # --------------------------------------------------------------------------- parameters

@@ -168,6 +168,7 @@ def _pixel_case(func, fmt, z_bits, blend, seed, n=300):
             ),
         },
         wait_for={"idle": 1},
+        max_cycles=40 * n + 2000,  # slow memory, same-pixel hazards: far below one per clock
     )
     depth = run.memories["depth_mem"].store.astype(np.uint32)
     color = run.memories["color_mem"].store.astype(np.uint32)

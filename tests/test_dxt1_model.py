@@ -212,7 +212,9 @@ def test_modes_disagree_by_the_documented_amounts():
     assert worst["round4"].max() == 1
     assert worst["exact"].max() == 1
     assert worst["amd"].max() == 2
-    assert worst["nvidia"][1] >= 4 and max(worst["nvidia"][0], worst["nvidia"][2]) == 1
+    assert worst["nvidia"][1] == 6 and max(worst["nvidia"][0], worst["nvidia"][2]) == 1
+    same = np.all(dxt1.palette(c0, c1, "nvidia") == dxt1.palette(c0, c1, "ideal"), axis=(1, 2))
+    assert 0.2 < same.mean() < 0.35  # "about a quarter of random blocks decode identically"
 
 
 def test_transparent_code_and_opaque_black():

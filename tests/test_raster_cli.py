@@ -95,3 +95,28 @@ def test_cli_refuses_out_of_range_scene(tmp_path, capsys):
     )
     err = capsys.readouterr().err
     assert "vertex 1 x = 3000 px does not fit the signed 12.4 vertex format" in err
+
+
+def test_offset_and_scale_pass_matches_golden_pass():
+    # what the accumulation path does per AA pass: moved and supersampled vertices
+    from model.raster import render_hw_pass
+
+    scene = load_hw_scene(DATA / "hw_layers.json")
+    for offset, scale in (((0.25, -0.125), 1), ((-0.375, 0.4375), 2)):
+        cmds = setup_hw_scene(scene, offset=offset, scale=scale)
+        frags = rasterize_commands(cmds)
+        w, h = scene.width * scale, scene.height * scale
+        frame = resolve_fragments(frags.fields(), w, h, scene.background, depth_test=False)
+        golden = to_u8(render_hw_pass(scene, offset=offset, scale=scale))
+        assert np.abs(frame.astype(int) - golden.astype(int)).max() <= 1
+
+
+def test_render_refuses_what_this_path_cannot_do():
+    from model.errors import AkcelError
+
+    scene = load_hw_scene(DATA / "hw_tri.json")
+    with pytest.raises(AkcelError, match="--pipes 2"):
+        render(scene, pipes=2, progress=False)
+    scene.aa = "rgss4"
+    with pytest.raises(AkcelError, match="accumulation path"):
+        render(scene, progress=False)

@@ -204,6 +204,7 @@ def test_compiled_engine_matches_model_slow():
     # the cycle model is exact on the whole frame too (full-rate run, same counters)
     rf = run_rasterizer(cmds, engine="compiled")
     assert rf.busy == walk_cycles(cmds).sum() and rf.stall == 0
+    assert rf.cycles == stream_cycles(cmds)
     for k, v in want.fields().items():
         assert np.array_equal(r.fields[k], v), k
 

@@ -1,0 +1,183 @@
+"""The memory system: several clients' memory ports joined onto one external memory port.
+
+Every block that touches external memory (the pixel engine's depth and colour ports, the
+texture fetch, the accumulation blender) has an :class:`hdl.memport.MemPortSignature`
+initiator port. :class:`MemoryArbiter` is the memory side of ``n`` such ports and the
+initiator of one external port (the board's memory, :class:`sim.board_memory.BoardMemory`
+in simulation), as the memory controller of a 2000-era accelerator was.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from amaranth.hdl import Array, Module, Signal
+from amaranth.lib import fifo, wiring
+from amaranth.lib.wiring import In, Out
+
+from model.errors import ConfigError
+
+from .memport import MemPortSignature
+
+#: per-client event counters (``Out(32)`` ports named ``<client>_<counter>``, wrap at 2**32)
+CLIENT_COUNTERS = ("reads", "writes", "bytes_written", "read_wait_cycles", "write_wait_cycles")
+
+
+class MemoryArbiter(wiring.Component):
+    """Round-robin arbiter of ``clients`` memory ports onto one external port.
+
+    Parameters: ``clients`` (client names, 1..8; each becomes a port), ``addr_width``,
+    ``data_width`` (every port has the same words), ``max_outstanding`` (reads in flight
+    at the external memory, a power of two 2..256).
+
+    Ports
+    -----
+    ``<client>``: ``In(MemPortSignature(addr_width, data_width))``, the memory side of a
+    client's port (``read_req {addr}``, ``read_resp {data}``, ``write_req {addr, data,
+    mask}``; unsigned word addresses, ``mask`` one bit per byte).
+
+    ``ext``: ``Out(MemPortSignature(addr_width, data_width))``, the external memory.
+
+    ``<client>_reads``, ``<client>_writes``, ``<client>_bytes_written`` (mask bits set),
+    ``<client>_read_wait_cycles``, ``<client>_write_wait_cycles`` (clocks the client
+    offered a request that was not accepted): ``Out(32)`` counters. Bytes read are
+    ``reads * data_width / 8``. ``idle``: ``Out(1)``, no request held and no read in flight.
+
+    Behaviour: reads and writes are arbitrated separately, each round-robin (the client
+    after the last one granted goes first), into a one-entry output register per channel
+    that loads when it is empty or its request is taken (``ext`` valids are registers:
+    one clock of latency; throughput one read and one write per clock in total). The
+    client of every read sent is queued (``max_outstanding`` entries); responses, which
+    the memory returns in request order, are routed back to their clients in that order,
+    and ``ext.read_resp.ready`` is the addressed client's ``ready``.
+
+    Ordering (the port contract, kept across all clients): a read is accepted only when
+    no older write is still held in the write register, so a read accepted on a later
+    edge than a write reaches the memory after it and returns its data. Writes keep their
+    acceptance order. A read waiting in the read register may be passed by later writes
+    (write-after-read is not ordered; no client issues a write to a word it still waits
+    to read).
+    """
+
+    def __init__(
+        self,
+        clients: Sequence[str],
+        addr_width: int = 24,
+        data_width: int = 32,
+        max_outstanding: int = 32,
+    ):
+        clients = tuple(clients)
+        self._MustUse__silence = True  # a refused component is not "created but unused"
+        if not 1 <= len(clients) <= 8 or len(set(clients)) != len(clients):
+            raise ConfigError(f"memory arbiter: clients {clients!r} must be 1..8 distinct names")
+        for c in clients:
+            if not c.isidentifier() or c in ("ext", "idle"):
+                raise ConfigError(f"memory arbiter: client name {c!r} must be an identifier")
+        if not 2 <= max_outstanding <= 256 or max_outstanding & (max_outstanding - 1):
+            raise ConfigError(
+                f"memory arbiter: max_outstanding={max_outstanding} must be a power of two "
+                "in 2..256"
+            )
+        self._MustUse__silence = False
+        self.clients = clients
+        self.addr_width, self.data_width = addr_width, data_width
+        self.max_outstanding = max_outstanding
+        sig = MemPortSignature(addr_width, data_width)
+        ports = {c: In(sig) for c in clients}
+        ports["ext"] = Out(sig)
+        ports["idle"] = Out(1)
+        for c in clients:
+            for k in CLIENT_COUNTERS:
+                ports[f"{c}_{k}"] = Out(32)
+        super().__init__(ports)
+
+    def _round_robin(self, m: Module, enable, reqs, last, name: str):
+        """Grant the first valid request after ``last``; return (any valid, grant index).
+        ``reqs``: the clients' request streams; the grant is only looked at under
+        ``enable`` (the caller loads its register then)."""
+        n = len(reqs)
+        grant = Signal(range(max(2, n)), name=f"{name}_grant")
+        anyv = Signal(name=f"{name}_any")
+        m.d.comb += anyv.eq(0)
+        with m.Switch(last):
+            for p in range(n):
+                with m.Case(p):
+                    order = [(p + 1 + k) % n for k in range(n)]
+                    for k in reversed(order):  # the last assignment wins: first in order
+                        with m.If(reqs[k].valid):
+                            m.d.comb += [grant.eq(k), anyv.eq(1)]
+        for k in range(n):
+            m.d.comb += reqs[k].ready.eq(enable & anyv & (grant == k))
+        return anyv, grant
+
+    def elaborate(self, platform):
+        m = Module()
+        n = len(self.clients)
+        ports = [getattr(self, c) for c in self.clients]
+        ext = self.ext
+
+        # ---- write channel: round-robin into the output register
+        wq = ext.write_req
+        w_load = Signal()
+        m.d.comb += w_load.eq(~wq.valid | wq.ready)
+        w_last = Signal(range(max(2, n)))
+        w_any, w_grant = self._round_robin(m, w_load, [p.write_req for p in ports], w_last, "w")
+        w_pay = Array(p.write_req.payload.as_value() for p in ports)
+        with m.If(w_load):
+            m.d.sync += wq.valid.eq(w_any)
+            with m.If(w_any):
+                m.d.sync += [wq.payload.eq(w_pay[w_grant]), w_last.eq(w_grant)]
+
+        # ---- read channel: same, gated by the ordering rule and the tag queue
+        tags = m.submodules.tags = fifo.SyncFIFO(
+            width=max(1, (n - 1).bit_length()), depth=self.max_outstanding
+        )
+        rq = ext.read_req
+        r_load = Signal()
+        no_older_write = ~wq.valid | wq.ready  # the held write (if any) leaves on this edge
+        m.d.comb += r_load.eq((~rq.valid | rq.ready) & no_older_write & tags.w_rdy)
+        r_last = Signal(range(max(2, n)))
+        r_any, r_grant = self._round_robin(m, r_load, [p.read_req for p in ports], r_last, "r")
+        r_pay = Array(p.read_req.payload.as_value() for p in ports)
+        with m.If(r_load):
+            m.d.sync += rq.valid.eq(r_any)
+            with m.If(r_any):
+                m.d.sync += [rq.payload.eq(r_pay[r_grant]), r_last.eq(r_grant)]
+        with m.Elif(rq.ready):
+            m.d.sync += rq.valid.eq(0)  # taken while a new load was held back
+        m.d.comb += [tags.w_data.eq(r_grant), tags.w_en.eq(r_load & r_any)]
+
+        # ---- responses, in request order, to the client at the head of the tag queue
+        rs = ext.read_resp
+        tag = tags.r_data
+        resp_ready = Array(p.read_resp.ready for p in ports)
+        for k, p in enumerate(ports):
+            m.d.comb += [
+                p.read_resp.valid.eq(rs.valid & tags.r_rdy & (tag == k)),
+                p.read_resp.payload.eq(rs.payload),
+            ]
+        m.d.comb += [
+            rs.ready.eq(tags.r_rdy & resp_ready[tag]),
+            tags.r_en.eq(rs.valid & rs.ready),
+        ]
+
+        m.d.comb += self.idle.eq(~rq.valid & ~wq.valid & ~tags.r_rdy)
+
+        # ---- per-client counters
+        mask_bits = self.data_width // 8
+        for c, p in zip(self.clients, ports):
+            reads, writes = getattr(self, f"{c}_reads"), getattr(self, f"{c}_writes")
+            nbytes = getattr(self, f"{c}_bytes_written")
+            rwait = getattr(self, f"{c}_read_wait_cycles")
+            wwait = getattr(self, f"{c}_write_wait_cycles")
+            with m.If(p.read_req.valid & p.read_req.ready):
+                m.d.sync += reads.eq(reads + 1)
+            with m.If(p.read_req.valid & ~p.read_req.ready):
+                m.d.sync += rwait.eq(rwait + 1)
+            with m.If(p.write_req.valid & ~p.write_req.ready):
+                m.d.sync += wwait.eq(wwait + 1)
+            with m.If(p.write_req.valid & p.write_req.ready):
+                mask = p.write_req.payload.mask
+                popcount = sum(mask[i] for i in range(mask_bits))
+                m.d.sync += [writes.eq(writes + 1), nbytes.eq(nbytes + popcount)]
+        return m
