@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from hdl.accum import AccumBlender
+from model.errors import AkcelError
 from sim.memory import MemoryConfig
 from sim.rtl_accum import accumulate, load, model_run, resolve, run_blender
 
@@ -67,6 +68,19 @@ def main():
     print(
         f"{8:>8} {2.0:>9} {16:>6} {0.1:>5} | {per[0]:>6} {per[1]:>6} {per[-1]:>7}        | "
         f"{px / per[1]:>6.3f} | {(run.pixels_in + px) / dt:>8.0f}"
+    )
+    # the compiled engine (sim.compiled, Verilator) on a 320x240 buffer, 4 passes
+    try:
+        one(8, 2.0, engine="compiled", w=320, h=240, passes=4)  # build (cached) once
+        per, run, dt = one(8, 2.0, engine="compiled", w=320, h=240, passes=4)
+    except AkcelError as exc:  # a missing toolchain only skips this line
+        print(f"compiled engine: not measured ({exc})")
+        return
+    n = run.pixels_in + 320 * 240
+    print(
+        f"compiled engine, 320x240, 4 passes + resolve, latency 8: {run.cycles} cycles, "
+        f"cycles per pass {per[:4].tolist()}, {n / dt:,.0f} pixels/s "
+        f"({run.cycles / dt:,.0f} cycles/s, including Python packing and the check)"
     )
 
 

@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hdl.lighting import LightingUnit  # noqa: E402
 from model import lighting_int as li  # noqa: E402
-from model.lighting import Material, phong_terms, shade  # noqa: E402
+from model.lighting import Material, phong_terms  # noqa: E402
 from sim.rtl_bump import config_setup, pack_config, pack_fragments, unpack_outputs  # noqa: E402
 from sim.streams import run_streams  # noqa: E402
 
@@ -41,16 +41,24 @@ def unit_texels(rng, n):
 
 def config(rng, k, h):
     return li.LightingConfig.from_float(
-        ambient=rng.uniform(0, 0.3, 3), light_rgb=rng.uniform(0, 1, (k, 3)),
-        mat_ambient=rng.uniform(0, 1, 3), mat_diffuse=rng.uniform(0, 1, 3),
-        mat_specular=rng.uniform(0, 1, 3), shininess=h)
+        ambient=rng.uniform(0, 0.3, 3),
+        light_rgb=rng.uniform(0, 1, (k, 3)),
+        mat_ambient=rng.uniform(0, 1, 3),
+        mat_diffuse=rng.uniform(0, 1, 3),
+        mat_specular=rng.uniform(0, 1, 3),
+        shininess=h,
+    )
 
 
 def errors(n=100_000):
-    print("error against the float golden model (model.lighting), random inputs, "
-          f"{n} fragments x 2 lights per row, reflectances and light colours in [0, 1]")
-    print(f"{'model':6s} {'h':>4s} {'N.L LSB17':>10s} {'spec LSB8':>10s} {'colour max':>10s} "
-          f"{'colour != golden':>17s}")
+    print(
+        "error against the float golden model (model.lighting), random inputs, "
+        f"{n} fragments x 2 lights per row, reflectances and light colours in [0, 1]"
+    )
+    print(
+        f"{'model':6s} {'h':>4s} {'N.L LSB17':>10s} {'spec LSB8':>10s} {'colour max':>10s} "
+        f"{'colour != golden':>17s}"
+    )
     rng = np.random.default_rng(0)
     for specular in li.SPECULAR_MODELS:
         for h in (1, 16, 64, 128, 255):
@@ -67,16 +75,26 @@ def errors(n=100_000):
             col = np.clip(base + (spec @ f["light_rgb"]) * mat.specular, 0, 1)
             gold = np.floor(col * 255 + 0.5)
             d = np.abs(r.color - gold)
-            print(f"{specular:6s} {h:4d} {np.abs(r.ndotl * LSB17 - ndotl).max() / LSB17:10.2f} "
-                  f"{np.abs(r.spec * LSB17 - spec).max() * 255:10.3f} {int(d.max()):10d} "
-                  f"{100 * np.mean(d.max(axis=1) > 0):16.2f}%")
+            print(
+                f"{specular:6s} {h:4d} {np.abs(r.ndotl * LSB17 - ndotl).max() / LSB17:10.2f} "
+                f"{np.abs(r.spec * LSB17 - spec).max() * 255:10.3f} {int(d.max()):10d} "
+                f"{100 * np.mean(d.max(axis=1) > 0):16.2f}%"
+            )
     # what not renormalizing costs: the iterator interpolates unit vertex vectors, so a
     # fragment halfway between two vertices whose vectors are theta apart sees a vector
     # of length cos(theta/2); the normal-map texel is not unit either (8-bit rounding)
-    cfg = li.LightingConfig.from_float(ambient=0, light_rgb=[[1, 1, 1]], mat_ambient=0,
-                                       mat_diffuse=1, mat_specular=0.5, shininess=16)
-    print("no renormalization (model what-if), L and V halfway between two unit vectors "
-          "theta apart, blinn h=16:")
+    cfg = li.LightingConfig.from_float(
+        ambient=0,
+        light_rgb=[[1, 1, 1]],
+        mat_ambient=0,
+        mat_diffuse=1,
+        mat_specular=0.5,
+        shininess=16,
+    )
+    print(
+        "no renormalization (model what-if), L and V halfway between two unit vectors "
+        "theta apart, blinn h=16:"
+    )
     for theta in (0, 10, 30, 60, 90):
         a = rng.normal(size=(n, 3))
         a /= np.linalg.norm(a, axis=1, keepdims=True)
@@ -94,13 +112,14 @@ def errors(n=100_000):
         V = li.VEC_IN.to_raw(vecs[1])
         tex = unit_texels(rng, n)
         good = li.light_fragments(cfg, L, V, texel=tex, specular="blinn")
-        bad = li.light_fragments(cfg, L, V, texel=tex, specular="blinn",
-                                 renormalize_inputs=False)
+        bad = li.light_fragments(cfg, L, V, texel=tex, specular="blinn", renormalize_inputs=False)
         diff = np.abs(good.color.astype(int) - bad.color)
         mse = max(np.mean(diff.astype(float) ** 2), 1e-12)
-        print(f"  theta {theta:3d} deg (|v| = {np.cos(t / 2):.3f}): colour error max "
-              f"{diff.max():3d} LSB, mean {diff.mean():5.2f} LSB, PSNR "
-              f"{10 * np.log10(255**2 / mse):5.1f} dB against the renormalizing unit")
+        print(
+            f"  theta {theta:3d} deg (|v| = {np.cos(t / 2):.3f}): colour error max "
+            f"{diff.max():3d} LSB, mean {diff.mean():5.2f} LSB, PSNR "
+            f"{10 * np.log10(255**2 / mse):5.1f} dB against the renormalizing unit"
+        )
 
 
 def speed(quick: bool):
@@ -114,13 +133,15 @@ def speed(quick: bool):
     dt = time.perf_counter() - t
     print(f"integer model: {n_model / dt:,.0f} fragments/s (phong, 2 lights, vectorized NumPy)")
     n = 200 if quick else 1000
-    print(f"{'unit':28s} {'latency':>7s} {'mults':>5s} {'pysim frag/s':>12s} "
-          f"{'compiled frag/s':>15s}")
+    print(
+        f"{'unit':28s} {'latency':>7s} {'mults':>5s} {'pysim frag/s':>12s} {'compiled frag/s':>15s}"
+    )
     for specular in li.SPECULAR_MODELS:
         for source in li.NORMAL_SOURCES:
             unit = LightingUnit(2, specular, source)
-            kw = ({"texel": tex[:n]} if source == "map"
-                  else {"heights": rng.integers(0, 256, (n, 4))})
+            kw = (
+                {"texel": tex[:n]} if source == "map" else {"heights": rng.integers(0, 256, (n, 4))}
+            )
             words = pack_fragments(unit, L[:n], V[:n], **kw)
             ref = li.light_fragments(cfg, L[:n], V[:n], specular=specular, **kw)
             t = time.perf_counter()
@@ -135,16 +156,21 @@ def speed(quick: bool):
                 nc = 200_000
                 idx = np.arange(nc) % n
                 t = time.perf_counter()
-                crun = model.run({"i": [words[i] for i in idx]}, {"o": nc},
-                                 config={"regs": pack_config(unit, cfg)})
+                crun = model.run(
+                    {"i": [words[i] for i in idx]},
+                    {"o": nc},
+                    config={"regs": pack_config(unit, cfg)},
+                )
                 cdt = time.perf_counter() - t
                 got = unpack_outputs(unit, crun.outputs["o"])["color"]
                 assert np.array_equal(got, ref.color[idx])
                 comp = f"{nc / cdt:,.0f}"
             except Exception as exc:  # the compiled engine is optional here
                 comp = f"n/a ({type(exc).__name__})"
-            print(f"{specular + ' ' + source + ' x2 lights':28s} {unit.latency:7d} "
-                  f"{unit.multipliers:5d} {n / dt:12,.0f} {comp:>15s}")
+            print(
+                f"{specular + ' ' + source + ' x2 lights':28s} {unit.latency:7d} "
+                f"{unit.multipliers:5d} {n / dt:12,.0f} {comp:>15s}"
+            )
 
 
 if __name__ == "__main__":

@@ -80,17 +80,19 @@ class AccumBlender(wiring.Component):
     read-modify-writes ``sum += weight * pixel``: 1 pixel/clock when the memory takes a
     read and a write per clock, with reads issued ahead (``outstanding`` deep). Consecutive
     pixels of one word (downsample) take the previous result directly (no read); a read
-    of a word whose write is still in flight waits for it (address match against every
-    item in flight), so there is no read-after-write hazard. RESOLVE reads every word
+    of a word whose write is still in flight waits for it (a match of the low address bits
+    against every item in flight; an alias only waits), so there is no read-after-write
+    hazard. RESOLVE reads every word
     (1 word/clock, ``outstanding`` reads ahead) into a 5-stage pipeline: ``t = s + D//2``;
     ``t * M`` (a 17x17 multiply for max_weight 256: one 18x18 DSP per channel) or ``t``
     when ``D`` is a power of two; ``>> S`` in two steps, then saturation; RGB565/dither.
     ``(M, S)`` come from a ROM indexed by the divisor, filled from
     :func:`model.accum_int.division_table`.
 
-    Latency: a pixel reaches memory ``read latency + 3`` clocks after it is accepted; a
-    resolved pixel leaves ``read latency + 6`` clocks after its read is issued. Each command
-    drains before the next (cycles per pass = pixels + about read latency + 5).
+    Latency: a pixel's write is accepted about ``read latency + 2`` clocks (at least 4)
+    after the pixel; a resolved pixel leaves ``read latency + 5`` clocks after its read is
+    accepted. Each command drains before the next (cycles per pass = pixels + about read
+    latency + 4; measured in bench/bench_accum.py).
     """
 
     def __init__(

@@ -22,10 +22,11 @@ needs no DSP block.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
-from amaranth.hdl import Cat, Const, Module, Mux, Signal, unsigned
+from amaranth.hdl import Cat, Module, Mux, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -149,47 +150,87 @@ def adder_count(k: int) -> int:
     return 1 + adder_count(_PLANS[k][1])
 
 
-def const_mul(m: Module, value, k: int, name: str):
-    """``value * k`` (``value`` unsigned) as a chain of two-input adders (shortest found).
+#: two-input adders allowed between pipeline registers (the enable mux and the swap mux
+#: count as one): a carry chain of ~20 bits plus routing is ~3.3 ns on an ECP5 -6
+ADDERS_PER_STAGE = 2
 
-    Every partial product is its own ``keep`` signal, so synthesis maps each adder onto a
-    carry chain instead of flattening the sum into a LUT-based carry-save tree (3x the
-    LUTs on ECP5, measured), and never infers a DSP multiplier.
-    """
-    if not _PLANS:
-        _PLANS.update(_adder_plans())
-    if k == 0:
-        return Const(0, 1)
-    shift = 0
-    while k % 2 == 0:
-        k //= 2
-        shift += 1
-    width = max(int(value.shape().width), 1)
-    memo = {1: value}
 
-    def build(v):
-        if v in memo:
+@dataclass
+class _Timed:
+    """A value in the pipelined datapath: ``stage`` registers after stage 1, ``depth``
+    adders (or multiplexer levels) of logic since its last register."""
+
+    sig: object
+    stage: int
+    depth: int
+
+
+class _Schedule:
+    """Builds adder chains and inserts pipeline registers every ``ADDERS_PER_STAGE`` adders,
+    delaying the other operand of an add to the same stage (a retimed datapath by
+    construction: every register advances on ``ctl.en``)."""
+
+    def __init__(self, m: Module, ctl, name: str):
+        self.m, self.ctl, self.name = m, ctl, name
+        self.count = 0
+
+    def _sig(self, width: int, tag: str, keep: bool = False):
+        self.count += 1
+        attrs = {"keep": 1} if keep else {}
+        return Signal(width, name=f"{self.name}_{tag}{self.count}", attrs=attrs)
+
+    def at(self, t: _Timed, stage: int) -> _Timed:
+        while t.stage < stage:
+            r = self._sig(int(t.sig.shape().width), "r")
+            with self.m.If(self.ctl.en):
+                self.m.d.sync += r.eq(t.sig)
+            t = _Timed(r, t.stage + 1, 0)
+        return t
+
+    def add(self, a: _Timed, b: _Timed, op, width: int) -> _Timed:
+        s = max(a.stage, b.stage)
+        a, b = self.at(a, s), self.at(b, s)
+        if max(a.depth, b.depth) >= ADDERS_PER_STAGE:
+            s += 1
+            a, b = self.at(a, s), self.at(b, s)
+        # every partial sum is its own `keep` signal: synthesis maps each adder onto a
+        # carry chain instead of flattening the sum into a LUT carry-save tree (measured
+        # 3x the LUTs on ECP5), and never infers a DSP multiplier
+        sig = self._sig(width, "s", keep=True)
+        self.m.d.comb += sig.eq(op(a.sig, b.sig))
+        return _Timed(sig, s, max(a.depth, b.depth) + 1)
+
+    def mul(self, t: _Timed, k: int) -> _Timed:
+        """``t * k`` for a constant ``k >= 1``: the shortest adder chain found (BFS)."""
+        if not _PLANS:
+            _PLANS.update(_adder_plans())
+        shift = 0
+        while k % 2 == 0:
+            k //= 2
+            shift += 1
+        width = int(t.sig.shape().width)
+        memo = {1: t}
+
+        def build(v):
+            if v in memo:
+                return memo[v]
+            op, src, i = _PLANS[v]
+            y = build(src)
+            fn = {
+                "self+": (y, y, lambda a, b: a + (b << i)),
+                "self-": (y, y, lambda a, b: (a << i) - b),
+                "+x": (y, t, lambda a, b: a + (b << i)),
+                "-x": (y, t, lambda a, b: a - (b << i)),
+                "x-": (y, t, lambda a, b: (b << i) - a),
+                "sh+x": (y, t, lambda a, b: (a << i) + b),
+                "sh-x": (y, t, lambda a, b: (a << i) - b),
+            }[op]
+            # the product v*x is never negative: the low bits of a difference are exact
+            memo[v] = self.add(fn[0], fn[1], fn[2], width + v.bit_length())
             return memo[v]
-        op, src, i = _PLANS[v]
-        y = build(src)
-        x = value
-        expr = {
-            "self+": lambda: y + (y << i),
-            "self-": lambda: (y << i) - y,
-            "+x": lambda: y + (x << i),
-            "-x": lambda: y - (x << i),
-            "x-": lambda: (x << i) - y,
-            "sh+x": lambda: (y << i) + x,
-            "sh-x": lambda: (y << i) - x,
-        }[op]()
-        # the product v*x is never negative: the low bits of the difference are exact
-        sig = Signal(width + v.bit_length(), name=f"{name}_x{v}", attrs={"keep": 1})
-        m.d.comb += sig.eq(expr)
-        memo[v] = sig
-        return sig
 
-    out = build(k)
-    return out << shift if shift else out
+        out = build(k)
+        return _Timed(out.sig << shift, out.stage, out.depth) if shift else out
 
 
 def plan_eval(k: int, x: int) -> int:
@@ -234,16 +275,16 @@ class DXT1Decoder(wiring.Component):
       ``a`` is 0 on the transparent code (3-colour block, code 3) unless ``alpha=False``
       (opaque black), else 255.
 
-    Latency ``LATENCY`` = 4 clocks, throughput one request (``lanes`` texels) per clock,
-    globally stalled by ``o.ready`` (:class:`hdl.pipe.PipeCtrl`).
+    Latency :attr:`latency` clocks (:func:`decoder_latency`: 4 for ``ideal``, ``round4``,
+    ``nvidia``, ``amd``, ``intel``; 5 for ``exact``), throughput one request (``lanes``
+    texels) per clock, globally stalled by ``o.ready`` (:class:`hdl.pipe.PipeCtrl`).
 
-    Stages: (1) select the texel's 2-bit code, compare ``c0 > c1`` (block mode);
-    (2) swap the endpoints for codes 1 and 3 so that one datapath computes colours 0/1
-    and 2/3, and each linear form's ``ka*p + kb*q`` (adder chains); (3) its ``* km + kc``;
-    (4) the shift (wiring) and the colour select (endpoint / four / half / black).
+    Stages: (1) select the texel's 2-bit code, compare ``c0 > c1`` (block mode); then the
+    endpoints are swapped for codes 1 and 3 (one datapath computes colours 0/1 and 2/3)
+    and each channel's three linear forms run as adder chains with a register after every
+    ``ADDERS_PER_STAGE`` adders; (last) the shift (wiring) and the colour select
+    (endpoint / four / half / black).
     """
-
-    LATENCY = 4
 
     def __init__(self, mode: str = "ideal", lanes: int = 1, alpha: bool = True):
         if mode not in DXT1_MODES or lanes not in (1, 4):
@@ -254,6 +295,8 @@ class DXT1Decoder(wiring.Component):
             raise DXT1Error(f"DXT1Decoder: lanes must be 1 or 4, not {lanes!r}")
         self.mode = mode
         self.lanes = lanes
+        #: clocks from request to texel: 4 for ideal, round4, nvidia, amd, intel; 5 for exact
+        self.latency = decoder_latency(mode)
         self.alpha = alpha
         if lanes == 1:
             req, out = TexelRequest, RGBA8888
@@ -265,7 +308,7 @@ class DXT1Decoder(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        ctl = PipeCtrl(m, self.i, self.o, depth=self.LATENCY, name="dxt1")
+        ctl = PipeCtrl(m, self.i, self.o, depth=self.latency, name="dxt1")
         if self.lanes == 1:
             self._lane(m, ctl, self.i.payload, self.o.payload, "l0")
         else:
@@ -278,12 +321,29 @@ class DXT1Decoder(wiring.Component):
         m.d.comb += [texel.r.eq(r), texel.g.eq(g), texel.b.eq(b), texel.a.eq(a)]
 
 
-def decode_texel(m: Module, ctl, block, x, y, mode: str, alpha: bool, name: str):
+@functools.cache
+def decoder_latency(mode: str) -> int:
+    """Clocks from a request to its texel for ``mode`` (the adder chains set the depth)."""
+
+    class _Ctl:
+        en = Signal()
+
+    info: dict = {}
+    probe = Module()
+    probe._MustUse__silence = True  # built only to measure the schedule
+    decode_texel(probe, _Ctl, Signal(64), Signal(2), Signal(2), mode, True, "probe", info)
+    return info["latency"]
+
+
+def decode_texel(
+    m: Module, ctl, block, x, y, mode: str, alpha: bool, name: str, info: dict | None = None
+):
     """The decoder datapath of one texel, for embedding in a larger globally-stalled pipeline.
 
     ``block`` (64 bits), ``x``, ``y`` (2 bits) are sampled on ``ctl.en``; the returned
-    ``(r, g, b, a)`` 8-bit signals are valid :attr:`DXT1Decoder.LATENCY` enabled clocks
-    later. Only ``ctl.en`` is used (any object with an ``en`` signal works).
+    ``(r, g, b, a)`` 8-bit signals are valid :func:`decoder_latency` enabled clocks later
+    (also stored in ``info["latency"]``). Only ``ctl.en`` is used (any object with an
+    ``en`` signal works).
     """
     c0, c1 = block[0:16], block[16:32]
     # texel (x, y)'s code: byte 4+y holds row y, x = 0 in its two low bits. Two levels of
@@ -306,34 +366,30 @@ def decode_texel(m: Module, ctl, block, x, y, mode: str, alpha: bool, name: str)
     p = Signal(16, name=f"{name}_p")
     q = Signal(16, name=f"{name}_q")
     m.d.comb += [p.eq(Mux(code[0], e1, e0)), q.eq(Mux(code[0], e0, e1))]
-    code3 = delay(m, ctl, code, 2, f"{name}_code")
-    four3 = delay(m, ctl, four, 2, f"{name}_four")
 
-    # stages 2 to 4, per channel
+    # stages 2..: each channel's three forms as pipelined adder chains
+    sch = _Schedule(m, ctl, name)
+    results = []
+    for lo, bits in ((11, 5), (5, 6), (0, 5)):
+        pt = _Timed(p[lo : lo + bits], 0, 1)  # one multiplexer level: the swap
+        qt = _Timed(q[lo : lo + bits], 0, 1)
+        results.append([(_form(sch, form, pt, qt, bits), form.sh) for form in FORMS[mode][bits]])
+    last = max(t.stage for forms in results for t, _ in forms)
+    if info is not None:
+        info["latency"] = last + 2  # stage-1 register + `last` stages + the select register
+    code_s = delay(m, ctl, code, last, f"{name}_code") if last else code
+    four_s = delay(m, ctl, four, last, f"{name}_four") if last else four
+    # last stage: the colour the code selects
     outs = []
-    for ch, (lo, bits) in zip("rgb", ((11, 5), (5, 6), (0, 5))):
-        pv, qv = p[lo : lo + bits], q[lo : lo + bits]
-        forms = FORMS[mode][bits]
-        results = []
-        for f, form in enumerate(forms):
-            # stage 2: ka*p + kb*q; stage 3: * km + kc
-            lin = Signal(unsigned(_sum_width(form, bits)), name=f"{name}_{ch}_s{f}")
-            numer = Signal(unsigned(_numer_width(form, bits)), name=f"{name}_{ch}_n{f}")
-            with m.If(ctl.en):
-                m.d.sync += [
-                    lin.eq(_linear(m, form, pv, qv, bits, f"{name}_{ch}{f}")),
-                    numer.eq(const_mul(m, lin, form.km, f"{name}_{ch}{f}m") + form.kc),
-                ]
-            results.append(numer >> form.sh)
-        ep, fo, ha = results
-        # stage 4: the colour the code selects
+    for ch, forms in zip("rgb", results):
+        ep, fo, ha = (sch.at(t, last).sig >> sh for t, sh in forms)
         value = Signal(8, name=f"{name}_{ch}")
         with m.If(ctl.en):
-            with m.If(~code3[1]):
+            with m.If(~code_s[1]):
                 m.d.sync += value.eq(ep)
-            with m.Elif(four3):
+            with m.Elif(four_s):
                 m.d.sync += value.eq(fo)
-            with m.Elif(~code3[0]):
+            with m.Elif(~code_s[0]):
                 m.d.sync += value.eq(ha)
             with m.Else():
                 m.d.sync += value.eq(0)
@@ -341,32 +397,40 @@ def decode_texel(m: Module, ctl, block, x, y, mode: str, alpha: bool, name: str)
     a = Signal(8, name=f"{name}_a")
     with m.If(ctl.en):
         if alpha:
-            m.d.sync += a.eq(Mux((code3 == 3) & ~four3, 0, 255))
+            m.d.sync += a.eq(Mux((code_s == 3) & ~four_s, 0, 255))
         else:
             m.d.sync += a.eq(255)
     return outs[0], outs[1], outs[2], a
 
 
-def _linear(m: Module, form: LinearForm, pv, qv, bits: int, name: str):
-    """``ka*p + kb*q``, sharing the ``2p + q`` / ``p + q`` sums the forms are made of."""
-    if form.src == "E":
-        pv = Cat(pv[2 * bits - 8 : bits], pv)  # E(v) = v << (8-bits) | v >> (2*bits-8)
-        qv = Cat(qv[2 * bits - 8 : bits], qv)
+def _form(sch: _Schedule, form: LinearForm, p: _Timed, q: _Timed, bits: int) -> _Timed:
+    """``(ka*p + kb*q) * km + kc``, sharing the ``2p + q`` / ``p + q`` sums of the forms."""
+    if form.src == "E":  # E(v) = v << (8-bits) | v >> (2*bits-8): wiring
+        p = _Timed(Cat(p.sig[2 * bits - 8 : bits], p.sig), p.stage, p.depth)
+        q = _Timed(Cat(q.sig[2 * bits - 8 : bits], q.sig), q.stage, q.depth)
+    w = int(p.sig.shape().width) + 2
     ka, kb = form.ka, form.kb
     if kb == 0:
-        return const_mul(m, pv, ka, f"{name}_p")
-    if ka >= 2 * kb:
-        base, rest, k_rest = (pv << 1) + qv, pv, ka - 2 * kb  # kb*(2p + q) + (ka-2kb)*p
-    elif ka >= kb:
-        base, rest, k_rest = pv + qv, pv, ka - kb  # kb*(p + q) + (ka-kb)*p
+        total = sch.mul(p, ka)
     else:
-        base, rest, k_rest = pv + qv, qv, kb - ka  # ka*(p + q) + (kb-ka)*q
-        kb = ka
-    bsig = Signal(base.shape().width, name=f"{name}_base", attrs={"keep": 1})
-    m.d.comb += bsig.eq(base)
-    total = const_mul(m, bsig, kb, f"{name}_b")
-    if k_rest:
-        total = total + const_mul(m, rest, k_rest, f"{name}_r")
+        if ka >= 2 * kb:  # kb*(2p + q) + (ka-2kb)*p
+            base = sch.add(p, q, lambda a, b: (a << 1) + b, w)
+            rest, k_rest = p, ka - 2 * kb
+        elif ka >= kb:  # kb*(p + q) + (ka-kb)*p
+            base = sch.add(p, q, lambda a, b: a + b, w)
+            rest, k_rest = p, ka - kb
+        else:  # ka*(p + q) + (kb-ka)*q
+            base = sch.add(p, q, lambda a, b: a + b, w)
+            rest, k_rest, kb = q, kb - ka, ka
+        total = sch.mul(base, kb)
+        if k_rest:
+            extra = sch.mul(rest, k_rest)
+            total = sch.add(total, extra, lambda a, b: a + b, _sum_width(form, bits))
+    if form.km != 1:
+        total = sch.mul(total, form.km)
+    if form.kc:
+        kc = form.kc
+        total = sch.add(total, total, lambda a, _b: a + kc, _numer_width(form, bits))
     return total
 
 

@@ -53,15 +53,17 @@ def config_layout(n_lights: int):
     """Configuration registers (raw, see :class:`model.lighting_int.LightingConfig`)."""
     rgb_light = data.ArrayLayout(unsigned(li.LIGHT.width), 3)
     rgb_mat = data.ArrayLayout(unsigned(li.MATERIAL.width), 3)
-    return data.StructLayout({
-        "ambient": rgb_light,
-        "light_rgb": data.ArrayLayout(rgb_light, n_lights),
-        "mat_ambient": rgb_mat,
-        "mat_diffuse": rgb_mat,
-        "mat_specular": rgb_mat,
-        "shininess": unsigned(8),
-        "strength": unsigned(li.STRENGTH.width),
-    })
+    return data.StructLayout(
+        {
+            "ambient": rgb_light,
+            "light_rgb": data.ArrayLayout(rgb_light, n_lights),
+            "mat_ambient": rgb_mat,
+            "mat_diffuse": rgb_mat,
+            "mat_specular": rgb_mat,
+            "shininess": unsigned(8),
+            "strength": unsigned(li.STRENGTH.width),
+        }
+    )
 
 
 class _Staged:
@@ -147,8 +149,8 @@ class LightingUnit(wiring.Component):
     register stages, so the registers must be stable 2 clocks before the first fragment
     of a draw is accepted.
 
-    Latency :attr:`latency` clocks (``phong`` 41, ``seed`` 39, ``blinn`` 55 with the
-    map source; +3 with the height source), throughput one fragment per clock
+    Latency :attr:`latency` clocks: ``phong`` 40 (height source 43), ``blinn`` 53,
+    ``seed`` 38, for any number of lights; throughput one fragment per clock
     (:class:`hdl.pipe.PipeCtrl`, globally stalled). Every multiply has its operands and
     its product registered and is at most 18x18 (signed x signed or unsigned x
     unsigned, an unsigned operand against a signed one at most 17 bits): one
@@ -156,8 +158,13 @@ class LightingUnit(wiring.Component):
     RAM). Multiplier count: :attr:`multipliers`.
     """
 
-    def __init__(self, n_lights: int = 2, specular: str = "phong", normal_source: str = "map",
-                 tag_width: int = 0):
+    def __init__(
+        self,
+        n_lights: int = 2,
+        specular: str = "phong",
+        normal_source: str = "map",
+        tag_width: int = 0,
+    ):
         try:
             li.check_params(n_lights, specular, normal_source)
             if not isinstance(tag_width, int) or not 0 <= tag_width <= 64:
@@ -169,11 +176,13 @@ class LightingUnit(wiring.Component):
         self.specular = specular
         self.normal_source = normal_source
         self.tag_width = tag_width
-        super().__init__({
-            "i": In(stream.Signature(fragment_layout(n_lights, normal_source, tag_width))),
-            "o": Out(stream.Signature(output_layout(tag_width))),
-            "regs": In(config_layout(n_lights)),
-        })
+        super().__init__(
+            {
+                "i": In(stream.Signature(fragment_layout(n_lights, normal_source, tag_width))),
+                "o": Out(stream.Signature(output_layout(tag_width))),
+                "regs": In(config_layout(n_lights)),
+            }
+        )
         # a dry elaboration measures the latency and counts the multipliers; its netlist is
         # thrown away (and marked used, so Amaranth does not warn about it)
         self._built = []
@@ -200,44 +209,63 @@ class LightingUnit(wiring.Component):
         def prio(s_):
             k = Const(17, 5)
             for j in range(16, -1, -1):  # the smallest j with s >= 2**(34 - 2j) wins
-                k = Mux(s_[34 - 2 * j:].any(), j, k)
+                k = Mux(s_[34 - 2 * j :].any(), j, k)
             return k
 
         k = st.reg(unsigned(5), prio, s, name=f"{name}_k")
         sn = st.reg(unsigned(36), lambda s_, k_: (s_ << (k_ * 2))[:36], s, k, name=f"{name}_sn")
         t_hi = _Staged(sn.value[18:36], sn.stage)
         t_lo = _Staged(sn.value[1:18], sn.stage)
-        g0 = st.rom(f"{name}_rsqrt", li.rsqrt_table(), 17,
-                    _Staged(sn.value[36 - li.RSQRT_INDEX_BITS:36], sn.stage))
+        g0 = st.rom(
+            f"{name}_rsqrt",
+            li.rsqrt_table(),
+            17,
+            _Staged(sn.value[36 - li.RSQRT_INDEX_BITS : 36], sn.stage),
+        )
         g0sq = self._mul(st, unsigned(34), g0, g0, f"{name}_g0sq")
         a = st.reg(unsigned(18), lambda p: (p + (1 << 15)) >> 16, g0sq, name=f"{name}_a")
         bh = self._mul(st, unsigned(36), t_hi, a, f"{name}_bh")
         bl = self._mul(st, unsigned(35), t_lo, a, f"{name}_bl")
-        c = st.reg(unsigned(18),
-                   lambda h, lo: (Const(3 << 52, 55) - (h << 18) - (lo << 1) + (1 << 35)) >> 36,
-                   bh, bl, name=f"{name}_c")
+        c = st.reg(
+            unsigned(18),
+            lambda h, lo: (Const(3 << 52, 55) - (h << 18) - (lo << 1) + (1 << 35)) >> 36,
+            bh,
+            bl,
+            name=f"{name}_c",
+        )
         gc = self._mul(st, unsigned(35), g0, c, f"{name}_gc")
-        gm = st.reg(unsigned(17),
-                    lambda p: _clip((p - (1 << 33) + (1 << 15)) >> 16, 0, li.UNIT_MAX),
-                    gc, name=f"{name}_gm")
+        gm = st.reg(
+            unsigned(17),
+            lambda p: _clip((p - (1 << 33) + (1 << 15)) >> 16, 0, li.UNIT_MAX),
+            gc,
+            name=f"{name}_gm",
+        )
         out = []
         for i, comp in enumerate(v):
             pv = self._mul(st, signed(36), comp, gm, f"{name}_pv{i}")
             p = st.reg(signed(36), lambda x, y: (x << 17) + y, comp, pv, name=f"{name}_p{i}")
-            out.append(st.reg(
-                signed(18),
-                lambda p_, k_: _clip(((p_ << k_) + (1 << 17)) >> 18, -li.UNIT_MAX, li.UNIT_MAX),
-                p, k, name=f"{name}_u{i}"))
+            out.append(
+                st.reg(
+                    signed(18),
+                    lambda p_, k_: _clip(((p_ << k_) + (1 << 17)) >> 18, -li.UNIT_MAX, li.UNIT_MAX),
+                    p,
+                    k,
+                    name=f"{name}_u{i}",
+                )
+            )
         return out
 
     def _dot(self, st: _Stages, a, b, name: str):
         """:func:`model.lighting_int.dot`: 2 stages, 3 multipliers."""
-        prods = [self._mul(st, signed(36), x, y, f"{name}_m{i}")
-                 for i, (x, y) in enumerate(zip(a, b))]
+        prods = [
+            self._mul(st, signed(36), x, y, f"{name}_m{i}") for i, (x, y) in enumerate(zip(a, b))
+        ]
         return st.reg(
             signed(18),
             lambda p, q, r: _clip((p + q + r + (1 << 16)) >> 17, -li.UNIT_MAX, li.UNIT_MAX),
-            *prods, name=name)
+            *prods,
+            name=name,
+        )
 
     def _power(self, st: _Stages, x, name: str):
         """:func:`model.lighting_int.power`: 16 stages, 14 multipliers."""
@@ -248,9 +276,13 @@ class LightingUnit(wiring.Component):
             pp = self._mul(st, unsigned(34), p, p, f"{name}_pp{j}")
             p = st.reg(unsigned(17), lambda q: (q + (1 << 16)) >> 17, pp, name=f"{name}_p{j}")
             ap = self._mul(st, unsigned(35), a, p, f"{name}_ap{j}")
-            a = st.reg(unsigned(18),
-                       lambda q, a_, j=j: Mux(h[j], (q + (1 << 16)) >> 17, a_),
-                       ap, a, name=f"{name}_a{j}")
+            a = st.reg(
+                unsigned(18),
+                lambda q, a_, j=j: Mux(h[j], (q + (1 << 16)) >> 17, a_),
+                ap,
+                a,
+                name=f"{name}_a{j}",
+            )
         return a
 
     def _coefficients(self, m: Module):
@@ -261,17 +293,25 @@ class LightingUnit(wiring.Component):
         def coef(rho, light, name):
             prod = Signal(unsigned(li.MATERIAL.width + li.LIGHT.width), name=f"{name}_p")
             out = Signal(unsigned(li.COEF.width), name=name)
-            m.d.sync += [prod.eq(rho * light),
-                         out.eq((prod + (1 << (shift - 1))) >> shift)]
+            m.d.sync += [prod.eq(rho * light), out.eq((prod + (1 << (shift - 1))) >> shift)]
             self._mults += 1
             return out
 
-        ka = [coef(cfg.mat_ambient[c], cfg.ambient[c], f"ka_{ch}")
-              for c, ch in enumerate(CHANNELS)]
-        kd = [[coef(cfg.mat_diffuse[c], cfg.light_rgb[k][c], f"kd{k}_{ch}")
-               for c, ch in enumerate(CHANNELS)] for k in range(self.n_lights)]
-        ks = [[coef(cfg.mat_specular[c], cfg.light_rgb[k][c], f"ks{k}_{ch}")
-               for c, ch in enumerate(CHANNELS)] for k in range(self.n_lights)]
+        ka = [coef(cfg.mat_ambient[c], cfg.ambient[c], f"ka_{ch}") for c, ch in enumerate(CHANNELS)]
+        kd = [
+            [
+                coef(cfg.mat_diffuse[c], cfg.light_rgb[k][c], f"kd{k}_{ch}")
+                for c, ch in enumerate(CHANNELS)
+            ]
+            for k in range(self.n_lights)
+        ]
+        ks = [
+            [
+                coef(cfg.mat_specular[c], cfg.light_rgb[k][c], f"ks{k}_{ch}")
+                for c, ch in enumerate(CHANNELS)
+            ]
+            for k in range(self.n_lights)
+        ]
         return ka, kd, ks
 
     # -- the unit --------------------------------------------------------------------------
@@ -296,15 +336,23 @@ class LightingUnit(wiring.Component):
                 d = (t << 1) - 255  # signed: 2x - 255
                 return ((d << 16) + (d << 8) + d + 128) >> 8  # * 65793 / 256, rounded
 
-            raw_n = [st.reg(signed(18), expand, _Staged(t, 0), name=f"nexp{i}")
-                     for i, t in enumerate(texel)]
+            raw_n = [
+                st.reg(signed(18), expand, _Staged(t, 0), name=f"nexp{i}")
+                for i, t in enumerate(texel)
+            ]
         else:
             hts = frag.normal
             strength = self.regs.strength
-            dx = st.reg(signed(9), lambda a, b: a - b, _Staged(hts.right, 0),
-                        _Staged(hts.left, 0), name="hdx")
-            dy = st.reg(signed(9), lambda a, b: a - b, _Staged(hts.down, 0),
-                        _Staged(hts.up, 0), name="hdy")
+            dx = st.reg(
+                signed(9),
+                lambda a, b: a - b,
+                _Staged(hts.right, 0),
+                _Staged(hts.left, 0),
+                name="hdx",
+            )
+            dy = st.reg(
+                signed(9), lambda a, b: a - b, _Staged(hts.down, 0), _Staged(hts.up, 0), name="hdy"
+            )
             px = self._mul(st, signed(25), dx, strength, "hpx")
             py = self._mul(st, signed(25), dy, strength, "hpy")
 
@@ -312,7 +360,7 @@ class LightingUnit(wiring.Component):
                 mag = abs(a) | abs(b) | li.HEIGHT_NZ
                 mm = Const(0, 3)  # m - 1, with m = bit_length(mag) - 16 in 1..8
                 for j in range(2, 9):
-                    mm = Mux(mag[15 + j:].any(), j - 1, mm)
+                    mm = Mux(mag[15 + j :].any(), j - 1, mm)
                 return mm
 
             m1 = st.reg(unsigned(3), shift_m1, px, py, name="hm1")
@@ -323,20 +371,27 @@ class LightingUnit(wiring.Component):
             raw_n = [
                 st.reg(signed(18), lambda c, m1_: rshift(-c, m1_), px, m1, name="hnx"),
                 st.reg(signed(18), lambda c, m1_: rshift(-c, m1_), py, m1, name="hny"),
-                st.reg(signed(18), lambda m1_: rshift(Const(li.HEIGHT_NZ, 18), m1_), m1,
-                       name="hnz"),
+                st.reg(
+                    signed(18), lambda m1_: rshift(Const(li.HEIGHT_NZ, 18), m1_), m1, name="hnz"
+                ),
             ]
 
         N = self._renormalize(st, raw_n, "nrm_n")
         V = self._renormalize(st, vec(frag.view), "nrm_v")
-        v_live = st.reg(1, lambda x, y, z: (x != 0) | (y != 0) | (z != 0), *vec(frag.view),
-                        name="v_live")
+        v_live = st.reg(
+            1, lambda x, y, z: (x != 0) | (y != 0) | (z != 0), *vec(frag.view), name="v_live"
+        )
         ndotl, spec = [], []
         nv = self._dot(st, N, V, "nv") if self.specular == "phong" else None
         for k in range(K):
             Lraw = vec(frag.light[k])
-            live = st.reg(1, lambda x, y, z, vl: ((x != 0) | (y != 0) | (z != 0)) & vl,
-                          *Lraw, v_live, name=f"live{k}")
+            live = st.reg(
+                1,
+                lambda x, y, z, vl: ((x != 0) | (y != 0) | (z != 0)) & vl,
+                *Lraw,
+                v_live,
+                name=f"live{k}",
+            )
             L = self._renormalize(st, Lraw, f"nrm_l{k}")
             nl = self._dot(st, N, L, f"nl{k}")
             ndotl.append(st.reg(unsigned(17), lambda d: Mux(d < 0, 0, d), nl, name=f"ndotl{k}"))
@@ -346,28 +401,34 @@ class LightingUnit(wiring.Component):
                 x = st.reg(
                     unsigned(17),
                     lambda p, q: _clip(((p << 1) - (q << 17) + (1 << 16)) >> 17, 0, li.UNIT_MAX),
-                    nlnv, lv, name=f"x{k}")
+                    nlnv,
+                    lv,
+                    name=f"x{k}",
+                )
             else:
                 if self.specular == "blinn":
-                    hin = [st.reg(signed(18), lambda a, b: (a + b + 1) >> 1, lc, vc,
-                                  name=f"hin{k}_{i}") for i, (lc, vc) in enumerate(zip(L, V))]
+                    hin = [
+                        st.reg(
+                            signed(18), lambda a, b: (a + b + 1) >> 1, lc, vc, name=f"hin{k}_{i}"
+                        )
+                        for i, (lc, vc) in enumerate(zip(L, V))
+                    ]
                     other, partner = self._renormalize(st, hin, f"nrm_h{k}"), N
                 else:
                     other, partner = L, V
                 d = self._dot(st, partner, other, f"xd{k}")
                 x = st.reg(unsigned(17), lambda d_: Mux(d_ < 0, 0, d_), d, name=f"x{k}")
             pw = self._power(st, x, f"pow{k}")
-            spec.append(st.reg(unsigned(18), lambda a, lv_: Mux(lv_, a, 0), pw, live,
-                               name=f"spec{k}"))
+            spec.append(
+                st.reg(unsigned(18), lambda a, lv_: Mux(lv_, a, 0), pw, live, name=f"spec{k}")
+            )
 
         ka, kd, ks = self._coefficients(m)
         sh = li.UNIT_FRAC + li.COEF.frac_bits - li.TERM_FRAC
         colours = {"color": [], "diffuse": [], "specular": []}
         for c, ch in enumerate(CHANNELS):
-            pd = [self._mul(st, unsigned(35), ndotl[k], kd[k][c], f"pd{k}_{ch}")
-                  for k in range(K)]
-            ps = [self._mul(st, unsigned(36), spec[k], ks[k][c], f"ps{k}_{ch}")
-                  for k in range(K)]
+            pd = [self._mul(st, unsigned(35), ndotl[k], kd[k][c], f"pd{k}_{ch}") for k in range(K)]
+            ps = [self._mul(st, unsigned(36), spec[k], ks[k][c], f"ps{k}_{ch}") for k in range(K)]
 
             def rsum(*ps_, base=None):
                 total = base if base is not None else Const(0, 1)
@@ -375,10 +436,12 @@ class LightingUnit(wiring.Component):
                     total = total + ((p + (1 << (sh - 1))) >> sh)
                 return total
 
-            acc_d = st.reg(unsigned(32),
-                           lambda *ps_, c=c: rsum(*ps_, base=ka[c] << (li.TERM_FRAC
-                                                                         - li.COEF.frac_bits)),
-                           *pd, name=f"accd_{ch}")
+            acc_d = st.reg(
+                unsigned(32),
+                lambda *ps_, c=c: rsum(*ps_, base=ka[c] << (li.TERM_FRAC - li.COEF.frac_bits)),
+                *pd,
+                name=f"accd_{ch}",
+            )
             acc_s = st.reg(unsigned(32), rsum, *ps, name=f"accs_{ch}")
             acc = st.reg(unsigned(33), lambda a, b: a + b, acc_d, acc_s, name=f"acc_{ch}")
 

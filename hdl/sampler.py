@@ -16,7 +16,7 @@ from amaranth.lib.wiring import In, Out
 from model import dxt1
 from model.sampler_int import COORD_INT_BITS, check_config
 
-from .dxt1 import RGBA8888, DXT1Decoder, decode_texel
+from .dxt1 import RGBA8888, decode_texel, decoder_latency
 from .pipe import PipeCtrl, delay
 
 
@@ -111,7 +111,7 @@ class TextureSampler(wiring.Component):
         self.filter, self.address, self.frac_bits = filter, address, frac_bits
         self.mode, self.alpha = mode, alpha
         self.taps = 4 if filter == "bilinear" else 1
-        self.latency = 2 + DXT1Decoder.LATENCY + (2 if filter == "bilinear" else 0)
+        self.latency = 2 + decoder_latency(mode) + (2 if filter == "bilinear" else 0)
         super().__init__(
             {
                 "i": In(stream.Signature(sample_request_layout(frac_bits))),
@@ -184,8 +184,8 @@ class TextureSampler(wiring.Component):
             return m
 
         # stages 7, 8: blend
-        fu6 = delay(m, ctl, fu, 1 + DXT1Decoder.LATENCY, "fu")
-        fv7 = delay(m, ctl, fv, 2 + DXT1Decoder.LATENCY, "fv")
+        fu6 = delay(m, ctl, fu, 1 + decoder_latency(self.mode), "fu")
+        fv7 = delay(m, ctl, fv, 2 + decoder_latency(self.mode), "fv")
         for ch in range(4):
             t00, t10, t01, t11 = (t[ch] for t in texels)
             top = Signal(8 + f, name=f"top{ch}")

@@ -137,8 +137,9 @@ class LightingConfig:
         return int(self.light_rgb.shape[0])
 
     @classmethod
-    def from_float(cls, *, ambient, light_rgb, mat_ambient, mat_diffuse, mat_specular,
-                   shininess, strength=0.0) -> LightingConfig:
+    def from_float(
+        cls, *, ambient, light_rgb, mat_ambient, mat_diffuse, mat_specular, shininess, strength=0.0
+    ) -> LightingConfig:
         """Quantize real values (round to nearest); out-of-range values raise."""
 
         def q(value, fmt, what):
@@ -155,8 +156,7 @@ class LightingConfig:
             )
         return cls(
             ambient=q(np.broadcast_to(ambient, (3,)), LIGHT, "ambient"),
-            light_rgb=q(np.asarray(light_rgb, dtype=np.float64).reshape(-1, 3), LIGHT,
-                        "light_rgb"),
+            light_rgb=q(np.asarray(light_rgb, dtype=np.float64).reshape(-1, 3), LIGHT, "light_rgb"),
             mat_ambient=q(np.broadcast_to(mat_ambient, (3,)), MATERIAL, "mat_ambient"),
             mat_diffuse=q(np.broadcast_to(mat_diffuse, (3,)), MATERIAL, "mat_diffuse"),
             mat_specular=q(np.broadcast_to(mat_specular, (3,)), MATERIAL, "mat_specular"),
@@ -360,9 +360,16 @@ class LightingResult:
     acc_specular: np.ndarray  #: (n, 3)
 
 
-def light_fragments(cfg: LightingConfig, light, view, *, texel=None, heights=None,
-                    specular: str = "phong", renormalize_inputs: bool = True
-                    ) -> LightingResult:
+def light_fragments(
+    cfg: LightingConfig,
+    light,
+    view,
+    *,
+    texel=None,
+    heights=None,
+    specular: str = "phong",
+    renormalize_inputs: bool = True,
+) -> LightingResult:
     """Light n fragments exactly as :class:`hdl.lighting.LightingUnit` does.
 
     ``light`` (n, K, 3) and ``view`` (n, 3) raw signed 2.16; the normal from ``texel``
@@ -395,8 +402,7 @@ def light_fragments(cfg: LightingConfig, light, view, *, texel=None, heights=Non
         N = renormalize(raw_n) if renormalize_inputs else as_unit(raw_n)
     else:
         hts = np.asarray(heights).reshape(n, 4)
-        N = renormalize(height_normal(hts[:, 0], hts[:, 1], hts[:, 2], hts[:, 3],
-                                      cfg.strength))
+        N = renormalize(height_normal(hts[:, 0], hts[:, 1], hts[:, 2], hts[:, 3], cfg.strength))
     Lu = renormalize(L) if renormalize_inputs else as_unit(L)
     Vu = renormalize(V) if renormalize_inputs else as_unit(V)
     nl = dot(N[:, None, :], Lu)
@@ -424,5 +430,11 @@ def light_fragments(cfg: LightingConfig, light, view, *, texel=None, heights=Non
         color=to_colour(acc).astype(np.uint8),
         diffuse=to_colour(acc_d).astype(np.uint8),
         specular=to_colour(acc_s).astype(np.uint8),
-        normal=N, ndotl=ndotl, x=x, spec=spec, acc=acc, acc_diffuse=acc_d, acc_specular=acc_s,
+        normal=N,
+        ndotl=ndotl,
+        x=x,
+        spec=spec,
+        acc=acc,
+        acc_diffuse=acc_d,
+        acc_specular=acc_s,
     )

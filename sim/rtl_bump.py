@@ -48,7 +48,8 @@ def pack_leaves(layout, values: dict) -> list[int]:
         lo, hi = (-(1 << (width - 1)), (1 << (width - 1)) - 1) if sgn else (0, (1 << width) - 1)
         if v.size and (v.min() < lo or v.max() > hi):
             raise li.LightingConfigError(
-                f"field {'.'.join(map(str, path))}: value outside [{lo}, {hi}]")
+                f"field {'.'.join(map(str, path))}: value outside [{lo}, {hi}]"
+            )
         acc = acc + ((v.astype(object) & ((1 << width) - 1)) << offset)
     return [int(x) for x in acc]
 
@@ -64,8 +65,9 @@ def unpack_leaves(layout, words) -> dict:
     return out
 
 
-def pack_fragments(unit: LightingUnit, light, view, *, texel=None, heights=None,
-                   tag=None) -> list[int]:
+def pack_fragments(
+    unit: LightingUnit, light, view, *, texel=None, heights=None, tag=None
+) -> list[int]:
     """Input words for ``unit``: ``light`` (n, K, 3) and ``view`` (n, 3) raw signed 2.16,
     ``texel`` (n, 3) or ``heights`` (n, 4: left, right, up, down) uint8."""
     L = np.asarray(light, dtype=np.int64).reshape(-1, unit.n_lights, 3)
@@ -93,7 +95,8 @@ def pack_config(unit: LightingUnit, cfg: li.LightingConfig) -> int:
     """The configuration port's value for ``cfg``."""
     if cfg.n_lights != unit.n_lights:
         raise li.LightingConfigError(
-            f"config has {cfg.n_lights} lights, the unit was built for {unit.n_lights}")
+            f"config has {cfg.n_lights} lights, the unit was built for {unit.n_lights}"
+        )
     vals = {("shininess",): cfg.shininess, ("strength",): cfg.strength}
     for c in range(3):
         vals[("ambient", c)] = cfg.ambient[c]
@@ -108,8 +111,10 @@ def pack_config(unit: LightingUnit, cfg: li.LightingConfig) -> int:
 def unpack_outputs(unit: LightingUnit, words) -> dict:
     """``color``, ``diffuse``, ``specular`` (n, 3) uint8 and ``tag`` from output words."""
     f = unpack_leaves(unit.o.payload.shape(), words)
-    out = {key: np.stack([f[(key, ch)] for ch in "rgb"], axis=-1).astype(np.uint8)
-           for key in ("color", "diffuse", "specular")}
+    out = {
+        key: np.stack([f[(key, ch)] for ch in "rgb"], axis=-1).astype(np.uint8)
+        for key in ("color", "diffuse", "specular")
+    }
     if unit.tag_width:
         out["tag"] = f[("tag",)]
     return out
@@ -159,13 +164,11 @@ def _unit_inputs(scene, frags, sel, mat):
     vt = world_to_tangent(frags.view_vec[sel], t, b, n)
 
     def quantize(v, what):
-        peak = np.abs(v).max(axis=tuple(range(v.ndim - 1)) if v.ndim == 3 else None)
-        peak = np.where(peak > 0, peak, 1.0)
-        scale = _VEC_FULL_SCALE / peak
+        peak = float(np.abs(v).max())
+        scale = _VEC_FULL_SCALE / peak if peak > 0 else 1.0
         return li.VEC_IN.to_raw(v * scale, what)
 
-    light = np.stack([quantize(lt[:, k], f"light {k} vector") for k in range(lt.shape[1])],
-                     axis=1)
+    light = np.stack([quantize(lt[:, k], f"light {k} vector") for k in range(lt.shape[1])], axis=1)
     return texel, light, quantize(vt, "view vector")
 
 
@@ -175,21 +178,28 @@ def scene_config(scene, mat, where: str = "") -> li.LightingConfig:
         if light.attenuation is not None:
             raise BumpSceneError(
                 f"{where}lights[{k}].attenuation: the lighting unit takes one colour per "
-                "light per draw; distance attenuation is not supported")
+                "light per draw; distance attenuation is not supported"
+            )
     if mat.shininess != round(mat.shininess):
-        raise BumpSceneError(f"{where}materials.{mat.name}.shininess: {mat.shininess:g}; "
-                             "the lighting unit takes integer exponents 1..255")
+        raise BumpSceneError(
+            f"{where}materials.{mat.name}.shininess: {mat.shininess:g}; "
+            "the lighting unit takes integer exponents 1..255"
+        )
     try:
         return li.LightingConfig.from_float(
             ambient=scene.ambient,
             light_rgb=np.array([light.color for light in scene.lights]),
-            mat_ambient=mat.ambient, mat_diffuse=mat.diffuse, mat_specular=mat.specular,
-            shininess=int(round(mat.shininess)))
+            mat_ambient=mat.ambient,
+            mat_diffuse=mat.diffuse,
+            mat_specular=mat.specular,
+            shininess=int(round(mat.shininess)),
+        )
     except li.LightingConfigError as exc:
         raise BumpSceneError(
             f"{where}materials.{mat.name} / lights: {exc} (material reflectances must be "
             f"in [0, {li.MATERIAL.max_value:.4f}], light colours and ambient in "
-            f"[0, {li.LIGHT.max_value:.4f}])") from None
+            f"[0, {li.LIGHT.max_value:.4f}])"
+        ) from None
 
 
 def _run_unit(unit, words, n, cfg, engine, progress_bar, vcd):
@@ -216,13 +226,21 @@ def _run_unit(unit, words, n, cfg, engine, progress_bar, vcd):
                 progress_bar.update(128)
 
         extra = (ticker,)
-    run = run_streams(unit, {"i": words}, {"o": n}, setup=config_setup(unit, cfg),
-                      extra_processes=extra, vcd=vcd)
+    run = run_streams(
+        unit, {"i": words}, {"o": n}, setup=config_setup(unit, cfg), extra_processes=extra, vcd=vcd
+    )
     return run.outputs["o"], run.cycles
 
 
-def render(scene, *, engine: str = "pysim", pipes: int = 1, progress: bool = True,
-           vcd: str | None = None, vcd_window=None):
+def render(
+    scene,
+    *,
+    engine: str = "pysim",
+    pipes: int = 1,
+    progress: bool = True,
+    vcd: str | None = None,
+    vcd_window=None,
+):
     """Render a bump scene through the lighting unit; see the module docstring.
 
     Every mesh must use ``perpixel`` shading with a normal map or bump height map,
@@ -241,11 +259,14 @@ def render(scene, *, engine: str = "pysim", pipes: int = 1, progress: bool = Tru
     name = getattr(scene, "name", "")
     where = f"scene {name!r}: "
     if not isinstance(scene, Scene):
-        raise BumpSceneError(f"{where}the bump RTL path needs a full scene (camera, lights, "
-                             "materials with bump maps), not a hardware-level triangle list")
+        raise BumpSceneError(
+            f"{where}the bump RTL path needs a full scene (camera, lights, "
+            "materials with bump maps), not a hardware-level triangle list"
+        )
     if not 1 <= len(scene.lights) <= li.MAX_LIGHTS:
-        raise BumpSceneError(f"{where}{len(scene.lights)} lights; the lighting unit takes "
-                             f"1..{li.MAX_LIGHTS}")
+        raise BumpSceneError(
+            f"{where}{len(scene.lights)} lights; the lighting unit takes 1..{li.MAX_LIGHTS}"
+        )
     if scene.specular_model not in li.SPECULAR_MODELS:
         raise BumpSceneError(f"{where}specular_model {scene.specular_model!r} unknown")
     perpixel = SHADING_MODES.index("perpixel")
@@ -257,28 +278,36 @@ def render(scene, *, engine: str = "pysim", pipes: int = 1, progress: bool = Tru
     if vcd and vcd_window is not None and progress:
         print("akcel: note: the pysim waveform covers the first draw (--vcd-window ignored)")
     pattern = aa_pattern(scene.aa)
-    passes = ([((0.0, 0.0), pattern.scale)] if pattern.kind != "accum"
-              else [(tuple(off), 1) for off in pattern.offsets])
+    passes = (
+        [((0.0, 0.0), pattern.scale)]
+        if pattern.kind != "accum"
+        else [(tuple(off), 1) for off in pattern.offsets]
+    )
     prep = prepare(scene)
     pass_frags = [fragments(scene, off, scale, prep) for off, scale in passes]
     for frags in pass_frags:
         bad = np.nonzero(frags.shading != perpixel)[0]
         if bad.size:
             mesh = SHADING_MODES[int(frags.shading[bad[0]])]
-            raise BumpSceneError(f"{where}a mesh with {mesh!r} shading is visible; the bump "
-                                 "path lights perpixel meshes only")
+            raise BumpSceneError(
+                f"{where}a mesh with {mesh!r} shading is visible; the bump "
+                "path lights perpixel meshes only"
+            )
         for mi in np.unique(frags.material):
             if scene.materials[mi].normal_map is None:
-                raise BumpSceneError(f"{where}materials.{scene.materials[mi].name}: no "
-                                     "normal_map or bump; the bump path needs one")
+                raise BumpSceneError(
+                    f"{where}materials.{scene.materials[mi].name}: no "
+                    "normal_map or bump; the bump path needs one"
+                )
     unit = LightingUnit(len(scene.lights), scene.specular_model, "map")
     total = sum(len(f) for f in pass_frags)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total + 64 * len(pass_frags), unit="cyc", desc=f"{name} lighting",
-                   leave=False)
+        bar = tqdm(
+            total=total + 64 * len(pass_frags), unit="cyc", desc=f"{name} lighting", leave=False
+        )
     cycles = 0
     draws = 0
     frames = []
@@ -291,21 +320,39 @@ def render(scene, *, engine: str = "pysim", pipes: int = 1, progress: bool = Tru
                 sel = np.nonzero(frags.material == mi)[0]
                 texel, light, view = _unit_inputs(scene, frags, sel, scene.materials[mi])
                 words = pack_fragments(unit, light, view, texel=texel)
-                out_words, cyc = _run_unit(unit, words, len(sel), configs[int(mi)], engine,
-                                           bar, vcd if draws == 0 else None)
+                out_words, cyc = _run_unit(
+                    unit,
+                    words,
+                    len(sel),
+                    configs[int(mi)],
+                    engine,
+                    bar,
+                    vcd if draws == 0 else None,
+                )
                 cycles += cyc
                 draws += 1
                 frame[frags.y[sel], frags.x[sel]] = unpack_outputs(unit, out_words)["color"]
-            frames.append(box_downsample(frame.astype(np.float64), scale) if scale > 1
-                          else frame.astype(np.float64))
+            frames.append(
+                box_downsample(frame.astype(np.float64), scale)
+                if scale > 1
+                else frame.astype(np.float64)
+            )
     finally:
         if bar is not None:
             bar.close()
-    frame = to_u8(np.mean(frames, axis=0) / 255.0) if len(frames) > 1 or passes[0][1] > 1 \
+    frame = (
+        to_u8(np.mean(frames, axis=0) / 255.0)
+        if len(frames) > 1 or passes[0][1] > 1
         else frames[0].astype(np.uint8)
+    )
     golden = render_golden(scene).frame
     return RenderResult(
-        frame=frame, golden=golden, cycles=cycles, backend="rtl", engine=engine, scene=name,
+        frame=frame,
+        golden=golden,
+        cycles=cycles,
+        backend="rtl",
+        engine=engine,
+        scene=name,
         extra={
             "block": "hdl.lighting.LightingUnit",
             "specular_model": scene.specular_model,

@@ -228,3 +228,46 @@ def test_resolve_rtl_exhaustive_every_divisor_every_sum():
         s = buf.sums
         exact = np.minimum((2 * s + d) // (2 * d), 255)  # independent: round half up, clamp
         assert np.array_equal(got, exact), d
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", range(12))
+def test_random_configurations(case):
+    """Random sizes, scales, weights, in-flight depths and memory timing, bit for bit."""
+    rng = np.random.default_rng(1000 + case)
+    w, h = int(rng.integers(1, 10)), int(rng.integers(1, 6))
+    scale = int(rng.integers(1, 5))
+    outstanding = int(rng.choice([2, 4, 8, 16]))
+    dut = AccumBlender(
+        w,
+        h,
+        max_weight=1024,
+        max_scale=4,
+        outstanding=outstanding,
+        base_addr=int(rng.integers(0, 50)),
+    )
+    n = int(rng.integers(1, 5))
+    weights = [int(v) for v in rng.integers(1, 256, n)]
+    while sum(weights) * scale * scale > 1024:
+        weights = [max(1, v // 2) for v in weights]
+    frames = _frames(rng, n, h, w, scale)
+    cmds = [load(weights[0], scale)] + [accumulate(v, scale) for v in weights[1:]]
+    total = sum(weights) * scale * scale
+    cmds.append(resolve(total, rgb565=bool(rng.integers(0, 2)), dither=bool(rng.integers(0, 2))))
+    cmds.append(resolve(int(rng.integers(1, total + 1))))
+    lo = int(rng.integers(1, 8))
+    mem = MemoryConfig(
+        latency=(lo, lo + int(rng.integers(0, 12))),
+        words_per_clock=float(rng.choice([0.5, 1.0, 1.5, 2.0])),
+        stall_prob=float(rng.uniform(0, 0.3)),
+        seed=case,
+    )
+    _check(
+        dut,
+        cmds,
+        frames,
+        mem,
+        seed=case,
+        valid_prob=float(rng.uniform(0.4, 1.0)),
+        ready_prob=float(rng.uniform(0.3, 1.0)),
+    )

@@ -49,12 +49,15 @@ def bad_scene(tmp_path, edit):
     return str(path)
 
 
-@pytest.mark.parametrize("edit,message", [
-    (lambda o: o["lights"][0].update(attenuation=[1, 0, 0.1]), "attenuation"),
-    (lambda o: o["materials"]["stone"].update(diffuse=[3, 3, 3]), "mat_diffuse"),
-    (lambda o: o["meshes"][1].update(shading="gouraud"), "gouraud"),
-    (lambda o: o["lights"].extend([o["lights"][0]] * 3), "5 lights"),
-])
+@pytest.mark.parametrize(
+    "edit,message",
+    [
+        (lambda o: o["lights"][0].update(attenuation=[1, 0, 0.1]), "attenuation"),
+        (lambda o: o["materials"]["stone"].update(diffuse=[3, 3, 3]), "mat_diffuse"),
+        (lambda o: o["meshes"][1].update(shading="gouraud"), "gouraud"),
+        (lambda o: o["lights"].extend([o["lights"][0]] * 3), "5 lights"),
+    ],
+)
 def test_cli_errors_are_one_line(tmp_path, capsys, edit, message):
     code, _ = render_rtl(tmp_path, bad_scene(tmp_path, edit), "--size", "16x12")
     err = capsys.readouterr().err
@@ -80,3 +83,10 @@ def test_pysim_and_compiled_frames_are_identical():
     b = render(scene, engine="compiled", progress=False)
     assert (a.frame == b.frame).all()
     assert abs(a.cycles - b.cycles) <= 2 * 64  # the same stream, per-draw overheads aside
+
+
+def test_cli_render_bump_scene_with_aa_passes(tmp_path):
+    code, out = render_rtl(tmp_path, "bump_sphere", "--size", "20x15", "--aa", "rgss2")
+    assert code == 0
+    rep = check_report(out, min_fragments=2 * 100)
+    assert rep["passes"] == 2 and rep["draws"] == 4  # 2 passes x 2 materials

@@ -25,24 +25,34 @@ def rand_vectors(rng, shape, lo=0.3, hi=1.99):
 def random_config(rng, n_lights, shininess=None, full_range=False):
     if full_range:
         return li.LightingConfig(
-            ambient=rng.integers(0, 1 << 14, 3), light_rgb=rng.integers(0, 1 << 14, (n_lights, 3)),
-            mat_ambient=rng.integers(0, 1 << 13, 3), mat_diffuse=rng.integers(0, 1 << 13, 3),
+            ambient=rng.integers(0, 1 << 14, 3),
+            light_rgb=rng.integers(0, 1 << 14, (n_lights, 3)),
+            mat_ambient=rng.integers(0, 1 << 13, 3),
+            mat_diffuse=rng.integers(0, 1 << 13, 3),
             mat_specular=rng.integers(0, 1 << 13, 3),
             shininess=int(rng.integers(1, 256)) if shininess is None else shininess,
-            strength=int(rng.integers(0, 1 << 16)))
+            strength=int(rng.integers(0, 1 << 16)),
+        )
     # "ordinary" settings: reflectances and light colours in [0, 1]
     return li.LightingConfig.from_float(
-        ambient=rng.uniform(0, 0.3, 3), light_rgb=rng.uniform(0, 1, (n_lights, 3)),
-        mat_ambient=rng.uniform(0, 1, 3), mat_diffuse=rng.uniform(0, 1, 3),
+        ambient=rng.uniform(0, 0.3, 3),
+        light_rgb=rng.uniform(0, 1, (n_lights, 3)),
+        mat_ambient=rng.uniform(0, 1, 3),
+        mat_diffuse=rng.uniform(0, 1, 3),
         mat_specular=rng.uniform(0, 1, 3),
-        shininess=int(rng.integers(1, 129)) if shininess is None else shininess)
+        shininess=int(rng.integers(1, 129)) if shininess is None else shininess,
+    )
 
 
 def float_colour(cfg, N, L, V, specular):
     """The golden model on the real values the unit's inputs and registers hold."""
     f = cfg.to_float()
-    mat = Material(ambient=f["mat_ambient"], diffuse=f["mat_diffuse"],
-                   specular=f["mat_specular"], shininess=min(f["shininess"], 128.0))
+    mat = Material(
+        ambient=f["mat_ambient"],
+        diffuse=f["mat_diffuse"],
+        specular=f["mat_specular"],
+        shininess=min(f["shininess"], 128.0),
+    )
     ndotl, spec = phong_terms(N, L, V, specular, mat.shininess)
     col = shade(N, L, V, f["light_rgb"], f["ambient"], mat, specular)
     return ndotl, spec, col
@@ -82,8 +92,17 @@ def test_renormalize_error_bound(scale):
 
 
 def test_renormalize_extremes():
-    raw = np.array([[0, 0, 0], [1, 0, 0], [0, -1, 0], [131071, 131071, 131071],
-                    [-131072, -131072, -131072], [131071, 0, 0], [0, 0, -131072]])
+    raw = np.array(
+        [
+            [0, 0, 0],
+            [1, 0, 0],
+            [0, -1, 0],
+            [131071, 131071, 131071],
+            [-131072, -131072, -131072],
+            [131071, 0, 0],
+            [0, 0, -131072],
+        ]
+    )
     u = li.renormalize(raw)
     assert np.array_equal(u[0], [0, 0, 0])  # zero stays zero, no garbage
     assert np.array_equal(u[1], [li.UNIT_MAX, 0, 0])
@@ -117,8 +136,9 @@ def test_height_normal_block_shift_keeps_16_bits():
     rng = np.random.default_rng(4)
     h = rng.integers(0, 256, (4, 20000))
     s = rng.integers(0, 1 << 16, 20000)
-    raw = np.concatenate([li.height_normal(*h[:, i:i + 1], int(s[i])) for i in range(0, 20000,
-                                                                                      97)])
+    raw = np.concatenate(
+        [li.height_normal(*h[:, i : i + 1], int(s[i])) for i in range(0, 20000, 97)]
+    )
     peak = np.abs(raw).max(axis=1)
     assert np.all((peak >= 1 << 15) & (peak <= 1 << 16))
 
@@ -166,16 +186,23 @@ def test_error_bounds_against_float_model(specular):
 def test_final_colour_error_height_source():
     rng = np.random.default_rng(9)
     n = 20000
-    cfg = li.LightingConfig.from_float(ambient=0.1, light_rgb=[[1, 0.8, 0.6], [0.2, 0.4, 1]],
-                                       mat_ambient=0.8, mat_diffuse=0.9, mat_specular=0.7,
-                                       shininess=40, strength=7.5)
+    cfg = li.LightingConfig.from_float(
+        ambient=0.1,
+        light_rgb=[[1, 0.8, 0.6], [0.2, 0.4, 1]],
+        mat_ambient=0.8,
+        mat_diffuse=0.9,
+        mat_specular=0.7,
+        shininess=40,
+        strength=7.5,
+    )
     hts = rng.integers(0, 256, (n, 4))
     L = rand_vectors(rng, (n, 2))
     V = rand_vectors(rng, (n,))
     r = li.light_fragments(cfg, L, V, heights=hts, specular="blinn")
     s = cfg.to_float()["strength"]
-    N = np.stack([-s * (hts[:, 1] - hts[:, 0]) / 510, -s * (hts[:, 3] - hts[:, 2]) / 510,
-                  np.ones(n)], axis=1)
+    N = np.stack(
+        [-s * (hts[:, 1] - hts[:, 0]) / 510, -s * (hts[:, 3] - hts[:, 2]) / 510, np.ones(n)], axis=1
+    )
     _, _, col = float_colour(cfg, N, L / 65536.0, V / 65536.0, "blinn")
     assert np.abs(r.color - np.floor(col * 255 + 0.5)).max() <= 2
 
@@ -197,8 +224,14 @@ def test_skipping_renormalization_costs_measurably(theta, min_max_err, min_mean_
     texel's length error shows in the highlight; with it, the error stays <= 2 LSB."""
     rng = np.random.default_rng(5)
     n = 20000
-    cfg = li.LightingConfig.from_float(ambient=0.0, light_rgb=[[1, 1, 1]], mat_ambient=0,
-                                       mat_diffuse=1.0, mat_specular=0.5, shininess=16)
+    cfg = li.LightingConfig.from_float(
+        ambient=0.0,
+        light_rgb=[[1, 1, 1]],
+        mat_ambient=0,
+        mat_diffuse=1.0,
+        mat_specular=0.5,
+        shininess=16,
+    )
     t = np.radians(theta)
 
     def halfway(a):
@@ -214,8 +247,7 @@ def test_skipping_renormalization_costs_measurably(theta, min_max_err, min_mean_
     bad = li.light_fragments(cfg, L, V, texel=tex, specular="blinn", renormalize_inputs=False)
     err = np.abs(good.color.astype(int) - bad.color)
     assert err.max() >= min_max_err and err.mean() >= min_mean_err, (err.max(), err.mean())
-    _, _, col = float_colour(cfg, li.expand_texel(tex) / 65536.0, L / 65536.0, V / 65536.0,
-                             "blinn")
+    _, _, col = float_colour(cfg, li.expand_texel(tex) / 65536.0, L / 65536.0, V / 65536.0, "blinn")
     assert np.abs(good.color - np.floor(col * 255 + 0.5)).max() <= 2
 
 
@@ -223,8 +255,14 @@ def test_skipping_renormalization_costs_measurably(theta, min_max_err, min_mean_
 
 
 def test_config_errors_name_the_field():
-    ok = dict(ambient=0.1, light_rgb=[[1, 1, 1]], mat_ambient=0.5, mat_diffuse=0.5,
-              mat_specular=0.5, shininess=10)
+    ok = dict(
+        ambient=0.1,
+        light_rgb=[[1, 1, 1]],
+        mat_ambient=0.5,
+        mat_diffuse=0.5,
+        mat_specular=0.5,
+        shininess=10,
+    )
     li.LightingConfig.from_float(**ok)
     with pytest.raises(li.LightingConfigError, match="mat_diffuse.*range"):
         li.LightingConfig.from_float(**{**ok, "mat_diffuse": 2.5})

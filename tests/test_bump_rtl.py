@@ -20,12 +20,20 @@ def unit_for(n_lights=2, specular="phong", source="map", tag_width=0):
     return _UNITS[key]
 
 
-def run_and_check(unit, cfg, L, V, *, texel=None, heights=None, seed=0, valid_prob=0.7,
-                  ready_prob=0.6, tag=None):
+def run_and_check(
+    unit, cfg, L, V, *, texel=None, heights=None, seed=0, valid_prob=0.7, ready_prob=0.6, tag=None
+):
     ref = li.light_fragments(cfg, L, V, texel=texel, heights=heights, specular=unit.specular)
     words = pack_fragments(unit, L, V, texel=texel, heights=heights, tag=tag)
-    run = run_streams(unit, {"i": words}, {"o": len(V)}, setup=config_setup(unit, cfg),
-                      seed=seed, valid_prob=valid_prob, ready_prob=ready_prob)
+    run = run_streams(
+        unit,
+        {"i": words},
+        {"o": len(V)},
+        setup=config_setup(unit, cfg),
+        seed=seed,
+        valid_prob=valid_prob,
+        ready_prob=ready_prob,
+    )
     out = unpack_outputs(unit, run.outputs["o"])
     for key in ("color", "diffuse", "specular"):
         bad = np.nonzero(np.any(out[key] != getattr(ref, key), axis=1))[0]
@@ -43,9 +51,14 @@ def test_expansion_exhaustive_all_256_values_per_channel():
     L[:, 0] = rng.permutation(np.tile(np.eye(3, dtype=np.int64) * 65536, (86, 1))[:n])
     L[:, 1] = rand_vectors(rng, (n,))
     V = rand_vectors(rng, (n,))
-    cfg = li.LightingConfig.from_float(ambient=0, light_rgb=[[0.5, 0.9, 0.3], [0.4, 0.1, 0.6]],
-                                       mat_ambient=0, mat_diffuse=1.0, mat_specular=0.5,
-                                       shininess=5)
+    cfg = li.LightingConfig.from_float(
+        ambient=0,
+        light_rgb=[[0.5, 0.9, 0.3], [0.4, 0.1, 0.6]],
+        mat_ambient=0,
+        mat_diffuse=1.0,
+        mat_specular=0.5,
+        shininess=5,
+    )
     _, out, ref = run_and_check(unit_for(), cfg, L, V, texel=tex, seed=1)
     assert len(np.unique(out["diffuse"][:, 1])) > 100  # the normal really reached the output
 
@@ -59,8 +72,11 @@ def test_random_vectors_and_full_range_settings(specular, source):
     cfg = random_config(rng, 2, full_range=True)
     L = rand_vectors(rng, (n, 2), lo=0.01)
     V = rand_vectors(rng, (n,), lo=0.01)
-    kw = ({"texel": rng.integers(0, 256, (n, 3))} if source == "map"
-          else {"heights": rng.integers(0, 256, (n, 4))})
+    kw = (
+        {"texel": rng.integers(0, 256, (n, 3))}
+        if source == "map"
+        else {"heights": rng.integers(0, 256, (n, 4))}
+    )
     run_and_check(unit, cfg, L, V, seed=int(rng.integers(1 << 30)), **kw)
 
 
@@ -93,12 +109,17 @@ def test_edge_cases_h1_hmax_and_saturation(specular):
     reps = 3
     L, V, T = np.tile(L, (reps, 1, 1)), np.tile(V, (reps, 1)), np.tile(T, (reps, 1))
     unit = unit_for(2, specular, "map")
-    saturating = li.LightingConfig(ambient=[(1 << 14) - 1] * 3,
-                                   light_rgb=np.full((2, 3), (1 << 14) - 1),
-                                   mat_ambient=[(1 << 13) - 1] * 3, mat_diffuse=[(1 << 13) - 1] * 3,
-                                   mat_specular=[(1 << 13) - 1] * 3, shininess=255)
-    for k, cfg in enumerate([random_config(rng, 2, shininess=1),
-                             random_config(rng, 2, shininess=255), saturating]):
+    saturating = li.LightingConfig(
+        ambient=[(1 << 14) - 1] * 3,
+        light_rgb=np.full((2, 3), (1 << 14) - 1),
+        mat_ambient=[(1 << 13) - 1] * 3,
+        mat_diffuse=[(1 << 13) - 1] * 3,
+        mat_specular=[(1 << 13) - 1] * 3,
+        shininess=255,
+    )
+    for k, cfg in enumerate(
+        [random_config(rng, 2, shininess=1), random_config(rng, 2, shininess=255), saturating]
+    ):
         _, out, ref = run_and_check(unit, cfg, L, V, texel=T, seed=k)
         if cfg is saturating:
             assert np.all(out["color"] == 255)
@@ -111,8 +132,9 @@ def test_full_throughput_and_latency():
     unit = unit_for()
     cfg = random_config(rng, 2)
     L, V = rand_vectors(rng, (n, 2)), rand_vectors(rng, (n,))
-    run, _, _ = run_and_check(unit, cfg, L, V, texel=rng.integers(0, 256, (n, 3)),
-                              valid_prob=1.0, ready_prob=1.0)
+    run, _, _ = run_and_check(
+        unit, cfg, L, V, texel=rng.integers(0, 256, (n, 3)), valid_prob=1.0, ready_prob=1.0
+    )
     oc, ic = run.out_cycles["o"], run.in_cycles["i"]
     assert oc[-1] - oc[0] == n - 1  # one fragment per clock
     assert oc[0] - ic[0] == unit.latency
@@ -124,8 +146,15 @@ def test_tag_passes_through_and_one_light():
     unit = unit_for(1, "seed", "map", tag_width=12)
     cfg = random_config(rng, 1)
     tag = rng.integers(0, 1 << 12, n)
-    _, out, _ = run_and_check(unit, cfg, rand_vectors(rng, (n, 1)), rand_vectors(rng, (n,)),
-                              texel=rng.integers(0, 256, (n, 3)), tag=tag, seed=3)
+    _, out, _ = run_and_check(
+        unit,
+        cfg,
+        rand_vectors(rng, (n, 1)),
+        rand_vectors(rng, (n,)),
+        texel=rng.integers(0, 256, (n, 3)),
+        tag=tag,
+        seed=3,
+    )
     assert np.array_equal(out["tag"], tag)
 
 
@@ -152,8 +181,11 @@ def test_slow_random_sweep(specular, source):
         cfg = random_config(rng, 2, full_range=bool(trial))
         L = rand_vectors(rng, (n, 2), lo=1e-3)
         V = rand_vectors(rng, (n,), lo=1e-3)
-        kw = ({"texel": rng.integers(0, 256, (n, 3))} if source == "map"
-              else {"heights": rng.integers(0, 256, (n, 4))})
+        kw = (
+            {"texel": rng.integers(0, 256, (n, 3))}
+            if source == "map"
+            else {"heights": rng.integers(0, 256, (n, 4))}
+        )
         run_and_check(unit, cfg, L, V, seed=trial, valid_prob=0.8, ready_prob=0.5, **kw)
 
 
@@ -185,5 +217,11 @@ def test_slow_height_texels_exhaustive_differences():
     for s in (0, 1, 1000, (1 << 16) - 1):
         cfg = random_config(rng, 1)
         cfg.strength = s
-        run_and_check(unit, cfg, rand_vectors(rng, (n, 1)), rand_vectors(rng, (n,)),
-                      heights=heights, seed=s % 97)
+        run_and_check(
+            unit,
+            cfg,
+            rand_vectors(rng, (n, 1)),
+            rand_vectors(rng, (n,)),
+            heights=heights,
+            seed=s % 97,
+        )

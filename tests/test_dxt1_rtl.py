@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hdl.dxt1 import DXT1Decoder, request_words, texels_from_words
+from hdl.dxt1 import DXT1Decoder, decoder_latency, request_words, texels_from_words
 from model import dxt1
 from model.dxt1 import DXT1_MODES, DXT1Error
 from sim.streams import run_streams
@@ -87,7 +87,7 @@ def test_one_request_per_clock_and_latency(lanes):
     oc, ic = run.out_cycles["o"], run.in_cycles["i"]
     assert oc[-1] - oc[0] == n - 1  # sustained: one payload (lanes texels) per clock
     assert ic[-1] - ic[0] == n - 1
-    assert oc[0] - ic[0] == DXT1Decoder.LATENCY
+    assert oc[0] - ic[0] == decoder_latency("nvidia") == 4
     assert np.array_equal(got, expected_texels(blocks, x, y, "nvidia"))
 
 

@@ -1,0 +1,139 @@
+"""The driver: scene -> triangle setup -> the accelerator top's command stream and memory.
+
+What the host software of a 2000-era board did, for :class:`hdl.top.AcceleratorTop`:
+
+1. geometry: a :class:`model.hwscene.HwScene` is already screen-space triangles (the
+   golden rasterizer's :func:`model.raster.snap` grid is the one setup uses), moved by
+   the AA pass offset;
+2. triangle setup (:func:`model.setup.setup_hw_scene`): start values and gradients in
+   the rasterizer's fixed-point formats, one command per drawable triangle;
+3. the command stream: register writes (CONTROL, DEPTH_BASE, COLOR_BASE, STRIDE), then
+   the draw commands, packed as :func:`hdl.top.top_command_layout` words;
+4. the board memory image: the depth buffer cleared to the far value (Z16 65535, i.e.
+   1.0, the golden's depth clear) and the colour buffer to the background (the host's
+   fast clear), laid out as :data:`FrameLayout` says.
+
+Everything here is vectorized NumPy; nothing depends on the simulation engine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from model.combine_int import CombineMode
+from model.errors import SceneError
+from model.pixel_int import PixelConfig, clear_buffers
+from model.setup import RasterCommands, RasterFormat, setup_hw_scene
+
+#: the colour buffer starts on a 4 KiB boundary (an SDRAM row of the default board memory)
+ROW_WORDS = 1024
+Z_BITS = 16
+Z_FAR = (1 << Z_BITS) - 1
+
+
+@dataclass(frozen=True)
+class FrameLayout:
+    """Where the frame's buffers live in the board memory (32-bit word addresses)."""
+
+    width: int
+    height: int
+    stride: int  #: pixels per row
+    depth_base: int  #: Z16, two pixels per word
+    color_base: int  #: RGB888, one pixel per word
+    words: int  #: memory size in words
+
+    @classmethod
+    def for_frame(cls, width: int, height: int) -> FrameLayout:
+        depth_words = (width * height + 1) // 2
+        color_base = -(-depth_words // ROW_WORDS) * ROW_WORDS
+        return cls(width, height, width, 0, color_base, color_base + width * height)
+
+
+@dataclass
+class DrawPlan:
+    """One pass of a scene, ready for the top: commands, registers, memory image."""
+
+    fmt: RasterFormat
+    layout: FrameLayout
+    cmds: RasterCommands
+    mode: CombineMode
+    pixel: PixelConfig
+    background_u8: np.ndarray  #: (3,) the colour the buffer is cleared to
+    words: list  #: the packed command stream (register writes, then draws)
+    memory_init: np.ndarray  #: (layout.words,) uint32, the cleared buffers
+
+    @property
+    def draws(self) -> int:
+        return len(self.cmds)
+
+
+def background_u8(background) -> np.ndarray:
+    bg = np.asarray(background, np.float64).reshape(3)
+    return np.clip(np.floor(bg * 255 + 0.5), 0, 255).astype(np.int64)
+
+
+def pass_registers(scene, layout: FrameLayout) -> tuple[CombineMode, PixelConfig]:
+    """Combine mode and pixel-engine registers of a HwScene pass: Gouraud colour, no
+    texture; depth test less-than with depth write when the scene has Z (the golden's
+    rule), else every fragment written in draw order."""
+    mode = CombineMode.named("gouraud")
+    depth = scene.z is not None
+    pixel = PixelConfig.named(
+        "less" if depth else "always",
+        "rgb888",
+        depth_write=depth,
+        color_write=True,
+        depth_base=layout.depth_base,
+        color_base=layout.color_base,
+        stride=layout.stride,
+    )
+    return mode, pixel
+
+
+def command_words(fmt: RasterFormat, cmds: RasterCommands, registers: dict) -> list[int]:
+    """Register writes ``{address: value}`` (in that order), then one draw per command."""
+    from hdl.raster import command_layout
+    from hdl.top import OP_DRAW, OP_REG
+
+    from .streams import pack
+
+    words = [OP_REG | ((addr | (int(v) << 4)) << 1) for addr, v in registers.items()]
+    if len(cmds):
+        words += [OP_DRAW | (w << 1) for w in pack(command_layout(fmt), cmds.fields())]
+    return words
+
+
+def plan_pass(scene, fmt: RasterFormat | None = None, offset=(0.0, 0.0)) -> DrawPlan:
+    """The command stream and memory image of one pass of ``scene`` (a HwScene)."""
+    from hdl.top import REG_COLOR_BASE, REG_CONTROL, REG_DEPTH_BASE, REG_STRIDE, control_word
+
+    from model.hwscene import HwScene
+
+    if not isinstance(scene, HwScene):
+        raise SceneError(
+            f"scene {getattr(scene, 'name', '')!r}: the accelerator top's driver takes "
+            "hardware-level triangle scenes (JSON with 'triangles')"
+        )
+    fmt = fmt or RasterFormat()
+    if scene.width > 4095 or scene.height > fmt.max_pixel:
+        raise SceneError(
+            f"scene {scene.name!r}: frame {scene.width}x{scene.height} exceeds the "
+            f"top's {fmt.max_pixel}-pixel frame limit"
+        )
+    layout = FrameLayout.for_frame(scene.width, scene.height)
+    cmds = setup_hw_scene(scene, fmt, offset=offset)
+    mode, pixel = pass_registers(scene, layout)
+    regs = {
+        REG_CONTROL: control_word(mode, pixel),
+        REG_DEPTH_BASE: layout.depth_base,
+        REG_COLOR_BASE: layout.color_base,
+        REG_STRIDE: layout.stride,
+    }
+    bg = background_u8(scene.background)
+    memory = np.zeros(layout.words, dtype=np.uint32)
+    clear_buffers(
+        memory, pixel, layout.width, layout.height, z_bits=Z_BITS, depth=Z_FAR, color=bg
+    )
+    return DrawPlan(fmt, layout, cmds, mode, pixel, bg, command_words(fmt, cmds, regs), memory)

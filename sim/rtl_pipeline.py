@@ -1,0 +1,326 @@
+"""RTL path of the accelerator top (:class:`hdl.top.AcceleratorTop`): ``akcel render``.
+
+``render(scene, ...)`` drives a scene through the whole top, cycle by cycle: the driver
+(:mod:`sim.driver`) makes the command stream and the cleared board memory, the top
+renders into the board memory (:class:`sim.board_memory.BoardMemory` in pysim; the
+compiled engine's harness plays the same latency and bandwidth without rows), and the
+frame is read back from the colour buffer. ``render_fixed(scene)`` is the bit-exact
+integer model of the same top (the blocks' integer models chained), which the RTL frame
+equals byte for byte. ``supports(scene)`` says which scenes the top renders:
+hardware-level triangle scenes without AA.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from model.errors import AkcelError
+
+from .board_memory import BoardMemory, BoardMemoryConfig
+from .driver import DrawPlan, plan_pass
+from .report import RenderResult
+
+ENGINES = ("pysim", "compiled")
+#: the clock the report states fill rates at (the RasterIX-class FPGA target)
+CLOCK_MHZ = 100.0
+
+
+def supports(scene) -> bool:
+    """True for what the top really renders: hardware-level scenes without AA."""
+    from model.hwscene import HwScene
+
+    return isinstance(scene, HwScene) and getattr(scene, "aa", "none") == "none"
+
+
+# ---------------------------------------------------------------------------------------
+# the integer model of the top
+
+
+@dataclass
+class FixedRun:
+    frame: np.ndarray  #: (H, W, 3) uint8
+    memory: np.ndarray  #: final board memory, uint32 words
+    counters: dict = field(default_factory=dict)
+
+
+def run_fixed(plan: DrawPlan) -> FixedRun:
+    """The top's integer model on one pass: rasterizer -> combine -> pixel engine."""
+    from model.combine_int import combine
+    from model.pixel_int import process_fragments, read_color
+    from model.raster_int import rasterize_commands
+
+    frags = rasterize_commands(plan.cmds)
+    n = len(frags)
+    v = frags.values
+    shade = np.stack([v[c] for c in "rgba"], axis=1)
+    zero4 = np.zeros((n, 4), np.int64)
+    zero3 = np.zeros((n, 3), np.int64)
+    rgb, alpha = combine(plan.mode, shade, zero4, zero3, zero3)
+    memory = plan.memory_init.copy()
+    pix = process_fragments(
+        {"x": frags.x, "y": frags.y, "z": v["z"], "r": rgb[:, 0], "g": rgb[:, 1],
+         "b": rgb[:, 2], "a": alpha},
+        plan.pixel,
+        memory,
+        z_bits=16,
+    )
+    lay = plan.layout
+    frame = read_color(memory, plan.pixel, lay.width, lay.height)
+    counters = {"fragments": n, "depth_passed": pix.depth_passed, "written": pix.written}
+    return FixedRun(frame, memory, counters)
+
+
+def render_fixed(scene) -> RenderResult:
+    """The bit-exact integer model of the whole top (``akcel render --backend fixed``)."""
+    from model.aa import render_hw_scene
+
+    if not supports(scene):
+        raise AkcelError(
+            f"scene {getattr(scene, 'name', '')!r}: the top's integer model renders "
+            "hardware-level scenes without AA"
+        )
+    t0 = time.perf_counter()
+    plan = plan_pass(scene)
+    run = run_fixed(plan)
+    extra = {
+        **run.counters,
+        "commands": plan.draws,
+        "model_seconds": round(time.perf_counter() - t0, 3),
+        "golden": "model.aa.render_hw_scene (float, model.raster rules)",
+    }
+    return RenderResult(
+        frame=run.frame,
+        golden=render_hw_scene(scene).frame,
+        cycles=0,
+        backend="fixed",
+        engine="numpy",
+        scene=scene.name,
+        extra=extra,
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# the RTL
+
+
+@dataclass
+class TopRun:
+    frame: np.ndarray  #: (H, W, 3) uint8, read back from the board memory
+    memory: np.ndarray  #: final board memory, uint32 words
+    counters: dict  #: the top's counters (hdl.top.TOP_COUNTERS, mem_<client>_<counter>)
+    memory_counters: dict  #: the board memory's traffic counters
+    seconds: float
+    engine: str
+
+
+def _counter_names():
+    from hdl.memsys import CLIENT_COUNTERS
+    from hdl.top import MEM_CLIENTS, TOP_COUNTERS
+
+    return list(TOP_COUNTERS) + [f"mem_{c}_{k}" for c in MEM_CLIENTS for k in CLIENT_COUNTERS]
+
+
+def run_top(
+    plan: DrawPlan,
+    *,
+    engine: str = "pysim",
+    memory: BoardMemoryConfig | None = None,
+    seed: int = 0,
+    valid_prob: float = 1.0,
+    progress: bool = False,
+    vcd: str | None = None,
+) -> TopRun:
+    """Simulate the top on one pass; the frame comes from the board memory's colour buffer."""
+    from hdl.top import AcceleratorTop
+    from model.pixel_int import read_color
+
+    from .streams import StreamTimeout, run_streams
+
+    if engine not in ENGINES:
+        raise AkcelError(f"engine {engine!r}: allowed {', '.join(ENGINES)}")
+    memory = memory or BoardMemoryConfig()
+    dut = AcceleratorTop(plan.fmt)
+    lay = plan.layout
+    names = _counter_names()
+    from model.raster_int import rasterize_commands
+
+    expected = len(rasterize_commands(plan.cmds))
+    t0 = time.perf_counter()
+    if engine == "compiled":
+        if vcd:
+            raise AkcelError("--vcd: waveforms are dumped by the pysim engine only")
+        if memory.row_miss_cycles:
+            # the compiled harness plays sim.memory.MemoryModel: latency and bandwidth only
+            memory = BoardMemoryConfig(**{**memory.__dict__, "row_miss_cycles": 0})
+        from .compiled import MemoryImage, compile_component
+
+        model = compile_component(dut, "akcel_top", progress=progress)
+        t0 = time.perf_counter()
+        run = model.run(
+            {"cmd": plan.words},
+            {},
+            seed=seed,
+            valid_prob=valid_prob,
+            memories={
+                "ext": MemoryImage(lay.words, memory.memory_config(4), plan.memory_init)
+            },
+            wait_for={"idle": 1},
+            max_cycles=200 * (expected + len(plan.words)) + 20000,
+        )
+        res = run.memories["ext"]
+        store = np.asarray(res.store).astype(np.uint32)
+        counters = {k: int(run.signals[k]) for k in names}
+        mem_counters = dict(res.counters)
+    else:
+        mem = BoardMemory(dut.ext, lay.words, memory, init=plan.memory_init.astype(np.uint64))
+        counters = {}
+        deadline = 200 * (expected + len(plan.words)) + 20000
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=expected, unit="frag", desc="accelerator top (pysim)", leave=False)
+
+        async def finish(ctx):
+            # every command taken and the top idle: the frame is in memory
+            taken = 0
+            cycle = 0
+            while True:
+                *_, valid, ready, idle, frags = await ctx.tick().sample(
+                    dut.cmd.valid, dut.cmd.ready, dut.idle, dut.fragments
+                )
+                cycle += 1
+                taken += int(bool(valid and ready))
+                if bar is not None and cycle % 256 == 0:
+                    bar.update(int(frags) - bar.n)
+                if taken == len(plan.words) and idle:
+                    break
+                if cycle > deadline:
+                    raise StreamTimeout(
+                        f"accelerator top: not idle after {cycle} cycles ({taken} of "
+                        f"{len(plan.words)} commands taken)"
+                    )
+            for n in names:
+                counters[n] = int(ctx.get(getattr(dut, n)))
+
+        try:
+            run_streams(
+                dut,
+                {"cmd": plan.words},
+                {},
+                seed=seed,
+                valid_prob=valid_prob,
+                vcd=vcd,
+                extra_processes=[mem.process],
+                finish=finish,
+            )
+        finally:
+            if bar is not None:
+                bar.update(expected - bar.n)
+                bar.close()
+        store = mem.store.astype(np.uint32)
+        mem_counters = dict(mem.counters)
+    seconds = time.perf_counter() - t0
+    frame = read_color(store, plan.pixel, lay.width, lay.height)
+    return TopRun(frame, store, counters, mem_counters, seconds, engine)
+
+
+def _report(plan: DrawPlan, run: TopRun, memory: BoardMemoryConfig) -> dict:
+    c = run.counters
+    cycles = c["active_cycles"]
+    written = c["pixel_written"]
+    per_client = {}
+    for client in ("depth", "color"):
+        per_client[client] = {
+            "reads": c[f"mem_{client}_reads"],
+            "writes": c[f"mem_{client}_writes"],
+            "bytes_read": 4 * c[f"mem_{client}_reads"],
+            "bytes_written": c[f"mem_{client}_bytes_written"],
+            "read_wait_cycles": c[f"mem_{client}_read_wait_cycles"],
+            "write_wait_cycles": c[f"mem_{client}_write_wait_cycles"],
+        }
+    raster_idle = max(0, cycles - c["raster_busy"] - c["raster_stall"])
+    return {
+        "cycles_per_pass": [cycles],
+        "passes": 1,
+        "commands": plan.draws,
+        "fragments": {
+            "generated": c["fragments"],
+            "passed": c["pixel_depth_passed"],
+            "written": written,
+        },
+        "busy": {
+            "rasterizer": c["raster_busy"],
+            "combine": c["combine_busy"],
+            "pixel": c["pixel_busy"],
+        },
+        "stall": {
+            "rasterizer": c["raster_stall"],
+            "combine": c["combine_stall"],
+            "pixel_hazard": c["pixel_hazard_stall"],
+            "pixel_input": c["pixel_input_stall"],
+            "register_flush": c["flush_cycles"],
+        },
+        "idle": {
+            "rasterizer": raster_idle,
+            "combine": max(0, cycles - c["combine_busy"]),
+            "pixel": max(0, cycles - c["pixel_busy"]),
+        },
+        "memory": {
+            "clients": per_client,
+            "board": run.memory_counters,
+            "config": dict(memory.__dict__),
+            "bytes_per_clock_used": round(
+                (run.memory_counters.get("bytes_read", 0)
+                 + run.memory_counters.get("bytes_written", 0)) / cycles, 3
+            )
+            if cycles
+            else 0.0,
+        },
+        "clock_mhz": CLOCK_MHZ,
+        "fill_rate_mpix_s": round(written / cycles * CLOCK_MHZ, 2) if cycles else 0.0,
+        "pixels_per_clock": round(written / cycles, 4) if cycles else 0.0,
+        "sim_seconds": round(run.seconds, 3),
+        "sim_cycles_per_second": round(cycles / run.seconds, 1) if run.seconds > 0 else None,
+        "golden": "model.aa.render_hw_scene (float, model.raster rules)",
+    }
+
+
+def render(
+    scene,
+    *,
+    engine="pysim",
+    pipes=1,
+    progress=True,
+    vcd=None,
+    vcd_window=None,
+    memory: BoardMemoryConfig | None = None,
+) -> RenderResult:
+    """Render ``scene`` (a HwScene without AA) through the accelerator top's RTL."""
+    from model.aa import render_hw_scene
+
+    if not supports(scene):
+        raise AkcelError(
+            f"scene {getattr(scene, 'name', '')!r}: the accelerator top renders "
+            "hardware-level scenes without AA so far"
+        )
+    if pipes != 1:
+        raise AkcelError(f"--pipes {pipes}: the accelerator top has one pipe so far")
+    if vcd_window is not None and progress:
+        print("akcel: note: the pysim waveform covers the whole run (--vcd-window ignored)")
+    memory = memory or BoardMemoryConfig()
+    plan = plan_pass(scene)
+    run = run_top(plan, engine=engine, memory=memory, progress=progress, vcd=vcd)
+    extra = _report(plan, run, memory)
+    return RenderResult(
+        frame=run.frame,
+        golden=render_hw_scene(scene).frame,
+        cycles=run.counters["active_cycles"],
+        backend="rtl",
+        engine=engine,
+        scene=scene.name,
+        extra=extra,
+    )
