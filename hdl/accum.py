@@ -248,12 +248,15 @@ class AccumBlender(wiring.Component):
         # the edge it is computed on still count, so a stale value can only cost a clock.
         cam_hit = Signal()
 
+        # items wait here for their read data. Its w_rdy is checked although the credit
+        # count never exceeds its depth: SyncFIFOBuffered's inner queue can be full for a
+        # clock while an item moves to its output register
+        m.submodules.inflight_fifo = fifo = SyncFIFOBuffered(width=item.size, depth=F)
         a_is_mem = a.src == _SRC_MEM
-        rmw_read_valid = a_valid & a_is_mem & credit_ok & ~cam_hit
+        can_issue = a_valid & credit_ok & fifo.w_rdy
+        rmw_read_valid = can_issue & a_is_mem & ~cam_hit
         a_issue = Signal()
-        m.d.comb += a_issue.eq(
-            a_valid & credit_ok & Mux(a_is_mem, ~cam_hit & mem.read_req.ready, 1)
-        )
+        m.d.comb += a_issue.eq(can_issue & Mux(a_is_mem, ~cam_hit & mem.read_req.ready, 1))
         px_ready = in_rmw & ~in_done & (~a_valid | a_issue)
         m.d.comb += self.pixels.ready.eq(px_ready)
         px_fire = px_ready & self.pixels.valid
@@ -316,8 +319,6 @@ class AccumBlender(wiring.Component):
         with m.Elif(a_issue):
             m.d.sync += a_valid.eq(0)
 
-        # items wait here for their read data
-        m.submodules.inflight_fifo = fifo = SyncFIFOBuffered(width=item.size, depth=F)
         m.d.comb += [fifo.w_data.eq(a.as_value()), fifo.w_en.eq(a_issue)]
         head = data.View(item, fifo.r_data)
 
@@ -392,7 +393,9 @@ class AccumBlender(wiring.Component):
                 m.d.sync += [dx.eq(0), dy.eq(dy + 1)]
             with m.Else():
                 m.d.sync += dx.eq(dx + 1)
-        dpos = delay(m, ctl, Cat(dx[:2], dy), 4, "dither_pos")
+        dx_low = Signal(2)  # x & 3, zero-extended: dx has a single bit when width <= 2
+        m.d.comb += dx_low.eq(dx)
+        dpos = delay(m, ctl, Cat(dx_low, dy), 4, "dither_pos")
 
         sd = res_in.payload.data
         pbits = C + 1 + mbits

@@ -228,6 +228,7 @@ class PixelEngine(wiring.Component):
         cam_y = Array(Signal(self.y_bits, name=f"cam_y{k}") for k in range(c))
         cam_tail = Signal(range(c))
         cam_head = Signal(range(c))
+        cam_used = Signal(range(c + 1))  # a count, not a mux of cam_valid, on the issue path
         e3_match = Signal(c)
 
         func2 = ei_flags.depth_func
@@ -246,7 +247,7 @@ class PixelEngine(wiring.Component):
 
         zr_sent = Signal()
         cr_sent = Signal()
-        can_issue = ectl.valid[-1] & ~hazard & queue.w_rdy & ~cam_valid.bit_select(cam_tail, 1)
+        can_issue = ectl.valid[-1] & ~hazard & queue.w_rdy & (cam_used != c)
         zr_req = self.depth_mem.read_req
         cr_req = self.color_mem.read_req
         m.d.comb += [
@@ -307,7 +308,7 @@ class PixelEngine(wiring.Component):
         # ---- hazard ring: allocate at issue, free at retire (writes accepted) ----------
         retire = w_out.valid & w_out.ready
         set_mask = Mux(issue, Const(1, c) << cam_tail, 0)
-        clr_mask = Mux(pop, Const(1, c) << cam_head, 0)
+        clr_mask = Mux(retire, Const(1, c) << cam_head, 0)
         m.d.sync += cam_valid.eq((cam_valid | set_mask) & ~clr_mask)
         with m.If(issue):
             m.d.sync += [
@@ -317,6 +318,10 @@ class PixelEngine(wiring.Component):
             ]
         with m.If(retire):
             m.d.sync += cam_head.eq(cam_head + 1)
+        with m.If(issue & ~retire):
+            m.d.sync += cam_used.eq(cam_used + 1)
+        with m.Elif(retire & ~issue):
+            m.d.sync += cam_used.eq(cam_used - 1)
         # E2's fragment against every slot; the slot E3 takes on this very edge holds
         # E3's (x, y) from the next cycle on, so compare with E3 for that one
         e3_same = (ei_frag.x == e2_frag.x) & (ei_frag.y == e2_frag.y)

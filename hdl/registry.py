@@ -162,7 +162,7 @@ BLOCKS: dict[str, Block] = {
         Block(
             "top",
             "hdl.top",
-            ("AkcelTop", "Accelerator", "Top"),
+            ("AcceleratorTop", "AkcelTop", "Accelerator", "Top"),
             "the whole accelerator pipeline (pipes=1)",
         ),
     )

@@ -148,11 +148,10 @@ class TextureSampler(wiring.Component):
         wb, hb = (self.width - 1).bit_length(), (self.height - 1).bit_length()
         tx = [Signal(wb, name=f"tx{k}") for k in range(len(xs))]
         ty = [Signal(hb, name=f"ty{k}") for k in range(len(ys))]
+        tx_now = [self._texel_index(m, c, self.width, f"tx{k}_now") for k, c in enumerate(xs)]
+        ty_now = [self._texel_index(m, c, self.height, f"ty{k}_now") for k, c in enumerate(ys)]
         with m.If(ctl.en):
-            for k, c in enumerate(xs):
-                m.d.sync += tx[k].eq(self._texel_index(m, c, self.width, f"tx{k}_now"))
-            for k, c in enumerate(ys):
-                m.d.sync += ty[k].eq(self._texel_index(m, c, self.height, f"ty{k}_now"))
+            m.d.sync += [r.eq(c) for r, c in zip(tx + ty, tx_now + ty_now)]
         if self.filter == "bilinear":
             fu, fv = Signal(f, name="fu"), Signal(f, name="fv")
             with m.If(ctl.en):

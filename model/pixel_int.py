@@ -203,7 +203,7 @@ def process_fragments(
         ("z", z, (1 << z_bits) - 1),
         ("a", a, 255),
         ("rgb", rgb, 255),
-        ("y", y, 1 << 16),
+        ("y", y, (1 << 16) - 1),
     ):
         if n and (int(v.min()) < 0 or int(v.max()) > hi):
             bad = int(v.min()) if int(v.min()) < 0 else int(v.max())

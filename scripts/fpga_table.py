@@ -56,6 +56,7 @@ def run(blocks: list[str], targets: list[str], jobs: int) -> dict:
             b, t = futures[fut]
             rep = fut.result()
             results[f"{b}/{t}"] = rep
+            results = _merge_results(f"{b}/{t}", rep)
             if "error" in rep:
                 line = f"FAILED: {rep['error'][:160]}"
             else:
@@ -66,8 +67,45 @@ def run(blocks: list[str], targets: list[str], jobs: int) -> dict:
             print(
                 f"[{k}/{len(todo)}] {b:8s} {t:10s} {line}  ({rep['seconds_total']} s)", flush=True
             )
-            RESULTS.parent.mkdir(parents=True, exist_ok=True)
-            RESULTS.write_text(json.dumps(results, indent=2) + "\n")
+    return results
+
+
+def _merge_results(key: str, rep: dict) -> dict:
+    """Add one row to results.json under a lock (several table runs may share it)."""
+    import fcntl
+
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    with open(RESULTS.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+        results[key] = rep
+        RESULTS.write_text(json.dumps(results, indent=2) + "\n")
+    return results
+
+
+def collect_results() -> dict:
+    """results.json, with every run folder's report.json (the authority for a row) and,
+    for failed rows, the resources nextpnr found over-used."""
+    from sim.fpga import overused_resources
+
+    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    for folder in sorted(RESULTS.parent.glob("*-*")):
+        rep_file = folder / "report.json"
+        if rep_file.exists():
+            rep = json.loads(rep_file.read_text())
+            key = f"{rep['block']}/{rep['target']}"
+            if (
+                key not in results
+                or "error" in results[key]
+                or rep_file.stat().st_mtime >= RESULTS.stat().st_mtime
+            ):
+                results[key] = rep
+    for key, rep in results.items():
+        log = RESULTS.parent / key.replace("/", "-") / "nextpnr.log"
+        if "error" in rep and log.exists() and "does not fit" not in rep["error"]:
+            over = overused_resources(log.read_text())
+            if over:
+                rep["error"] = f"does not fit the device: {', '.join(over)}"
     return results
 
 
@@ -172,11 +210,9 @@ def main(argv=None) -> int:
     for t in targets:
         if t not in TARGETS:
             ap.error(f"unknown target {t!r}; targets: {', '.join(TARGETS)}")
-    if args.from_results:
-        results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    else:
-        results = run(blocks, targets, args.jobs)
-    write_page(results, missing)
+    if not args.from_results:
+        run(blocks, targets, args.jobs)
+    write_page(collect_results(), missing)
     print(f"wrote {PAGE}")
     return 0
 

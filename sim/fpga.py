@@ -370,6 +370,16 @@ def _tool(name: str) -> list[str]:
     raise ToolMissing(f"{name} not found: install it with 'pip install {name}'")
 
 
+def overused_resources(nextpnr_log: str) -> list[str]:
+    """``["MULT18X18D 112/28", ...]``: the resources a design needs beyond the device."""
+    over = []
+    for m in re.finditer(r"Info:\s+(\w+):\s+(\d+)/\s*(\d+)\s+(\d+)%", nextpnr_log):
+        name, used, avail = m.group(1), int(m.group(2)), int(m.group(3))
+        if used > avail and f"{name} {used}/{avail}" not in over:
+            over.append(f"{name} {used}/{avail}")
+    return over
+
+
 def _run_logged(cmd, cwd: Path, log: Path, stage: str, progress: bool) -> float:
     t0 = time.perf_counter()
     if progress:
@@ -392,9 +402,12 @@ def _run_logged(cmd, cwd: Path, log: Path, stage: str, progress: bool) -> float:
         rc = proc.wait()
     seconds = time.perf_counter() - t0
     if rc != 0:
-        tail = log.read_text().strip().splitlines()[-12:]
+        text = log.read_text()
+        tail = text.strip().splitlines()[-12:]
         errs = [ln for ln in tail if "ERROR" in ln or "Error" in ln] or tail[-3:]
-        raise SynthError(f"{stage} failed (exit {rc}); log {log}: {' | '.join(errs)}")
+        over = overused_resources(text)
+        fit = f"; does not fit the device: {', '.join(over)}" if over else ""
+        raise SynthError(f"{stage} failed (exit {rc}){fit}; log {log}: {' | '.join(errs)}")
     if progress:
         print(f"akcel synth: {stage} done in {seconds:.1f} s", flush=True)
     return seconds

@@ -21,6 +21,7 @@ from model.errors import AkcelError
 
 from .board_memory import BoardMemory, BoardMemoryConfig
 from .driver import DrawPlan, plan_pass
+from .memory import MemoryConfig, MemoryModel
 from .report import RenderResult
 
 ENGINES = ("pysim", "compiled")
@@ -127,13 +128,18 @@ def run_top(
     plan: DrawPlan,
     *,
     engine: str = "pysim",
-    memory: BoardMemoryConfig | None = None,
+    memory: BoardMemoryConfig | MemoryConfig | None = None,
     seed: int = 0,
     valid_prob: float = 1.0,
     progress: bool = False,
     vcd: str | None = None,
 ) -> TopRun:
-    """Simulate the top on one pass; the frame comes from the board memory's colour buffer."""
+    """Simulate the top on one pass; the frame comes from the board memory's colour buffer.
+
+    ``memory``: the board memory's timing; a :class:`sim.memory.MemoryConfig` instead
+    (pysim only) plays ``MemoryModel``, e.g. with a random latency range and stalls.
+    ``valid_prob``: random gaps in the command stream.
+    """
     from hdl.top import AcceleratorTop
     from model.pixel_int import read_color
 
@@ -149,6 +155,8 @@ def run_top(
 
     expected = len(rasterize_commands(plan.cmds))
     t0 = time.perf_counter()
+    if isinstance(memory, MemoryConfig) and engine != "pysim":
+        raise AkcelError("a sim.memory.MemoryConfig memory runs on the pysim engine only")
     if engine == "compiled":
         if vcd:
             raise AkcelError("--vcd: waveforms are dumped by the pysim engine only")
@@ -175,7 +183,11 @@ def run_top(
         counters = {k: int(run.signals[k]) for k in names}
         mem_counters = dict(res.counters)
     else:
-        mem = BoardMemory(dut.ext, lay.words, memory, init=plan.memory_init.astype(np.uint64))
+        init = plan.memory_init.astype(np.uint64)
+        if isinstance(memory, MemoryConfig):
+            mem = MemoryModel(dut.ext, lay.words, memory, init=init)
+        else:
+            mem = BoardMemory(dut.ext, lay.words, memory, init=init)
         counters = {}
         deadline = 200 * (expected + len(plan.words)) + 20000
         bar = None
@@ -272,7 +284,7 @@ def _report(plan: DrawPlan, run: TopRun, memory: BoardMemoryConfig) -> dict:
         "memory": {
             "clients": per_client,
             "board": run.memory_counters,
-            "config": dict(memory.__dict__),
+            "config": {"kind": type(memory).__name__, **memory.__dict__},
             "bytes_per_clock_used": round(
                 (run.memory_counters.get("bytes_read", 0)
                  + run.memory_counters.get("bytes_written", 0)) / cycles, 3

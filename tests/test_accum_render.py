@@ -11,6 +11,8 @@ from model.hwscene import HwScene
 from sim.cli import main
 from sim.compare import compare_images, load_rgb
 
+pytestmark = pytest.mark.timeout(300)  # a stuck simulation fails instead of hanging
+
 
 def _scene(aa, w=16, h=12):
     xy = np.array([[[1.3, 0.7], [15.2, 3.1], [6.1, 11.6]], [[14.9, 11.8], [3.3, 9.2], [12.5, 0.4]]])

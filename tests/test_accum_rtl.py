@@ -9,6 +9,9 @@ from model.accum_int import AccumBuffer, AccumConfigError
 from sim.memory import MemoryConfig
 from sim.rtl_accum import accumulate, clear, load, model_run, resolve, run_blender
 
+#: a block that stops accepting would hang the pysim feeders: fail instead
+pytestmark = pytest.mark.timeout(300)
+
 #: a hostile memory: random latency, one word per clock shared by reads and writes, stalls
 HOSTILE = MemoryConfig(latency=(1, 11), words_per_clock=1.0, stall_prob=0.15, seed=7)
 BUSY = dict(valid_prob=0.7, ready_prob=0.6)
@@ -102,6 +105,18 @@ def test_downsample_with_back_to_back_words(scale, w):
     cmds = [load(1, scale), accumulate(1, scale), accumulate(2, scale), resolve(4 * k2)]
     run = _check(dut, cmds, frames, HOSTILE, **BUSY)
     assert run.memory_counters["writes"] == 3 * h * w * k2
+
+
+@pytest.mark.parametrize("w", [1, 2, 7])
+def test_two_in_flight_and_narrow_frames(w):
+    """outstanding 2 (the in-flight queue is full most of the time) and frames 1 and 2 wide
+    (the dither x counter has fewer than 2 bits)."""
+    rng = np.random.default_rng(20 + w)
+    h = 5
+    dut = AccumBlender(w, h, max_weight=64, max_scale=2, outstanding=2)
+    frames = _frames(rng, 2, h, w) + _frames(rng, 1, h, w, 2)
+    cmds = [load(9), accumulate(), accumulate(3, 2), resolve(22, rgb565=True, dither=True)]
+    _check(dut, cmds, frames, HOSTILE, seed=w, **BUSY)
 
 
 def test_clear_then_accumulate_over_garbage():
@@ -231,7 +246,7 @@ def test_resolve_rtl_exhaustive_every_divisor_every_sum():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", range(12))
+@pytest.mark.parametrize("case", range(24))
 def test_random_configurations(case):
     """Random sizes, scales, weights, in-flight depths and memory timing, bit for bit."""
     rng = np.random.default_rng(1000 + case)

@@ -1,6 +1,8 @@
 """hdl.lighting.LightingUnit against model.lighting_int, bit for bit, in pysim, under
 random valid gaps and random ready backpressure."""
 
+import zlib
+
 import numpy as np
 import pytest
 from test_bump_model import rand_vectors, random_config
@@ -66,7 +68,7 @@ def test_expansion_exhaustive_all_256_values_per_channel():
 @pytest.mark.parametrize("specular", li.SPECULAR_MODELS)
 @pytest.mark.parametrize("source", li.NORMAL_SOURCES)
 def test_random_vectors_and_full_range_settings(specular, source):
-    rng = np.random.default_rng(hash((specular, source)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(f"{specular}-{source}".encode()))
     n = 90
     unit = unit_for(2, specular, source)
     cfg = random_config(rng, 2, full_range=True)
@@ -174,7 +176,7 @@ def test_bad_parameters_raise():
 @pytest.mark.parametrize("specular", li.SPECULAR_MODELS)
 @pytest.mark.parametrize("source", li.NORMAL_SOURCES)
 def test_slow_random_sweep(specular, source):
-    rng = np.random.default_rng(100 + hash((specular, source)) % 1000)
+    rng = np.random.default_rng(100 + zlib.crc32(f"{specular}-{source}".encode()))
     n = 600
     unit = unit_for(2, specular, source)
     for trial in range(2):

@@ -240,3 +240,39 @@ def test_run_engine_pixel_engine_pysim_equals_compiled():
         stores.append([m.store.copy() for m in mems])
     assert np.array_equal(stores[0][0], stores[1][0]) and np.array_equal(stores[0][1], stores[1][1])
     assert not np.array_equal(stores[0][1], init)
+
+
+@pytest.mark.slow
+def test_accelerator_top_pysim_equals_compiled():
+    # the whole top (rasterizer, combine, pixel engine, memory arbiter) on a small scene:
+    # the frame in memory, the counters and the cycle count agree between the engines
+    from hdl.top import AcceleratorTop
+    from model.scenes import load_scene
+    from sim.driver import plan_pass
+
+    plan = plan_pass(load_scene("gouraud_tri", size=(24, 16)))
+    results = []
+    for engine in ("pysim", "compiled"):
+        dut = AcceleratorTop(plan.fmt)
+        mem = MemoryModel(
+            dut.ext,
+            plan.layout.words,
+            MemoryConfig(latency=(2, 6), stall_prob=0.05, seed=8),
+            init=plan.memory_init.astype(np.uint64),
+        )
+        run = run_engine(
+            engine,
+            dut,
+            {"cmd": plan.words},
+            {},
+            name="akcel_top",
+            memories=[mem],
+            wait_for={"idle": 1},
+            seed=1,
+            valid_prob=0.8,
+            max_cycles=200000,
+        )
+        results.append((mem.store.copy(), run.cycles))
+    assert np.array_equal(results[0][0], results[1][0])
+    assert not np.array_equal(results[0][0], plan.memory_init)  # something was drawn
+    assert abs(results[0][1] - results[1][1]) <= 2  # pysim's finish bench adds its own clocks

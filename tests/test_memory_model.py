@@ -12,6 +12,8 @@ from sim.streams import pack, run_streams, unpack
 
 AW, DW = 10, 32
 
+pytestmark = pytest.mark.timeout(120)  # a stuck simulation fails instead of hanging
+
 
 class PortBridge(wiring.Component):
     """Test fixture: exposes a memory port's channels as plain streams (no logic)."""

@@ -15,7 +15,7 @@ from hdl.pixel import PixelEngine, PixelStatsLayout
 from model.errors import ConfigError
 from model.pixel_int import PixelConfig, clear_buffers, process_fragments, read_color
 from sim.memory import MemoryConfig, MemoryModel
-from sim.streams import pack, run_streams, unpack
+from sim.streams import StreamTimeout, pack, run_streams, unpack
 
 W, H = 16, 8
 
@@ -72,7 +72,7 @@ def run_pixel_rtl(
         accepted = idle_for = tick = 0
         first_in = first_write = None
         draw = 0
-        while tick < 200 * total + 2000:
+        while tick < 40 * total + 2000:
             *_, iv, ir, zv, zr, idle = await ctx.tick().sample(
                 dut.i.valid,
                 dut.i.ready,
@@ -92,6 +92,11 @@ def run_pixel_rtl(
             idle_for = idle_for + 1 if (accepted == total and idle) else 0
             if idle_for > 8:
                 break
+        else:  # a deadlocked engine would leave the feeder waiting forever: abort the run
+            raise StreamTimeout(
+                f"pixel engine: {accepted} of {total} fragments accepted, idle={idle}, "
+                f"after {tick} cycles"
+            )
         out["stats"] = {
             k: int(v[0])
             for k, v in unpack(PixelStatsLayout, [ctx.get(dut.stats.as_value())]).items()
@@ -385,3 +390,18 @@ def test_rtl_long_overdraw_stream():
         queue_depth=8,
         **SLOW_MEMORY,
     )
+
+
+def test_small_queue_fills_and_still_matches():
+    """queue_depth 2 (8 hazard slots) against latency up to 12: queue and ring run full."""
+    rng = np.random.default_rng(12)
+    frags = random_fragments(rng, 150, z_levels=[10, 20, 30])
+    got, _ = check_against_model(
+        [(frags, config(24, 1, depth_func=3, blend=True))],
+        clear_z=25,
+        queue_depth=2,
+        depth_mem=MemoryConfig(latency=(6, 12), seed=9),
+        color_mem=MemoryConfig(latency=(6, 12), seed=10),
+    )
+    # at most 2 reads in flight: well under one fragment per clock
+    assert got.in_cycles[-1] - got.in_cycles[0] > 3 * 150

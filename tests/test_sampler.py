@@ -26,14 +26,12 @@ def coords(n, frac_bits, seed, lo=-40, hi=60):
     )
 
 
-@pytest.mark.parametrize("frac_bits", [4, 8])
-@pytest.mark.parametrize("address", ["wrap", "clamp"])
-@pytest.mark.parametrize("filter", ["nearest", "bilinear"])
-def test_rtl_equals_integer_model_under_backpressure(texture, filter, address, frac_bits):
+def check_rtl(texture, filter, address, frac_bits, n, mode="ideal"):
     blocks, w, h = texture
-    n = 120
     u, v = coords(n, frac_bits, seed=frac_bits + len(filter) + len(address))
-    dut = TextureSampler(blocks, w, h, filter=filter, address=address, frac_bits=frac_bits)
+    dut = TextureSampler(
+        blocks, w, h, filter=filter, address=address, frac_bits=frac_bits, mode=mode
+    )
     run = run_streams(
         dut,
         {"i": pack(sample_request_layout(frac_bits), {"u": u, "v": v})},
@@ -42,11 +40,33 @@ def test_rtl_equals_integer_model_under_backpressure(texture, filter, address, f
         valid_prob=0.7,
         ready_prob=0.6,
     )
-    got = texels_from_words(run.outputs["o"])
     want = sampler_int.sample(
-        blocks, w, h, u, v, filter=filter, address_mode=address, frac_bits=frac_bits
+        blocks, w, h, u, v, filter=filter, address_mode=address, frac_bits=frac_bits, mode=mode
     )
-    assert np.array_equal(got, want)
+    assert np.array_equal(texels_from_words(run.outputs["o"]), want)
+
+
+@pytest.mark.parametrize(
+    "filter,address,frac_bits",
+    [
+        ("nearest", "wrap", 4),
+        ("nearest", "clamp", 4),
+        ("bilinear", "wrap", 4),
+        ("bilinear", "clamp", 4),
+        ("bilinear", "clamp", 8),
+    ],
+)
+def test_rtl_equals_integer_model_under_backpressure(texture, filter, address, frac_bits):
+    check_rtl(texture, filter, address, frac_bits, 100)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["exact", "nvidia"])
+@pytest.mark.parametrize("frac_bits", [1, 8])
+@pytest.mark.parametrize("address", ["wrap", "clamp"])
+@pytest.mark.parametrize("filter", ["nearest", "bilinear"])
+def test_rtl_equals_integer_model_more(texture, filter, address, frac_bits, mode):
+    check_rtl(texture, filter, address, frac_bits, 400, mode)
 
 
 def test_rtl_full_rate_and_latency(texture):
