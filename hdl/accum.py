@@ -401,17 +401,21 @@ class AccumBlender(wiring.Component):
         pbits = C + 1 + mbits
         t = [Signal(C + 1, name=f"t_{c}") for c in "rgb"]
         prod = [Signal(pbits, name=f"prod_{c}") for c in "rgb"]
+        t_d = [Signal(C + 1, name=f"t_d_{c}") for c in "rgb"]
         coarse = [Signal(pbits, name=f"coarse_{c}") for c in "rgb"]
         q = [Signal(8, name=f"q_{c}") for c in "rgb"]
         with m.If(ctl.en):
             for k in range(3):
-                # stage 1: rounding bias; stage 2: reciprocal multiply (or shift only)
+                # stage 1: rounding bias; stage 2: reciprocal multiply, registered straight
+                # out of the DSP (the power-of-two bypass is chosen one stage later)
                 m.d.sync += t[k].eq(sd[k * C : (k + 1) * C] + half)
-                m.d.sync += prod[k].eq(Mux(r_pow2, t[k], t[k] * r_mult))
+                m.d.sync += [prod[k].eq(t[k] * r_mult), t_d[k].eq(t[k])]
                 # stages 3 and 4: the shift in two steps (multiples of 4, then 0..3), the
                 # second with the saturation to 8 bits (a one-stage barrel shift and clamp
-                # of the 41-bit product was the critical path)
-                m.d.sync += coarse[k].eq(prod[k] >> Cat(Const(0, 2), r_shift[2:]))
+                # of the 41-bit product was the critical path); a power of two shifts t
+                # itself, no multiply
+                scaled = Mux(r_pow2, t_d[k], prod[k])
+                m.d.sync += coarse[k].eq(scaled >> Cat(Const(0, 2), r_shift[2:]))
                 fine = Signal(pbits, name=f"fine_{'rgb'[k]}")
                 m.d.comb += fine.eq(coarse[k] >> r_shift[:2])
                 m.d.sync += q[k].eq(Mux(fine[8:].any(), 255, fine[:8]))

@@ -52,11 +52,11 @@ class MemoryArbiter(wiring.Component):
     and ``ext.read_resp.ready`` is the addressed client's ``ready``.
 
     Ordering (the port contract, kept across all clients): a read is accepted only when
-    no older write is still held in the write register, so a read accepted on a later
-    edge than a write reaches the memory after it and returns its data. Writes keep their
-    acceptance order. A read waiting in the read register may be passed by later writes
-    (write-after-read is not ordered; no client issues a write to a word it still waits
-    to read).
+    no older write is still held in the write register, and a write only when no older
+    read is held in the read register, so requests accepted on different edges reach the
+    memory in acceptance order: a read returns exactly the writes accepted on earlier
+    edges. Writes keep their acceptance order. A read and a write accepted on the same
+    edge are unordered (the port contract tells clients not to rely on that order).
     """
 
     def __init__(
@@ -118,8 +118,10 @@ class MemoryArbiter(wiring.Component):
 
         # ---- write channel: round-robin into the output register
         wq = ext.write_req
+        rq = ext.read_req
         w_load = Signal()
-        m.d.comb += w_load.eq(~wq.valid | wq.ready)
+        no_older_read = ~rq.valid | rq.ready  # the held read (if any) leaves on this edge
+        m.d.comb += w_load.eq((~wq.valid | wq.ready) & no_older_read)
         w_last = Signal(range(max(2, n)))
         w_any, w_grant = self._round_robin(m, w_load, [p.write_req for p in ports], w_last, "w")
         w_pay = Array(p.write_req.payload.as_value() for p in ports)
@@ -127,12 +129,13 @@ class MemoryArbiter(wiring.Component):
             m.d.sync += wq.valid.eq(w_any)
             with m.If(w_any):
                 m.d.sync += [wq.payload.eq(w_pay[w_grant]), w_last.eq(w_grant)]
+        with m.Elif(wq.ready):
+            m.d.sync += wq.valid.eq(0)  # taken while a new load was held back
 
         # ---- read channel: same, gated by the ordering rule and the tag queue
         tags = m.submodules.tags = fifo.SyncFIFO(
             width=max(1, (n - 1).bit_length()), depth=self.max_outstanding
         )
-        rq = ext.read_req
         r_load = Signal()
         no_older_write = ~wq.valid | wq.ready  # the held write (if any) leaves on this edge
         m.d.comb += r_load.eq((~rq.valid | rq.ready) & no_older_write & tags.w_rdy)

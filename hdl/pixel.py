@@ -99,24 +99,25 @@ class PixelEngine(wiring.Component):
     ``stats``: ``Out(PixelStatsLayout)`` event counters. ``idle``: ``Out(1)``, no fragment
     anywhere inside (the top waits for it before reading the buffers).
 
-    Timing: E1 ``y*stride`` (registered multiply), E2 ``+ x``, E3 word addresses, then
-    issue (reads requested; the fragment enters an in-flight queue of ``queue_depth``
-    entries); once its read data is back (any memory latency): R1 depth compare and
-    colour unpack, R2 blend products (registered multiplies), R3/R4 exact ``/255``,
-    R5 RGB565 quantization (dither or round), R6 word/mask packing, which presents the
-    writes. With memory answering in ``L`` cycles: ``L + 10`` clocks from a fragment's
-    acceptance on ``i`` to its write requests. Throughput one fragment per clock while
-    each port accepts a read and a write per clock and no fragment finds an older
-    fragment of the same pixel in flight; up to ``queue_depth`` reads are outstanding per
-    port, so ``queue_depth`` >= ``L`` keeps the rate. Hazard rule: a fragment that reads
-    (depth test or blend) waits at issue while any older fragment of the same (x, y) is
-    between issue and its write requests; its reads are therefore accepted on a later
-    edge than the older writes, and the memory port contract returns the new data.
-    ``read_resp.ready`` is always high (the response FIFOs have room for every
-    outstanding read).
+    Timing: E1 ``y*stride`` (registered multiply), E2 word addresses
+    ``base + y*stride + x`` (halved for 16-bit pixels), then issue (reads requested; the
+    fragment enters an in-flight queue of ``queue_depth`` entries); once its read data is
+    back (any memory latency): R1 depth compare and colour unpack, R2 blend products
+    (registered multiplies), R3/R4 exact ``/255``, R5/R6 RGB565 quantization (dither or
+    round), R7 word/mask packing, which presents the writes. At most two chained adders
+    per stage (>= 125 MHz intent on ECP5). With memory answering in ``L`` cycles:
+    ``L + 10`` clocks from a fragment's acceptance on ``i`` to its write requests.
+    Throughput one fragment per clock while each port accepts a read and a write per
+    clock and no fragment finds an older fragment of the same pixel in flight; up to
+    ``queue_depth`` reads are outstanding per port, so ``queue_depth`` >= ``L`` keeps the
+    rate. Hazard rule: a fragment that reads (depth test or blend) waits at issue while
+    any older fragment of the same (x, y) is between issue and its write requests; its
+    reads are therefore accepted on a later edge than the older writes, and the memory
+    port contract returns the new data. ``read_resp.ready`` is always high (the response
+    FIFOs have room for every outstanding read).
     """
 
-    RESOLVE_STAGES = 6
+    RESOLVE_STAGES = 7
 
     def __init__(
         self,
@@ -157,9 +158,9 @@ class PixelEngine(wiring.Component):
         cfg = self.cfg
         frag = self.i.payload
 
-        # ---- E1..E3: pixel index and word addresses -----------------------------------
+        # ---- E1, E2: pixel index and word addresses -----------------------------------
         e_out = _Handshake("issue")
-        ectl = PipeCtrl(m, self.i, e_out, depth=3, name="entry")
+        ectl = PipeCtrl(m, self.i, e_out, depth=2, name="entry")
         e1_prod = Signal(self.y_bits + STRIDE_BITS)
         e1_flags = Signal(flags_layout)
         e1_zbase = Signal(ab)
@@ -174,29 +175,24 @@ class PixelEngine(wiring.Component):
                 m.d.sync += e1_flags[name].eq(cfg[name])
         e1_frag = delay(m, ectl, frag, 1, "e1_frag")
 
-        e2_idx = Signal(self.y_bits + STRIDE_BITS + 1)
-        with m.If(ectl.en):
-            m.d.sync += e2_idx.eq(e1_prod + e1_frag.x)
-        e2_frag = delay(m, ectl, e1_frag, 1, "e2_frag")
-        e2_flags = delay(m, ectl, e1_flags, 1, "e2_flags")
-        e2_zbase = delay(m, ectl, e1_zbase, 1, "e2_zbase")
-        e2_cbase = delay(m, ectl, e1_cbase, 1, "e2_cbase")
-
-        ei_frag = delay(m, ectl, e2_frag, 1, "e3_frag")
-        ei_flags = delay(m, ectl, e2_flags, 1, "e3_flags")
+        # E2: index = y*stride + x, then base + index (or + index/2 for 16-bit pixels)
+        idx = Signal(self.y_bits + STRIDE_BITS + 1)
+        m.d.comb += idx.eq(e1_prod + e1_frag.x)
+        ei_frag = delay(m, ectl, e1_frag, 1, "e2_frag")
+        ei_flags = delay(m, ectl, e1_flags, 1, "e2_flags")
         ei_zaddr = Signal(ab)
         ei_zsel = Signal()
         ei_caddr = Signal(ab)
         ei_csel = Signal()
         with m.If(ectl.en):
             if zb == 16:
-                m.d.sync += [ei_zaddr.eq(e2_zbase + (e2_idx >> 1)), ei_zsel.eq(e2_idx[0])]
+                m.d.sync += [ei_zaddr.eq(e1_zbase + (idx >> 1)), ei_zsel.eq(idx[0])]
             else:
-                m.d.sync += [ei_zaddr.eq(e2_zbase + e2_idx), ei_zsel.eq(0)]
-            with m.If(e2_flags.color_format == 0):
-                m.d.sync += [ei_caddr.eq(e2_cbase + (e2_idx >> 1)), ei_csel.eq(e2_idx[0])]
+                m.d.sync += [ei_zaddr.eq(e1_zbase + idx), ei_zsel.eq(0)]
+            with m.If(e1_flags.color_format == 0):
+                m.d.sync += [ei_caddr.eq(e1_cbase + (idx >> 1)), ei_csel.eq(idx[0])]
             with m.Else():
-                m.d.sync += [ei_caddr.eq(e2_cbase + e2_idx), ei_csel.eq(0)]
+                m.d.sync += [ei_caddr.eq(e1_cbase + idx), ei_csel.eq(0)]
 
         # ---- issue: reads, hazard check, in-flight queue ----------------------------
         entry_layout = data.StructLayout(
@@ -220,8 +216,8 @@ class PixelEngine(wiring.Component):
 
         # Hazard tracking: every fragment from issue until its writes are accepted holds a
         # slot of a ring (allocated in issue order, freed in retire order) with its (x, y).
-        # The fragment entering E3 is compared with every slot while it is in E2, and the
-        # match vector is registered, so the issue decision is only an AND-OR of registers.
+        # The fragment entering the issue stage (E2) is compared with every slot while in
+        # E1; the match vector is registered, so the issue decision is an AND-OR of registers.
         c = self.cam_slots
         cam_valid = Signal(c)
         cam_x = Array(Signal(self.x_bits, name=f"cam_x{k}") for k in range(c))
@@ -235,7 +231,7 @@ class PixelEngine(wiring.Component):
         need_zr = (func2 != 0) & (func2 != 7)
         need_cr = ei_flags.blend & ei_flags.color_write & (func2 != 0)
 
-        # the resolve pipeline R1..R6 (defined below)
+        # the resolve pipeline R1..R7 (defined below)
         r_in = _Handshake("resolve")
         w_out = _Handshake("write")
         rs = self.RESOLVE_STAGES
@@ -322,12 +318,12 @@ class PixelEngine(wiring.Component):
             m.d.sync += cam_used.eq(cam_used + 1)
         with m.Elif(retire & ~issue):
             m.d.sync += cam_used.eq(cam_used - 1)
-        # E2's fragment against every slot; the slot E3 takes on this very edge holds
-        # E3's (x, y) from the next cycle on, so compare with E3 for that one
-        e3_same = (ei_frag.x == e2_frag.x) & (ei_frag.y == e2_frag.y)
+        # E1's fragment against every slot; the slot the issuing fragment takes on this very
+        # edge holds its (x, y) from the next cycle on, so compare with it for that one
+        e3_same = (ei_frag.x == e1_frag.x) & (ei_frag.y == e1_frag.y)
         with m.If(ectl.en):
             for k in range(c):
-                slot_same = (cam_x[k] == e2_frag.x) & (cam_y[k] == e2_frag.y)
+                slot_same = (cam_x[k] == e1_frag.x) & (cam_y[k] == e1_frag.y)
                 m.d.sync += e3_match[k].eq(Mux(issue & (cam_tail == k), e3_same, slot_same))
 
         # ---- R1: depth compare, destination colour unpack ---------------------------
@@ -386,62 +382,65 @@ class PixelEngine(wiring.Component):
         r4 = delay(m, rctl, r2, 2, "r4")
         r4_pass = delay(m, rctl, r2_pass, 2, "r4_pass")
 
-        # ---- R5: RGB565 quantization (dithered or rounded) --------------------------
+        # ---- R5, R6: RGB565 quantization (dithered or rounded), two adders per stage ---
+        # rounded: div255(v*31) = (t + (t >> 8)) >> 8 with t = (v << 5) - v + 128 (v*63: << 6)
+        # dithered: (u + d) >> 4 with u = (v << 1) - (v >> 4) + (v >> 7) (G: << 2, >> 6)
         rr, gg, bb = r4_rgb
-        dither_rom = Array(
-            Const(v, 4) for v in (0, 8, 2, 10, 12, 4, 14, 6, 3, 11, 1, 9, 15, 7, 13, 5)
-        )
-        d = dither_rom[r4.dxy]
-
-        def div255(x):
-            t = x + 128
-            return (t + (t >> 8)) >> 8
-
-        def dith5(v):
-            return ((v << 1) - (v >> 4) + (v >> 7) + d) >> 4
-
-        def dith6(v):
-            return ((v << 2) - (v >> 4) + (v >> 6) + d) >> 4
-
-        # v*31 and v*63 as shift-subtract: no DSP on this path
-        with_dither = Cat(dith5(bb)[0:5], dith6(gg)[0:6], dith5(rr)[0:5])
-        rounded = Cat(
-            div255((bb << 5) - bb)[0:5], div255((gg << 6) - gg)[0:6], div255((rr << 5) - rr)[0:5]
-        )
-        r5_565 = Signal(16)
+        r5_t = [Signal(14, name=f"r5_t_{c}") for c in "rgb"]
+        r5_u = [Signal(10, name=f"r5_u_{c}") for c in "rgb"]
         with m.If(rctl.en):
-            m.d.sync += r5_565.eq(Mux(r4.flags.dither, with_dither, rounded))
-        r5_888 = delay(m, rctl, Cat(bb, gg, rr), 1, "r5_888")
+            for k, v in enumerate((rr, gg, bb)):
+                wide = 6 if k == 1 else 5
+                m.d.sync += [
+                    r5_t[k].eq((v << wide) - v + 128),
+                    r5_u[k].eq((v << (wide - 4)) - (v >> 4) + (v >> (12 - wide))),
+                ]
         r5 = delay(m, rctl, r4, 1, "r5")
         r5_pass = delay(m, rctl, r4_pass, 1, "r5_pass")
 
-        # ---- R6: pack the words and masks, present the writes -----------------------
+        dither_rom = Array(
+            Const(v, 4) for v in (0, 8, 2, 10, 12, 4, 14, 6, 3, 11, 1, 9, 15, 7, 13, 5)
+        )
+        d = dither_rom[r5.dxy]
+        rounded = [(t + (t >> 8)) >> 8 for t in r5_t]
+        dithered = [(u + d) >> 4 for u in r5_u]
+        r6_565 = Signal(16)
+        with m.If(rctl.en):
+            with m.If(r5.flags.dither):
+                m.d.sync += r6_565.eq(Cat(dithered[2][0:5], dithered[1][0:6], dithered[0][0:5]))
+            with m.Else():
+                m.d.sync += r6_565.eq(Cat(rounded[2][0:5], rounded[1][0:6], rounded[0][0:5]))
+        r6_888 = delay(m, rctl, Cat(bb, gg, rr), 2, "r6_888")
+        r6 = delay(m, rctl, r5, 1, "r6")
+        r6_pass = delay(m, rctl, r5_pass, 1, "r6_pass")
+
+        # ---- R7: pack the words and masks, present the writes -----------------------
         w_cdata = Signal(32)
         w_cmask = Signal(4)
         w_zdata = Signal(32)
         w_zmask = Signal(4)
         w_need_z = Signal()
         w_need_c = Signal()
-        w_zaddr = delay(m, rctl, r5.zaddr, 1, "w_zaddr")
-        w_caddr = delay(m, rctl, r5.caddr, 1, "w_caddr")
+        w_zaddr = delay(m, rctl, r6.zaddr, 1, "w_zaddr")
+        w_caddr = delay(m, rctl, r6.caddr, 1, "w_caddr")
         with m.If(rctl.en):
             m.d.sync += [
-                w_need_z.eq(r5_pass & r5.flags.depth_write),
-                w_need_c.eq(r5_pass & r5.flags.color_write),
+                w_need_z.eq(r6_pass & r6.flags.depth_write),
+                w_need_c.eq(r6_pass & r6.flags.color_write),
             ]
-            with m.If(r5.flags.color_format):
-                m.d.sync += [w_cdata.eq(r5_888), w_cmask.eq(0b0111)]
-            with m.Elif(r5.csel):
-                m.d.sync += [w_cdata.eq(r5_565 << 16), w_cmask.eq(0b1100)]
+            with m.If(r6.flags.color_format):
+                m.d.sync += [w_cdata.eq(r6_888), w_cmask.eq(0b0111)]
+            with m.Elif(r6.csel):
+                m.d.sync += [w_cdata.eq(r6_565 << 16), w_cmask.eq(0b1100)]
             with m.Else():
-                m.d.sync += [w_cdata.eq(r5_565), w_cmask.eq(0b0011)]
+                m.d.sync += [w_cdata.eq(r6_565), w_cmask.eq(0b0011)]
             if zb == 16:
                 m.d.sync += [
-                    w_zdata.eq(Mux(r5.zsel, r5.z << 16, r5.z)),
-                    w_zmask.eq(Mux(r5.zsel, 0b1100, 0b0011)),
+                    w_zdata.eq(Mux(r6.zsel, r6.z << 16, r6.z)),
+                    w_zmask.eq(Mux(r6.zsel, 0b1100, 0b0011)),
                 ]
             else:
-                m.d.sync += [w_zdata.eq(r5.z), w_zmask.eq(0b0111)]
+                m.d.sync += [w_zdata.eq(r6.z), w_zmask.eq(0b0111)]
 
         zw_req = self.depth_mem.write_req
         cw_req = self.color_mem.write_req

@@ -52,7 +52,13 @@ class BlockMemory(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        m.submodules.mem = mem = Memory(shape=64, depth=self.depth, init=self._words)
+        # a read-only memory with synchronous, enabled read ports: block RAM on an FPGA
+        m.submodules.mem = mem = Memory(
+            shape=64,
+            depth=self.depth,
+            init=self._words,
+            attrs={"rom_style": "block", "ram_style": "block"},
+        )
         for k in range(self.ports):
             port = mem.read_port(domain="sync")
             m.d.comb += [
@@ -75,9 +81,10 @@ class TextureSampler(wiring.Component):
     ``i``: stream of ``{u, v}``, each ``signed 16.F`` in texel units (texel centres at +0.5).
     ``o``: stream of ``RGBA8888`` (``r``, ``g``, ``b``, ``a`` unsigned 8).
 
-    Latency :attr:`latency`: bilinear 8 clocks = 1 (coordinates, wrap/clamp) + 1 (block
-    read) + 4 (DXT1 decode, 4 lanes for the 4 taps) + 2 (horizontal, vertical blend);
-    nearest 6 (one lane, no blend). Throughput one sample per clock, globally stalled by
+    Latency :attr:`latency`: bilinear 10 clocks = 1 (coordinates, wrap/clamp) + 1 (block
+    read) + 4 (DXT1 decode, 4 lanes for the 4 taps; 5 in ``exact`` mode) + 4 (blend: the
+    horizontal products, their sums, the vertical products, the rounded sum); nearest 6
+    (one lane, no blend). Throughput one sample per clock, globally stalled by
     ``o.ready``. Blend: ``top = t00*(2^F-fu) + t10*fu`` (unsigned 8+F), then
     ``(top*(2^F-fv) + bot*fv + 2^(2F-1)) >> 2F``: 8 small variable multiplies per channel.
     """
@@ -111,7 +118,7 @@ class TextureSampler(wiring.Component):
         self.filter, self.address, self.frac_bits = filter, address, frac_bits
         self.mode, self.alpha = mode, alpha
         self.taps = 4 if filter == "bilinear" else 1
-        self.latency = 2 + decoder_latency(mode) + (2 if filter == "bilinear" else 0)
+        self.latency = 2 + decoder_latency(mode) + (4 if filter == "bilinear" else 0)
         super().__init__(
             {
                 "i": In(stream.Signature(sample_request_layout(frac_bits))),
@@ -182,19 +189,28 @@ class TextureSampler(wiring.Component):
             ]
             return m
 
-        # stages 7, 8: blend
-        fu6 = delay(m, ctl, fu, 1 + decoder_latency(self.mode), "fu")
-        fv7 = delay(m, ctl, fv, 2 + decoder_latency(self.mode), "fv")
+        # stages 7-10: blend, a register after every multiply and every add
+        dl = decoder_latency(self.mode)
+        fu_d = delay(m, ctl, fu, 1 + dl, "fu")
+        fv_d = delay(m, ctl, fv, 3 + dl, "fv")
         for ch in range(4):
             t00, t10, t01, t11 = (t[ch] for t in texels)
+            prods = [Signal(8 + f, name=f"h{k}_{ch}") for k in range(4)]
             top = Signal(8 + f, name=f"top{ch}")
             bot = Signal(8 + f, name=f"bot{ch}")
+            vert = [Signal(8 + 2 * f, name=f"v{k}_{ch}") for k in range(2)]
             out = Signal(8, name=f"out{ch}")
             with m.If(ctl.en):
                 m.d.sync += [
-                    top.eq(t00 * (one - fu6) + t10 * fu6),
-                    bot.eq(t01 * (one - fu6) + t11 * fu6),
-                    out.eq((top * (one - fv7) + bot * fv7 + (1 << (2 * f - 1))) >> (2 * f)),
+                    prods[0].eq(t00 * (one - fu_d)),
+                    prods[1].eq(t10 * fu_d),
+                    prods[2].eq(t01 * (one - fu_d)),
+                    prods[3].eq(t11 * fu_d),
+                    top.eq(prods[0] + prods[1]),
+                    bot.eq(prods[2] + prods[3]),
+                    vert[0].eq(top * (one - fv_d)),
+                    vert[1].eq(bot * fv_d),
+                    out.eq((vert[0] + vert[1] + (1 << (2 * f - 1))) >> (2 * f)),
                 ]
             m.d.comb += self.o.payload.as_value()[8 * ch : 8 * ch + 8].eq(out)
         return m

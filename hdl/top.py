@@ -149,7 +149,9 @@ class AcceleratorTop(wiring.Component):
         self.fmt = fmt or RasterFormat()
         names = [a.name for a in self.fmt.attrs]
         if names != ["r", "g", "b", "a", "z"]:
-            raise ConfigError(f"accelerator top: the rasterizer must iterate r, g, b, a, z, not {names}")
+            raise ConfigError(
+                f"accelerator top: the rasterizer must iterate r, g, b, a, z, not {names}"
+            )
         if pipes != 1:
             raise ConfigError(f"accelerator top: pipes={pipes}: only 1 pipe is built so far")
         self._MustUse__silence = False
@@ -192,8 +194,7 @@ class AcceleratorTop(wiring.Component):
         ctl = {name: control[lsb : lsb + w] for name, lsb, w in CONTROL_FIELDS}
         for name in ("shading", "texture", "tex_fn", "specular"):
             m.d.comb += comb.mode[name].eq(ctl[name])
-        for name in ("depth_func", "depth_write", "color_write", "color_format", "dither",
-                     "blend"):
+        for name in ("depth_func", "depth_write", "color_write", "color_format", "dither", "blend"):
             m.d.comb += pix.cfg[name].eq(ctl[name])
         m.d.comb += [
             pix.cfg.depth_base.eq(depth_base),

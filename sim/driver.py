@@ -108,7 +108,6 @@ def command_words(fmt: RasterFormat, cmds: RasterCommands, registers: dict) -> l
 def plan_pass(scene, fmt: RasterFormat | None = None, offset=(0.0, 0.0)) -> DrawPlan:
     """The command stream and memory image of one pass of ``scene`` (a HwScene)."""
     from hdl.top import REG_COLOR_BASE, REG_CONTROL, REG_DEPTH_BASE, REG_STRIDE, control_word
-
     from model.hwscene import HwScene
 
     if not isinstance(scene, HwScene):
@@ -133,7 +132,5 @@ def plan_pass(scene, fmt: RasterFormat | None = None, offset=(0.0, 0.0)) -> Draw
     }
     bg = background_u8(scene.background)
     memory = np.zeros(layout.words, dtype=np.uint32)
-    clear_buffers(
-        memory, pixel, layout.width, layout.height, z_bits=Z_BITS, depth=Z_FAR, color=bg
-    )
+    clear_buffers(memory, pixel, layout.width, layout.height, z_bits=Z_BITS, depth=Z_FAR, color=bg)
     return DrawPlan(fmt, layout, cmds, mode, pixel, bg, command_words(fmt, cmds, regs), memory)

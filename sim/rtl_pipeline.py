@@ -62,8 +62,15 @@ def run_fixed(plan: DrawPlan) -> FixedRun:
     rgb, alpha = combine(plan.mode, shade, zero4, zero3, zero3)
     memory = plan.memory_init.copy()
     pix = process_fragments(
-        {"x": frags.x, "y": frags.y, "z": v["z"], "r": rgb[:, 0], "g": rgb[:, 1],
-         "b": rgb[:, 2], "a": alpha},
+        {
+            "x": frags.x,
+            "y": frags.y,
+            "z": v["z"],
+            "r": rgb[:, 0],
+            "g": rgb[:, 1],
+            "b": rgb[:, 2],
+            "a": alpha,
+        },
         plan.pixel,
         memory,
         z_bits=16,
@@ -172,9 +179,7 @@ def run_top(
             {},
             seed=seed,
             valid_prob=valid_prob,
-            memories={
-                "ext": MemoryImage(lay.words, memory.memory_config(4), plan.memory_init)
-            },
+            memories={"ext": MemoryImage(lay.words, memory.memory_config(4), plan.memory_init)},
             wait_for={"idle": 1},
             max_cycles=200 * (expected + len(plan.words)) + 20000,
         )
@@ -286,8 +291,12 @@ def _report(plan: DrawPlan, run: TopRun, memory: BoardMemoryConfig) -> dict:
             "board": run.memory_counters,
             "config": {"kind": type(memory).__name__, **memory.__dict__},
             "bytes_per_clock_used": round(
-                (run.memory_counters.get("bytes_read", 0)
-                 + run.memory_counters.get("bytes_written", 0)) / cycles, 3
+                (
+                    run.memory_counters.get("bytes_read", 0)
+                    + run.memory_counters.get("bytes_written", 0)
+                )
+                / cycles,
+                3,
             )
             if cycles
             else 0.0,

@@ -193,4 +193,6 @@ def test_bad_inputs_are_named(addpipe):
     with pytest.raises(AkcelError, match="payload 131072 is not a 17-bit"):
         addpipe.run({"i": [1 << 17]}, {"o": 1})
     with pytest.raises(AkcelError, match="not a usable Verilog module name"):
-        compile_component(AddPipe(), "bad name")
+        unused = AddPipe()
+        unused._MustUse__silence = True  # refused before elaboration
+        compile_component(unused, "bad name")

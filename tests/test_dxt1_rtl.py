@@ -2,8 +2,20 @@
 
 import numpy as np
 import pytest
+from amaranth.hdl import Module
+from amaranth.lib import data, stream, wiring
+from amaranth.lib.wiring import In, Out
 
-from hdl.dxt1 import DXT1Decoder, decoder_latency, request_words, texels_from_words
+from hdl.dxt1 import (
+    RGBA8888,
+    DXT1Decoder,
+    TexelRequest,
+    decode_texel,
+    decoder_latency,
+    request_words,
+    texels_from_words,
+)
+from hdl.pipe import PipeCtrl, delay
 from model import dxt1
 from model.dxt1 import DXT1_MODES, DXT1Error
 from sim.streams import run_streams
@@ -98,31 +110,73 @@ def test_bad_parameters_are_named():
         DXT1Decoder("ideal", lanes=2)
 
 
-def sweep_requests():
-    """The exhaustive sweep: every block of :func:`model.dxt1.sweep_blocks`, all 16 texels."""
+def sweep_requests(texels_per_block=16):
+    """The exhaustive sweep: every block of :func:`model.dxt1.sweep_blocks`.
+
+    16 texels per block: all of them. 4 texels per block: texels ``(x=j, y=(j+k) % 4)`` of
+    block ``k``, which carry the 4 codes (sweep block ``k`` has code ``(t + k) % 4`` at
+    texel ``t``), every texel position appearing over any 4 consecutive blocks.
+    """
     blocks = dxt1.sweep_blocks()
-    t = np.arange(16)
-    return np.repeat(blocks, 16), np.tile(t % 4, len(blocks)), np.tile(t // 4, len(blocks))
+    n = len(blocks)
+    if texels_per_block == 16:
+        t = np.arange(16)
+        return np.repeat(blocks, 16), np.tile(t % 4, n), np.tile(t // 4, n)
+    k = np.repeat(np.arange(n), 4)
+    j = np.tile(np.arange(4), n)
+    return np.repeat(blocks, 4), j, (j + k) % 4
+
+
+class AllModesDecoder(wiring.Component):
+    """Test harness: the decoder datapath of all six modes behind one stream (one lane, the
+    same request), so one compiled build checks every mode. Output ``k`` is mode
+    ``DXT1_MODES[k]``; modes with a shorter latency are delayed to the longest."""
+
+    def __init__(self):
+        self.depth = max(decoder_latency(mode) for mode in DXT1_MODES)
+        super().__init__(
+            {
+                "i": In(stream.Signature(TexelRequest)),
+                "o": Out(stream.Signature(data.ArrayLayout(RGBA8888, len(DXT1_MODES)))),
+            }
+        )
+
+    def elaborate(self, platform):
+        m = Module()
+        ctl = PipeCtrl(m, self.i, self.o, depth=self.depth)
+        req = self.i.payload
+        for k, mode in enumerate(DXT1_MODES):
+            texel = decode_texel(m, ctl, req.block, req.x, req.y, mode, True, mode)
+            extra = self.depth - decoder_latency(mode)
+            out = self.o.payload[k]
+            for port, v in zip((out.r, out.g, out.b, out.a), texel):
+                m.d.comb += port.eq(delay(m, ctl, v, extra, f"{mode}_x") if extra else v)
+        return m
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", DXT1_MODES)
 def test_exhaustive_endpoint_pairs_pysim(mode):
-    """All 64x64 green and 32x32 red/blue endpoint pairs, both block modes, every code, every
-    texel position: 132,096 texels per mode through pysim, lanes=4, with random gaps and
-    backpressure."""
-    blocks, x, y = sweep_requests()
+    """All 64x64 green and 32x32 red/blue endpoint pairs, both block modes, every code:
+    8,256 blocks x the 4 texels holding the 4 codes (positions rotating over all 16)
+    through pysim, lanes=4, with random gaps and backpressure."""
+    blocks, x, y = sweep_requests(4)
     got, run = run_decoder(mode, 4, blocks, x, y, seed=11, valid_prob=0.9, ready_prob=0.9)
     assert got.shape == (len(blocks), 4)
     assert np.array_equal(got, expected_texels(blocks, x, y, mode))
 
 
 @pytest.mark.slow
-def test_exhaustive_sweep_compiled_engine_nvidia():
-    """The same sweep through the compiled (Verilator) engine for the most unusual mode
-    (one build, cached under build/compiled/), under its own gaps and backpressure."""
-    blocks, x, y = sweep_requests()
-    got, _ = run_decoder(
-        "nvidia", 4, blocks, x, y, seed=12, valid_prob=0.7, ready_prob=0.7, engine="compiled"
-    )
-    assert np.array_equal(got, expected_texels(blocks, x, y, "nvidia"))
+def test_exhaustive_sweep_all_modes_compiled_engine():
+    """The full sweep, all 16 texels of every block (132,096 texels), through the
+    compiled (Verilator) engine: every mode in one build (one lane; the pysim sweeps run
+    4 lanes), random gaps and backpressure."""
+    from sim.compiled import compile_component
+
+    blocks, x, y = sweep_requests(16)
+    model = compile_component(AllModesDecoder(), "dxt1_all_modes")
+    words = request_words(blocks, x, y, 1)
+    run = model.run({"i": words}, {"o": len(words)}, seed=12, valid_prob=0.7, ready_prob=0.7)
+    got = texels_from_words(run.outputs["o"], len(DXT1_MODES)).reshape(-1, len(DXT1_MODES), 4)
+    for k, mode in enumerate(DXT1_MODES):
+        assert np.array_equal(got[:, k], expected_texels(blocks, x, y, mode)), mode

@@ -20,23 +20,23 @@ WORDS = 64
 CLIENTS = ("depth", "color", "tex")
 
 
-def _scripts(rng: random.Random, n_ops: int):
+def _scripts(rng: random.Random, n_ops: int, words: int):
     """Per client: reads (addresses) and writes (addr, data, mask), in a shared small
     address range so that clients hit each other's words."""
     out = {}
     for c in CLIENTS:
-        reads = [rng.randrange(WORDS) for _ in range(n_ops)]
+        reads = [rng.randrange(words) for _ in range(n_ops)]
         writes = [
-            (rng.randrange(WORDS), rng.getrandbits(32), rng.choice([0xF, 0x3, 0xC, 0x7, 0x1]))
+            (rng.randrange(words), rng.getrandbits(32), rng.choice([0xF, 0x3, 0xC, 0x7, 0x1]))
             for _ in range(n_ops)
         ]
         out[c] = (reads, writes)
     return out
 
 
-def _run(mem_factory, seed: int, n_ops: int = 60, valid_prob=0.6, ready_prob=0.6):
+def _run(mem_factory, seed: int, n_ops: int = 60, valid_prob=0.6, ready_prob=0.6, words=WORDS):
     rng = random.Random(seed)
-    scripts = _scripts(rng, n_ops)
+    scripts = _scripts(rng, n_ops, words)
     dut = MemoryArbiter(CLIENTS, addr_width=8, data_width=32, max_outstanding=8)
     init = np.array([rng.getrandbits(32) for _ in range(WORDS)], dtype=np.uint64)
     mem = mem_factory(dut.ext, init)
@@ -163,6 +163,18 @@ def test_arbiter_random_latency(seed):
         return MemoryModel(port, WORDS, cfg, init=init)
 
     _check(*_run(factory, seed))
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_arbiter_read_after_write_hazards(seed):
+    """Four hot words and a memory taking one request per clock: reads of a word just
+    written are common; each must return the write accepted before it."""
+
+    def factory(port, init):
+        cfg = MemoryConfig(latency=(1, 4), words_per_clock=1.0, stall_prob=0.2, seed=seed)
+        return MemoryModel(port, WORDS, cfg, init=init)
+
+    _check(*_run(factory, seed, n_ops=80, valid_prob=0.8, ready_prob=0.9, words=4))
 
 
 def test_arbiter_board_memory_rows():

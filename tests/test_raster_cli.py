@@ -11,38 +11,39 @@ from model.raster_int import rasterize_commands
 from model.setup import setup_hw_scene
 from sim.cli import main
 from sim.compare import load_rgb, to_u8
+from sim.report import write_render
 from sim.rtl_gouraud import render, resolve_fragments
 
 DATA = Path(__file__).parent / "data"
 
 
 def test_cli_render_rtl_writes_files_and_report(tmp_path, capsys):
+    # whichever RTL path the dispatcher picks for a hardware-level scene (this block's, or
+    # the full pipeline once it exists) writes the four files and the shared fields
     out = tmp_path / "tri"
-    assert (
-        main(
-            [
-                "render",
-                str(DATA / "hw_tri.json"),
-                "--backend",
-                "rtl",
-                "--out",
-                str(out),
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
+    args = ["render", str(DATA / "hw_tri.json"), "--size", "24x18", "--backend", "rtl"]
+    assert main([*args, "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
     for name in ("frame.png", "golden.png", "diff.png", "report.json"):
         assert (out / name).is_file(), name
     rep = json.loads((out / "report.json").read_text())
     assert rep["backend"] == "rtl" and rep["engine"] == "pysim"
     assert f"{rep['cycles']} cycles" in printed and "PSNR" in printed
+    assert rep["max_abs_error"] <= 1 and rep["cycles"] > 0
+
+
+def test_gouraud_path_report(tmp_path):
+    scene = load_hw_scene(DATA / "hw_tri.json")
+    res = render(scene, progress=False)
+    rep = write_render(res, tmp_path)
+    for name in ("frame.png", "golden.png", "diff.png", "report.json"):
+        assert (tmp_path / name).is_file(), name
+    assert json.loads((tmp_path / "report.json").read_text())["cycles"] == rep["cycles"]
     # one triangle, no overlap: the RTL frame is within 1 LSB of the golden everywhere
     assert rep["max_abs_error"] <= 1
-    assert rep["psnr_db"] == "inf" or rep["psnr_db"] > 45
+    assert rep["psnr_db"] == float("inf") or rep["psnr_db"] > 45
     assert rep["triangles"] == 1 and rep["commands"] == 1
-    frame = load_rgb(out / "frame.png")
+    frame = load_rgb(tmp_path / "frame.png")
     assert rep["fragments"] == int(np.count_nonzero(frame.any(axis=-1)))
     assert rep["fragments"] > 700 and rep["cycles"] >= rep["fragments"]
     assert rep["fragments_per_cycle"] == pytest.approx(rep["fragments"] / rep["cycles"], 1e-3)
