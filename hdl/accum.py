@@ -38,17 +38,20 @@ _SRC_MEM, _SRC_ZERO, _SRC_FWD = 0, 1, 2
 def command_layout(config: AccumConfig) -> data.StructLayout:
     """``op`` (CLEAR 0, LOAD 1, ACCUMULATE 2, RESOLVE 3); ``weight`` 1..255 and ``scale``
     1..max_scale for LOAD/ACCUMULATE; ``divisor`` 1..max_weight, ``rgb565`` and ``dither``
-    for RESOLVE. Fields an op does not use are ignored."""
-    return data.StructLayout(
-        {
-            "op": 2,
-            "weight": 8,
-            "scale": 3,
-            "divisor": config.divisor_bits,
-            "rgb565": 1,
-            "dither": 1,
-        }
-    )
+    for RESOLVE; with ``ogss15`` instances also ``ogss15`` (LOAD/ACCUMULATE of a 1.5 x 1.5
+    pass; ``scale`` and ``weight`` are then ignored, weight 1). Fields an op does not use
+    are ignored."""
+    fields = {
+        "op": 2,
+        "weight": 8,
+        "scale": 3,
+        "divisor": config.divisor_bits,
+        "rgb565": 1,
+        "dither": 1,
+    }
+    if config.ogss15:
+        fields["ogss15"] = 1
+    return data.StructLayout(fields)
 
 
 class AccumBlender(wiring.Component):
@@ -93,6 +96,11 @@ class AccumBlender(wiring.Component):
     after the pixel; a resolved pixel leaves ``read latency + 5`` clocks after its read is
     accepted. Each command drains before the next (cycles per pass = pixels + about read
     latency + 4; measured in bench/bench_accum.py).
+
+    ``ogss15=True`` (even width and height) adds GeForce2-style 1.5 x 1.5 passes
+    (``cmd.ogss15``): a ``3W/2 x 3H/2`` frame, each 3x3 block into 2x2 words with the area
+    taps 2/1 and 1/2 per axis (9 per word; see :meth:`_elaborate_ogss15`), through a
+    ``width``-entry line buffer; two items per three pixels, still 1 pixel/clock in.
     """
 
     def __init__(
@@ -106,6 +114,7 @@ class AccumBlender(wiring.Component):
         addr_width: int = 20,
         base_addr: int = 0,
         outstanding: int = 16,
+        ogss15: bool = False,
     ):
         try:
             self.config = AccumConfig(
@@ -116,6 +125,7 @@ class AccumBlender(wiring.Component):
                 data_width=data_width,
                 addr_width=addr_width,
                 base_addr=base_addr,
+                ogss15=ogss15,
             )
             if outstanding not in (2, 4, 8, 16, 32, 64):
                 raise AccumConfigError(
@@ -185,6 +195,10 @@ class AccumBlender(wiring.Component):
             r_pow2.eq(rom_rd.data[mbits + sbits]),
         ]
 
+        f_mode = Signal()  # the running LOAD/ACCUMULATE is a 1.5 x 1.5 pass
+        if cfg.ogss15:
+            with m.If(cmd_fire):
+                m.d.sync += f_mode.eq(p.ogss15)
         with m.If(cmd_fire):
             m.d.sync += [
                 busy.eq(1),
@@ -277,7 +291,7 @@ class AccumBlender(wiring.Component):
                 row_start.eq(cfg.base_addr),
                 in_done.eq(0),
             ]
-        with m.Elif(px_fire):
+        with m.Elif(px_fire & ~f_mode):
             with m.If(~last_sx):
                 m.d.sync += sx.eq(sx + 1)
             with m.Else():
@@ -305,16 +319,41 @@ class AccumBlender(wiring.Component):
             )
         with m.Else():
             m.d.sync += cam_hit.eq(in_flight(a.addr))
-        with m.If(px_fire):
+        # the item a pixel makes: integer scale k, or (ogss15 instances) 1.5 x 1.5
+        produce = Signal()
+        new_src = Signal(2)
+        new_rgb = [Signal(C, name=f"new_{c}") for c in "rgb"]
+        normal_src = Mux(sx != 0, _SRC_FWD, Mux(first_touch & (op == OP_LOAD), _SRC_ZERO, _SRC_MEM))
+        normal_rgb = [px.r * weight, px.g * weight, px.b * weight]
+        if not cfg.ogss15:
+            m.d.comb += [produce.eq(1), new_src.eq(normal_src)]
+            m.d.comb += [n.eq(v) for n, v in zip(new_rgb, normal_rgb)]
+        else:
+            self._elaborate_ogss15(
+                m,
+                cfg,
+                px,
+                px_fire,
+                f_mode,
+                op,
+                cmd_fire,
+                addr,
+                in_done,
+                produce,
+                new_src,
+                new_rgb,
+                normal_src,
+                normal_rgb,
+            )
+
+        with m.If(px_fire & produce):
             m.d.sync += [
                 a_valid.eq(1),
                 a.addr.eq(addr),
-                a.src.eq(
-                    Mux(sx != 0, _SRC_FWD, Mux(first_touch & (op == OP_LOAD), _SRC_ZERO, _SRC_MEM))
-                ),
-                a.r.eq(px.r * weight),
-                a.g.eq(px.g * weight),
-                a.b.eq(px.b * weight),
+                a.src.eq(new_src),
+                a.r.eq(new_rgb[0]),
+                a.g.eq(new_rgb[1]),
+                a.b.eq(new_rgb[2]),
             ]
         with m.Elif(a_issue):
             m.d.sync += a_valid.eq(0)
@@ -460,3 +499,108 @@ class AccumBlender(wiring.Component):
             | (in_resolve & (out_cnt == words))
         )
         return m
+
+    def _elaborate_ogss15(
+        self,
+        m,
+        cfg,
+        px,
+        px_fire,
+        f_mode,
+        op,
+        cmd_fire,
+        addr,
+        in_done,
+        produce,
+        new_src,
+        new_rgb,
+        normal_src,
+        normal_rgb,
+    ):
+        """1.5 x 1.5 passes: each 3x3 block of the (3W/2 x 3H/2) input makes 2x2 words.
+
+        Horizontally, pixel phases 0, 1, 2 of a group give ``h = 2*p0 + p1`` (word 2j,
+        made with phase 1) and ``h = p1 + 2*p2`` (word 2j+1, made with phase 2): two items
+        per three pixels. Vertically, row phase 0 adds ``2h`` to row 2i (first touch), row
+        phase 1 adds ``h`` to row 2i and keeps ``h`` in a line buffer (``width`` entries),
+        row phase 2 adds ``2h + line[x]`` to row 2i+1 (first touch): every word gets the
+        taps 2, 1 / 1, 2 of model.accum_int.BOX15_TAPS in x and y, 9 in all. ``addr``
+        holds the word of the next item in this mode too.
+        """
+        half_w = cfg.width // 2
+        ph = Signal(2)  # pixel phase in its 3-pixel group
+        gx = Signal(range(max(half_w, 2)))  # group index j
+        xo = Signal(range(cfg.width + 1))  # 2j: the group's first word column
+        rph = Signal(2)  # row phase in its 3-row group
+        gy = Signal(range(max(cfg.height // 2, 2)))
+        row_a = Signal(cfg.addr_width)  # word of (0, 2i)
+        held = [Signal(8, name=f"held_{c}") for c in "rgb"]  # p0, then p1
+        pix = [px.r, px.g, px.b]
+
+        m.submodules.line15 = line = Memory(shape=30, depth=cfg.width, init=[])
+        lw = line.write_port()
+        lr = line.read_port()
+        # The line entry reaches the adder through the RAM's read register and one more
+        # register (line_q), both advancing with the pixels: a pixel uses the entry read
+        # two pixels before it, so the block RAM's slow clock-to-out ends in a register.
+        # Pixel phase 0 reads 2j+1 (for phase 2 of its group), phase 2 reads the next
+        # group's 2j (0 at the end of a row) for the next phase 1.
+        last_gx = gx == half_w - 1
+        m.d.comb += [
+            lr.addr.eq(Mux(ph == 2, Mux(last_gx, 0, xo + 2), xo + 1)),
+            lr.en.eq(px_fire & f_mode),
+        ]
+        line_q = Signal(30)
+        with m.If(px_fire & f_mode):
+            m.d.sync += line_q.eq(lr.data)
+
+        h = []
+        for k in range(3):
+            hk = Signal(10, name=f"h15_{'rgb'[k]}")
+            m.d.comb += hk.eq(Mux(ph == 1, (held[k] << 1) + pix[k], held[k] + (pix[k] << 1)))
+            h.append(hk)
+        m.d.comb += [
+            lw.addr.eq(xo + (ph == 2)),
+            lw.data.eq(Cat(*h)),
+            lw.en.eq(px_fire & f_mode & (ph != 0) & (rph == 1)),
+        ]
+        f_src = Mux((rph != 1) & (op == OP_LOAD), _SRC_ZERO, _SRC_MEM)
+        m.d.comb += [
+            produce.eq(~f_mode | (ph != 0)),
+            new_src.eq(Mux(f_mode, f_src, normal_src)),
+        ]
+        for k in range(3):
+            line_k = line_q[10 * k : 10 * k + 10]
+            f_val = Mux(rph == 1, h[k], (h[k] << 1) + Mux(rph == 2, line_k, 0))
+            m.d.comb += new_rgb[k].eq(Mux(f_mode, f_val, normal_rgb[k]))
+
+        last_gy = gy == cfg.height // 2 - 1
+        with m.If(cmd_fire):
+            m.d.sync += [ph.eq(0), gx.eq(0), xo.eq(0), rph.eq(0), gy.eq(0)]
+            m.d.sync += row_a.eq(cfg.base_addr)
+        with m.Elif(px_fire & f_mode):
+            with m.If(ph != 2):
+                m.d.sync += [ph.eq(ph + 1), *[hk.eq(v) for hk, v in zip(held, pix)]]
+                with m.If(ph == 1):
+                    m.d.sync += addr.eq(addr + 1)
+            with m.Else():
+                m.d.sync += ph.eq(0)
+                with m.If(~last_gx):
+                    m.d.sync += [gx.eq(gx + 1), xo.eq(xo + 2), addr.eq(addr + 1)]
+                with m.Else():
+                    m.d.sync += [gx.eq(0), xo.eq(0)]
+                    with m.Switch(rph):
+                        with m.Case(0):
+                            m.d.sync += [rph.eq(1), addr.eq(row_a)]
+                        with m.Case(1):
+                            m.d.sync += [rph.eq(2), addr.eq(row_a + cfg.width)]
+                        with m.Default():
+                            m.d.sync += [
+                                rph.eq(0),
+                                row_a.eq(row_a + 2 * cfg.width),
+                                addr.eq(row_a + 2 * cfg.width),
+                            ]
+                            with m.If(~last_gy):
+                                m.d.sync += gy.eq(gy + 1)
+                            with m.Else():
+                                m.d.sync += in_done.eq(1)

@@ -149,8 +149,8 @@ class LightingUnit(wiring.Component):
     register stages, so the registers must be stable 2 clocks before the first fragment
     of a draw is accepted.
 
-    Latency :attr:`latency` clocks: ``phong`` 40 (height source 43), ``blinn`` 53,
-    ``seed`` 38, for any number of lights; throughput one fragment per clock
+    Latency :attr:`latency` clocks: ``phong`` 43 (height source 46), ``blinn`` 58,
+    ``seed`` 41, for any number of lights; throughput one fragment per clock
     (:class:`hdl.pipe.PipeCtrl`, globally stalled). Every multiply has its operands and
     its product registered and is at most 18x18 (signed x signed or unsigned x
     unsigned, an unsigned operand against a signed one at most 17 bits): one
@@ -202,15 +202,14 @@ class LightingUnit(wiring.Component):
         return st.reg(shape, lambda x, y: x * y, a, b, name=name)
 
     def _renormalize(self, st: _Stages, v, name: str):
-        """:func:`model.lighting_int.renormalize`: 14 stages, 10 multipliers."""
+        """:func:`model.lighting_int.renormalize`: 16 stages, 10 multipliers."""
         sq = [self._mul(st, unsigned(35), c, c, f"{name}_sq{i}") for i, c in enumerate(v)]
         s = st.reg(unsigned(36), lambda a, b, c: a + b + c, *sq, name=f"{name}_s")
 
         def prio(s_):
-            k = Const(17, 5)
-            for j in range(16, -1, -1):  # the smallest j with s >= 2**(34 - 2j) wins
-                k = Mux(s_[34 - 2 * j :].any(), j, k)
-            return k
+            # k = the smallest j with s >= 2**(34 - 2j), capped at 17: a thermometer code
+            # summed (a shallow adder tree, not a 17-deep priority mux chain)
+            return sum((s_[34 - 2 * j :] == 0) for j in range(17))
 
         k = st.reg(unsigned(5), prio, s, name=f"{name}_k")
         sn = st.reg(unsigned(36), lambda s_, k_: (s_ << (k_ * 2))[:36], s, k, name=f"{name}_sn")
@@ -226,11 +225,11 @@ class LightingUnit(wiring.Component):
         a = st.reg(unsigned(18), lambda p: (p + (1 << 15)) >> 16, g0sq, name=f"{name}_a")
         bh = self._mul(st, unsigned(36), t_hi, a, f"{name}_bh")
         bl = self._mul(st, unsigned(35), t_lo, a, f"{name}_bl")
+        b2 = st.reg(unsigned(55), lambda h, lo: (h << 18) + (lo << 1), bh, bl, name=f"{name}_b2")
         c = st.reg(
             unsigned(18),
-            lambda h, lo: (Const(3 << 52, 55) - (h << 18) - (lo << 1) + (1 << 35)) >> 36,
-            bh,
-            bl,
+            lambda b: (Const(3 << 52, 55) - b + (1 << 35)) >> 36,
+            b2,
             name=f"{name}_c",
         )
         gc = self._mul(st, unsigned(35), g0, c, f"{name}_gc")
@@ -244,26 +243,27 @@ class LightingUnit(wiring.Component):
         for i, comp in enumerate(v):
             pv = self._mul(st, signed(36), comp, gm, f"{name}_pv{i}")
             p = st.reg(signed(36), lambda x, y: (x << 17) + y, comp, pv, name=f"{name}_p{i}")
+            q = st.reg(signed(53), lambda p_, k_: p_ << k_, p, k, name=f"{name}_q{i}")
             out.append(
                 st.reg(
                     signed(18),
-                    lambda p_, k_: _clip(((p_ << k_) + (1 << 17)) >> 18, -li.UNIT_MAX, li.UNIT_MAX),
-                    p,
-                    k,
+                    lambda q_: _clip((q_ + (1 << 17)) >> 18, -li.UNIT_MAX, li.UNIT_MAX),
+                    q,
                     name=f"{name}_u{i}",
                 )
             )
         return out
 
     def _dot(self, st: _Stages, a, b, name: str):
-        """:func:`model.lighting_int.dot`: 2 stages, 3 multipliers."""
+        """:func:`model.lighting_int.dot`: 3 stages, 3 multipliers."""
         prods = [
             self._mul(st, signed(36), x, y, f"{name}_m{i}") for i, (x, y) in enumerate(zip(a, b))
         ]
+        total = st.reg(signed(38), lambda p, q, r: p + q + r, *prods, name=f"{name}_sum")
         return st.reg(
             signed(18),
-            lambda p, q, r: _clip((p + q + r + (1 << 16)) >> 17, -li.UNIT_MAX, li.UNIT_MAX),
-            *prods,
+            lambda t: _clip((t + (1 << 16)) >> 17, -li.UNIT_MAX, li.UNIT_MAX),
+            total,
             name=name,
         )
 
@@ -358,10 +358,8 @@ class LightingUnit(wiring.Component):
 
             def shift_m1(a, b):
                 mag = abs(a) | abs(b) | li.HEIGHT_NZ
-                mm = Const(0, 3)  # m - 1, with m = bit_length(mag) - 16 in 1..8
-                for j in range(2, 9):
-                    mm = Mux(mag[15 + j :].any(), j - 1, mm)
-                return mm
+                # m - 1, with m = bit_length(mag) - 16 in 1..8: a thermometer code summed
+                return sum(mag[15 + j :].any() for j in range(2, 9))
 
             m1 = st.reg(unsigned(3), shift_m1, px, py, name="hm1")
 

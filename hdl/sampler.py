@@ -52,13 +52,7 @@ class BlockMemory(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        # a read-only memory with synchronous, enabled read ports: block RAM on an FPGA
-        m.submodules.mem = mem = Memory(
-            shape=64,
-            depth=self.depth,
-            init=self._words,
-            attrs={"rom_style": "block", "ram_style": "block"},
-        )
+        m.submodules.mem = mem = Memory(shape=64, depth=self.depth, init=self._words)
         for k in range(self.ports):
             port = mem.read_port(domain="sync")
             m.d.comb += [

@@ -15,7 +15,7 @@ and ``specular`` inputs, held at zero here.
 
 from __future__ import annotations
 
-from amaranth.hdl import Module, Mux, Signal
+from amaranth.hdl import Cat, Module, Mux, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out, connect
 
@@ -292,4 +292,57 @@ class AcceleratorTop(wiring.Component):
         for c in MEM_CLIENTS:
             for k in CLIENT_COUNTERS:
                 m.d.comb += getattr(self, f"mem_{c}_{k}").eq(getattr(mem, f"{c}_{k}"))
+        return m
+
+
+class MultiPipeTop(wiring.Component):
+    """``pipes`` copies of :class:`AcceleratorTop`, each with its own command stream and
+    its own memory channel: scan-line-band interleaving, as the Voodoo5's VSA-100 chips
+    split a frame (each chip with its own memory).
+
+    The driver (:func:`sim.driver.split_bands`) cuts every rasterizer command into bands
+    of ``band_rows`` rows and sends band ``b`` to pipe ``b % pipes``; the cut is exact
+    (start values moved by whole steps), so the frame equals the one-pipe frame.
+
+    Ports: ``cmd<k>``, ``ext<k>`` as :class:`AcceleratorTop`'s ``cmd`` and ``ext``; counters
+    ``p<k>_<name>`` for every counter of pipe ``k``; ``active_cycles`` (``Out(32)``):
+    clocks with any pipe busy; ``idle``: every pipe idle.
+    """
+
+    def __init__(self, fmt: RasterFormat | None = None, *, pipes: int = 2, **kw):
+        self._MustUse__silence = True
+        if pipes not in (2, 4):
+            raise ConfigError(f"multi-pipe top: pipes={pipes}: allowed 2 or 4")
+        self._MustUse__silence = False
+        self.fmt = fmt or RasterFormat()
+        self.pipes = pipes
+        self.kw = kw
+        self.pipe_tops = [AcceleratorTop(self.fmt, **kw) for _ in range(pipes)]
+        one = self.pipe_tops[0]
+        ports = {"idle": Out(1), "active_cycles": Out(32)}
+        for k in range(pipes):
+            ports[f"cmd{k}"] = In(stream.Signature(one.cmd_layout))
+            ports[f"ext{k}"] = Out(MemPortSignature(one.addr_bits, WORD_BITS))
+            for name in self.counter_names():
+                ports[f"p{k}_{name}"] = Out(32)
+        super().__init__(ports)
+
+    @staticmethod
+    def counter_names() -> list[str]:
+        return list(TOP_COUNTERS) + [f"mem_{c}_{k}" for c in MEM_CLIENTS for k in CLIENT_COUNTERS]
+
+    def elaborate(self, platform):
+        m = Module()
+        idles = []
+        for k, top in enumerate(self.pipe_tops):
+            m.submodules[f"pipe{k}"] = top
+            connect(m, wiring.flipped(getattr(self, f"cmd{k}")), top.cmd)
+            connect(m, top.ext, wiring.flipped(getattr(self, f"ext{k}")))
+            for name in self.counter_names():
+                m.d.comb += getattr(self, f"p{k}_{name}").eq(getattr(top, name))
+            idles.append(top.idle)
+        all_idle = Signal()
+        m.d.comb += [all_idle.eq(Cat(*idles).all()), self.idle.eq(all_idle)]
+        with m.If(~all_idle):
+            m.d.sync += self.active_cycles.eq(self.active_cycles + 1)
         return m

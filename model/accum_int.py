@@ -10,7 +10,9 @@ memory word). Operations, each over a whole frame, in the order the hardware run
 - ``accumulate(frame, weight, scale)``: sum += weight * box_sum(frame).
   ``frame`` is RGB888 (``uint8``) of ``scale*H x scale*W``; ``box_sum`` adds each
   ``scale x scale`` block into one output pixel (ordered-grid supersampling's
-  downsample; ``scale = 1`` for jittered passes). ``weight`` is an integer 1..255.
+  downsample; ``scale = 1`` for jittered passes; ``scale = 1.5``: GeForce2's 1.5 x 1.5,
+  each 3x3 block into 2x2 outputs with area weights x4, 9 per output).
+  ``weight`` is an integer 1..255 (1 for 1.5 x 1.5).
 - ``resolve(divisor, fmt, dither)``: ``q = round(sum / divisor)`` per channel, round to
   nearest with ties up, computed as the RTL does: ``t = sum + divisor // 2``, then
   ``q = t >> k`` when ``divisor = 2**k``, else ``q = (t * M) >> S`` with the reciprocal
@@ -18,7 +20,7 @@ memory word). Operations, each over a whole frame, in the order the hardware run
   ``t <= 255*divisor + divisor//2``, checked residue by residue, and exhaustively in the
   tests); saturated to 255. Output RGB888, or RGB565 through the Voodoo dither formula.
 
-The total weight ``sum of weight * scale**2`` since the last clear/load may not exceed
+The total weight ``sum of weight * scale**2`` (9 per 1.5 x 1.5 pass) since the last clear/load may not exceed
 ``max_weight`` (the channel width follows from it); more is a :class:`ConfigError`, as is
 a frame that does not fit the memory's address space or channels that do not fit a word.
 """
@@ -63,7 +65,9 @@ class AccumConfig:
     ``max_weight``: largest total weight (passes x weight x scale**2), 1..4096;
     ``max_scale``: largest downsample factor k (input frames up to k*W x k*H), 1..4;
     ``data_width``/``addr_width``: the memory port's word and address widths;
-    ``base_addr``: word address of pixel (0, 0); pixels are stored in raster order.
+    ``base_addr``: word address of pixel (0, 0); pixels are stored in raster order;
+    ``ogss15``: the instance also takes 1.5 x 1.5 passes (``scale=1.5``, GeForce2-style
+    ordered grid; needs an even width and height, and a line buffer in the RTL).
     """
 
     width: int
@@ -73,6 +77,7 @@ class AccumConfig:
     data_width: int = 64
     addr_width: int = 20
     base_addr: int = 0
+    ogss15: bool = False
 
     def __post_init__(self):
         for name in ("width", "height"):
@@ -83,6 +88,11 @@ class AccumConfig:
             raise AccumConfigError(
                 f"max_weight {self.max_weight}: allowed 1..{MAX_WEIGHT_LIMIT} (the divisor ROM "
                 "and the reciprocal multiplier are sized for it)"
+            )
+        if self.ogss15 and (self.width % 2 or self.height % 2):
+            raise AccumConfigError(
+                f"1.5x1.5 downsample needs an even buffer size, not {self.width}x{self.height} "
+                "(each 3x3 block of the big frame makes 2x2 output pixels)"
             )
         if not 1 <= self.max_scale <= MAX_SCALE_LIMIT:
             raise AccumConfigError(f"max_scale {self.max_scale}: allowed 1..{MAX_SCALE_LIMIT}")
@@ -213,9 +223,38 @@ def rgb888_from_rgb565(rgb565) -> np.ndarray:
     )
 
 
-def box_sum(frame, scale: int) -> np.ndarray:
-    """Sum each ``scale x scale`` block of an (sH, sW, 3) frame: (H, W, 3) int64."""
+#: 1.5 x 1.5 box filter, x4: output pixel 2j of a 3-pixel group covers big pixels 3j
+#: (whole) and 3j+1 (half), output 2j+1 covers 3j+1 (half) and 3j+2 (whole)
+BOX15_TAPS = np.array([[2, 1, 0], [0, 1, 2]], dtype=np.int64)
+SCALE_15 = 1.5
+
+
+def scale_weight(scale) -> int:
+    """The weight one pass of ``scale`` puts into each output word (per unit pass weight):
+    ``k*k`` for an integer k, 9 for 1.5 (the 1.5 x 1.5 box with taps x4, 2.25 x 4)."""
+    return 9 if scale == SCALE_15 else int(scale) * int(scale)
+
+
+def pass_shape(cfg: AccumConfig, scale) -> tuple[int, int, int]:
+    """(rows, columns, 3) of a pass frame at ``scale``."""
+    if scale == SCALE_15:
+        return cfg.height * 3 // 2, cfg.width * 3 // 2, 3
+    return cfg.height * int(scale), cfg.width * int(scale), 3
+
+
+def box_sum(frame, scale) -> np.ndarray:
+    """Sum each ``scale x scale`` block of an (sH, sW, 3) frame: (H, W, 3) int64.
+
+    ``scale = 1.5``: each 3x3 block makes 2x2 outputs with the taps :data:`BOX15_TAPS` in
+    x and y (weights 4, 2, 1: the area of each big pixel inside the output pixel, x4).
+    """
     f = np.asarray(frame, dtype=np.int64)
+    if scale == SCALE_15:
+        h3, w3 = f.shape[0] // 3, f.shape[1] // 3
+        blocks = f.reshape(h3, 3, w3, 3, 3)
+        out = np.einsum("au,bv,iujvc->iajbc", BOX15_TAPS, BOX15_TAPS, blocks)
+        return out.reshape(2 * h3, 2 * w3, 3)
+    scale = int(scale)
     h, w = f.shape[0] // scale, f.shape[1] // scale
     return f.reshape(h, scale, w, scale, 3).sum(axis=(1, 3))
 
@@ -240,12 +279,12 @@ class AccumBuffer:
     def load(self, frame, weight: int = 1, scale: int = 1) -> None:
         contrib = self._contribution(frame, weight, scale, 0)
         self.sums = contrib
-        self.weight = weight * scale * scale
+        self.weight = weight * scale_weight(scale)
 
     def accumulate(self, frame, weight: int = 1, scale: int = 1) -> None:
         contrib = self._contribution(frame, weight, scale, self.weight)
         self.sums = self.sums + contrib
-        self.weight += weight * scale * scale
+        self.weight += weight * scale_weight(scale)
 
     def resolve(self, divisor: int | None = None, fmt: str = "rgb888", dither: bool = False):
         """(H, W, 3) uint8: RGB888, or RGB565 channels (see :func:`rgb565_from_rgb888`)."""
@@ -280,13 +319,13 @@ class AccumBuffer:
         cfg = self.config
         check_pass(cfg, weight, scale)
         frame = np.asarray(frame)
-        want = (cfg.height * scale, cfg.width * scale, 3)
+        want = pass_shape(cfg, scale)
         if frame.shape != want or frame.dtype != np.uint8:
             raise AccumConfigError(
                 f"pass frame {frame.shape} {frame.dtype}: expected uint8 RGB of shape {want} "
                 f"({cfg.width}x{cfg.height} at scale {scale})"
             )
-        total = weight_so_far + weight * scale * scale
+        total = weight_so_far + weight * scale_weight(scale)
         if total > cfg.max_weight:
             raise AccumConfigError(
                 f"this pass brings the total weight to {total}, more than the accumulator's "
@@ -295,10 +334,18 @@ class AccumBuffer:
         return box_sum(frame, scale) * weight
 
 
-def check_pass(cfg: AccumConfig, weight: int, scale: int) -> None:
+def check_pass(cfg: AccumConfig, weight: int, scale) -> None:
     if not 1 <= int(weight) <= MAX_PASS_WEIGHT:
         raise AccumConfigError(f"pass weight {weight}: allowed 1..{MAX_PASS_WEIGHT}")
-    if not 1 <= int(scale) <= cfg.max_scale:
+    if scale == SCALE_15:
+        if not cfg.ogss15:
+            raise AccumConfigError(
+                "downsample scale 1.5: this accumulator was built without ogss15"
+            )
+        if weight != 1:
+            raise AccumConfigError(f"pass weight {weight}: 1.5x1.5 passes take weight 1 only")
+        return
+    if scale != int(scale) or not 1 <= int(scale) <= cfg.max_scale:
         raise AccumConfigError(
             f"downsample scale {scale}: this accumulator takes 1..{cfg.max_scale}"
         )
@@ -317,7 +364,7 @@ def check_resolve(cfg: AccumConfig, divisor: int, fmt: str) -> None:
 def check_sequence(cfg: AccumConfig, passes: int, weight: int = 1, scale: int = 1) -> None:
     """Refuse ``passes`` passes of ``weight`` at ``scale`` that would overflow the channels."""
     check_pass(cfg, weight, scale)
-    total = passes * weight * scale * scale
+    total = passes * weight * scale_weight(scale)
     if passes < 1 or total > cfg.max_weight:
         raise AccumConfigError(
             f"{passes} passes of weight {weight} at scale {scale} need total weight {total}; "

@@ -25,7 +25,7 @@ import numpy as np
 from model.combine_int import CombineMode
 from model.errors import SceneError
 from model.pixel_int import PixelConfig, clear_buffers
-from model.setup import RasterCommands, RasterFormat, setup_hw_scene
+from model.setup import RasterCommands, RasterFormat, _wrap, setup_hw_scene
 
 #: the colour buffer starts on a 4 KiB boundary (an SDRAM row of the default board memory)
 ROW_WORDS = 1024
@@ -63,6 +63,10 @@ class DrawPlan:
     background_u8: np.ndarray  #: (3,) the colour the buffer is cleared to
     words: list  #: the packed command stream (register writes, then draws)
     memory_init: np.ndarray  #: (layout.words,) uint32, the cleared buffers
+    pipes: int = 1
+    band_rows: int = 8
+    #: with pipes > 1: one command stream per pipe (its bands), else [words]
+    pipe_words: list = None
 
     @property
     def draws(self) -> int:
@@ -105,8 +109,43 @@ def command_words(fmt: RasterFormat, cmds: RasterCommands, registers: dict) -> l
     return words
 
 
-def plan_pass(scene, fmt: RasterFormat | None = None, offset=(0.0, 0.0)) -> DrawPlan:
-    """The command stream and memory image of one pass of ``scene`` (a HwScene)."""
+def split_bands(cmds: RasterCommands, band_rows: int, pipes: int) -> list[RasterCommands]:
+    """Cut every command into bands of ``band_rows`` pixel rows (band ``b`` = rows
+    ``b*band_rows ..``) and give band ``b`` to pipe ``b % pipes``; per pipe the commands
+    keep draw order. Exact: a band's box starts ``j0`` rows lower, so its edge and
+    attribute start values advance by ``j0`` whole row steps (modulo the iterator width,
+    the rasterizer's own arithmetic): every fragment keeps its value bit for bit."""
+    if band_rows < 1 or pipes < 1:
+        raise SceneError(f"band split: band_rows={band_rows}, pipes={pipes} must be >= 1")
+    n = len(cmds)
+    if n == 0:
+        return [cmds.select(slice(0, 0)) for _ in range(pipes)]
+    y0, y1 = cmds.bbox[:, 1], cmds.bbox[:, 3]
+    b0, b1 = y0 // band_rows, (y1 - 1) // band_rows
+    count = b1 - b0 + 1
+    src = np.repeat(np.arange(n), count)
+    first = np.concatenate([[0], np.cumsum(count)[:-1]])
+    band = b0[src] + np.arange(src.size) - first[src]
+    ny0 = np.maximum(y0[src], band * band_rows)
+    ny1 = np.minimum(y1[src], (band + 1) * band_rows)
+    part = cmds.select(src)
+    j0 = ny0 - y0[src]
+    part.bbox = part.bbox.copy()
+    part.bbox[:, 1], part.bbox[:, 3] = ny0, ny1
+    part.edge = part.edge.copy()
+    part.edge[:, :, 0] += j0[:, None] * part.edge[:, :, 2]
+    part.attr = part.attr.copy()
+    for c, a in enumerate(cmds.fmt.attrs):
+        part.attr[:, c, 0] = _wrap(part.attr[:, c, 0] + j0 * part.attr[:, c, 2], a.fmt.width)
+    pipe = band % pipes
+    return [part.select(np.nonzero(pipe == k)[0]) for k in range(pipes)]
+
+
+def plan_pass(
+    scene, fmt: RasterFormat | None = None, offset=(0.0, 0.0), pipes: int = 1, band_rows: int = 8
+) -> DrawPlan:
+    """The command stream(s) and memory image of one pass of ``scene`` (a HwScene);
+    ``pipes`` > 1: one stream per pipe, bands of ``band_rows`` rows interleaved."""
     from hdl.top import REG_COLOR_BASE, REG_CONTROL, REG_DEPTH_BASE, REG_STRIDE, control_word
     from model.hwscene import HwScene
 
@@ -133,4 +172,9 @@ def plan_pass(scene, fmt: RasterFormat | None = None, offset=(0.0, 0.0)) -> Draw
     bg = background_u8(scene.background)
     memory = np.zeros(layout.words, dtype=np.uint32)
     clear_buffers(memory, pixel, layout.width, layout.height, z_bits=Z_BITS, depth=Z_FAR, color=bg)
-    return DrawPlan(fmt, layout, cmds, mode, pixel, bg, command_words(fmt, cmds, regs), memory)
+    words = command_words(fmt, cmds, regs)
+    if pipes == 1:
+        pipe_words = [words]
+    else:
+        pipe_words = [command_words(fmt, c, regs) for c in split_bands(cmds, band_rows, pipes)]
+    return DrawPlan(fmt, layout, cmds, mode, pixel, bg, words, memory, pipes, band_rows, pipe_words)

@@ -19,6 +19,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -388,18 +389,28 @@ def _run_logged(cmd, cwd: Path, log: Path, stage: str, progress: bool) -> float:
         proc = subprocess.Popen(
             cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
         )
-        last = t0
-        for line in proc.stdout:
-            fh.write(line)
-            # nextpnr announces its phases; show them and a heartbeat on long runs
-            if progress and (
-                line.startswith("Info: Running")
-                or "Placer" in line[:40]
-                or time.perf_counter() - last > 15
-            ):
-                last = time.perf_counter()
-                print(f"  {last - t0:6.1f} s  {line.strip()[:90]}", flush=True)
-        rc = proc.wait()
+        state = {"last": t0, "line": ""}
+        done = threading.Event()
+
+        def heartbeat():
+            # the WebAssembly tools may hold their output until they exit: say they live
+            while not done.wait(30.0):
+                if time.perf_counter() - state["last"] >= 30.0:
+                    state["last"] = time.perf_counter()
+                    print(f"  {state['last'] - t0:6.1f} s  still running {stage}", flush=True)
+
+        if progress:
+            threading.Thread(target=heartbeat, daemon=True).start()
+        try:
+            for line in proc.stdout:
+                fh.write(line)
+                # nextpnr announces its phases; show them
+                if progress and (line.startswith("Info: Running") or "Placer" in line[:40]):
+                    state["last"] = time.perf_counter()
+                    print(f"  {state['last'] - t0:6.1f} s  {line.strip()[:90]}", flush=True)
+            rc = proc.wait()
+        finally:
+            done.set()
     seconds = time.perf_counter() - t0
     if rc != 0:
         text = log.read_text()

@@ -2,7 +2,8 @@
 
 ``DIR/frame.png`` (the RTL's frame), ``DIR/golden.png`` (the float golden model),
 ``DIR/diff.png`` (heatmap) and ``DIR/report.json`` with at least ``psnr_db``,
-``max_abs_error`` and ``cycles`` at its top level. Each RTL path returns a
+``max_abs_error`` and ``cycles`` at its top level (and the same fields flattened into
+``DIR/report.csv``). Each RTL path returns a
 :class:`RenderResult`; :func:`write_render` turns it into those files.
 """
 
@@ -74,4 +75,27 @@ def write_render(result: RenderResult, out_dir: str | Path) -> dict:
         **result.extra,
     }
     (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2) + "\n")
+    (out / "report.csv").write_text(report_csv(_jsonable(report)))
     return report
+
+
+def report_csv(report: dict) -> str:
+    """The report as ``key,value`` CSV rows, nested keys joined with dots
+    (``memory.clients.depth.reads``), lists as ``key.0``, ``key.1``..."""
+    rows = ["key,value"]
+
+    def walk(prefix, v):
+        if isinstance(v, dict):
+            for k, x in v.items():
+                walk(f"{prefix}.{k}" if prefix else str(k), x)
+        elif isinstance(v, list):
+            for k, x in enumerate(v):
+                walk(f"{prefix}.{k}", x)
+        else:
+            text = "" if v is None else str(v)
+            if any(c in text for c in ',"\n'):
+                text = '"' + text.replace('"', '""') + '"'
+            rows.append(f"{prefix},{text}")
+
+    walk("", report)
+    return "\n".join(rows) + "\n"

@@ -30,6 +30,7 @@ from model.accum_int import (
     OP_CLEAR,
     OP_LOAD,
     OP_RESOLVE,
+    SCALE_15,
     AccumBuffer,
     AccumConfig,
     AccumConfigError,
@@ -54,17 +55,28 @@ class Command:
     divisor: int = 1
     rgb565: bool = False
     dither: bool = False
+    ogss15: bool = False  #: a 1.5 x 1.5 pass (ogss15 instances)
+
+    @property
+    def model_scale(self):
+        return SCALE_15 if self.ogss15 else self.scale
 
 
 def clear() -> Command:
     return Command(OP_CLEAR)
 
 
-def load(weight: int = 1, scale: int = 1) -> Command:
+def load(weight: int = 1, scale=1) -> Command:
+    """LOAD a pass; ``scale`` 1..4, or 1.5 (GeForce2-style 1.5 x 1.5)."""
+    if scale == SCALE_15:
+        return Command(OP_LOAD, weight=weight, ogss15=True)
     return Command(OP_LOAD, weight=weight, scale=scale)
 
 
-def accumulate(weight: int = 1, scale: int = 1) -> Command:
+def accumulate(weight: int = 1, scale=1) -> Command:
+    """ACCUMULATE a pass; ``scale`` 1..4, or 1.5."""
+    if scale == SCALE_15:
+        return Command(OP_ACCUMULATE, weight=weight, ogss15=True)
     return Command(OP_ACCUMULATE, weight=weight, scale=scale)
 
 
@@ -95,9 +107,9 @@ def model_run(config: AccumConfig, commands, frames, init_words=None, init_weigh
         if c.op == OP_CLEAR:
             buf.clear()
         elif c.op == OP_LOAD:
-            buf.load(next(frames), c.weight, c.scale)
+            buf.load(next(frames), c.weight, c.model_scale)
         elif c.op == OP_ACCUMULATE:
-            buf.accumulate(next(frames), c.weight, c.scale)
+            buf.accumulate(next(frames), c.weight, c.model_scale)
         else:
             out.append(buf.resolve(c.divisor, "rgb565" if c.rgb565 else "rgb888", c.dither))
     return out, buf.words()
@@ -143,17 +155,20 @@ def run_blender(
         mem.store[cfg.base_addr : cfg.base_addr + cfg.words] = np.asarray(
             init_words, dtype=np.uint64
         )
-    cmd_words = pack(
-        dut.cmd_layout,
-        {
-            "op": [c.op for c in commands],
-            "weight": [c.weight for c in commands],
-            "scale": [c.scale for c in commands],
-            "divisor": [c.divisor for c in commands],
-            "rgb565": [int(c.rgb565) for c in commands],
-            "dither": [int(c.dither) for c in commands],
-        },
-    )
+    fields = {
+        "op": [c.op for c in commands],
+        "weight": [c.weight for c in commands],
+        "scale": [c.scale for c in commands],
+        "divisor": [c.divisor for c in commands],
+        "rgb565": [int(c.rgb565) for c in commands],
+        "dither": [int(c.dither) for c in commands],
+    }
+    if cfg.ogss15:
+        fields["ogss15"] = [int(c.ogss15) for c in commands]
+    elif any(c.ogss15 for c in commands):
+        dut._MustUse__silence = True
+        raise AccumConfigError("a 1.5x1.5 pass needs a blender built with ogss15=True")
+    cmd_words = pack(dut.cmd_layout, fields)
     pix = [np.asarray(f, dtype=np.uint8).reshape(-1, 3) for f in frames]
     pix = np.concatenate(pix) if pix else np.zeros((0, 3), np.uint8)
     inputs = {"cmd": cmd_words}

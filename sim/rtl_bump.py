@@ -203,7 +203,8 @@ def scene_config(scene, mat, where: str = "") -> li.LightingConfig:
 
 
 def _run_unit(unit, words, n, cfg, engine, progress_bar, vcd):
-    """Stream ``words`` through ``unit``; returns (output words, cycles)."""
+    """Stream ``words`` through ``unit``; returns (output words, cycles, input transfer
+    cycles)."""
     if engine == "compiled":
         from sim.compiled import compile_component
 
@@ -212,7 +213,7 @@ def _run_unit(unit, words, n, cfg, engine, progress_bar, vcd):
         run = model.run({"i": words}, {"o": n}, config={"regs": pack_config(unit, cfg)})
         if progress_bar is not None:
             progress_bar.update(run.cycles)
-        return run.outputs["o"], run.cycles
+        return run.outputs["o"], run.cycles, run.in_cycles["i"]
     if engine != "pysim":
         raise BumpSceneError(f"engine {engine!r} unknown; allowed: pysim, compiled")
     from sim.streams import run_streams
@@ -229,7 +230,7 @@ def _run_unit(unit, words, n, cfg, engine, progress_bar, vcd):
     run = run_streams(
         unit, {"i": words}, {"o": n}, setup=config_setup(unit, cfg), extra_processes=extra, vcd=vcd
     )
-    return run.outputs["o"], run.cycles
+    return run.outputs["o"], run.cycles, run.in_cycles["i"]
 
 
 def render(
@@ -309,6 +310,7 @@ def render(
             total=total + 64 * len(pass_frags), unit="cyc", desc=f"{name} lighting", leave=False
         )
     cycles = 0
+    busy = 0  # cycles in which the unit accepted a fragment
     draws = 0
     frames = []
     bg = to_u8(scene.background.reshape(1, 1, 3))[0, 0]
@@ -320,7 +322,7 @@ def render(
                 sel = np.nonzero(frags.material == mi)[0]
                 texel, light, view = _unit_inputs(scene, frags, sel, scene.materials[mi])
                 words = pack_fragments(unit, light, view, texel=texel)
-                out_words, cyc = _run_unit(
+                out_words, cyc, accepted = _run_unit(
                     unit,
                     words,
                     len(sel),
@@ -330,6 +332,7 @@ def render(
                     vcd if draws == 0 else None,
                 )
                 cycles += cyc
+                busy += len(accepted)
                 draws += 1
                 frame[frags.y[sel], frags.x[sel]] = unpack_outputs(unit, out_words)["color"]
             frames.append(
@@ -363,6 +366,11 @@ def render(
             "latency": unit.latency,
             "multipliers": unit.multipliers,
             "fragments_per_cycle": round(total / cycles, 4) if cycles else 0.0,
+            # the render path never applies backpressure, so the unit never stalls; idle
+            # cycles are the register setup, pipeline fill and drain of each draw
+            "busy_cycles": busy,
+            "stall_cycles": 0,
+            "idle_cycles": cycles - busy,
             "pipes": 1,
             "pipes_requested": pipes,
         },

@@ -122,6 +122,8 @@ class TopRun:
     memory_counters: dict  #: the board memory's traffic counters
     seconds: float
     engine: str
+    #: one final memory image per memory channel (pipes > 1: one per pipe)
+    memories: list = field(default_factory=list)
 
 
 def _counter_names():
@@ -145,25 +147,40 @@ def run_top(
 
     ``memory``: the board memory's timing; a :class:`sim.memory.MemoryConfig` instead
     (pysim only) plays ``MemoryModel``, e.g. with a random latency range and stalls.
-    ``valid_prob``: random gaps in the command stream.
+    ``valid_prob``: random gaps in the command stream(s). With ``plan.pipes`` > 1 the
+    :class:`hdl.top.MultiPipeTop` runs, one memory channel per pipe; the frame takes each
+    band from its pipe's channel and the counters are summed over the pipes
+    (``active_cycles``: clocks with any pipe busy).
     """
-    from hdl.top import AcceleratorTop
+    from hdl.top import AcceleratorTop, MultiPipeTop
     from model.pixel_int import read_color
+    from model.raster_int import rasterize_commands
 
     from .streams import StreamTimeout, run_streams
 
     if engine not in ENGINES:
         raise AkcelError(f"engine {engine!r}: allowed {', '.join(ENGINES)}")
     memory = memory or BoardMemoryConfig()
-    dut = AcceleratorTop(plan.fmt)
-    lay = plan.layout
-    names = _counter_names()
-    from model.raster_int import rasterize_commands
-
-    expected = len(rasterize_commands(plan.cmds))
-    t0 = time.perf_counter()
     if isinstance(memory, MemoryConfig) and engine != "pysim":
         raise AkcelError("a sim.memory.MemoryConfig memory runs on the pysim engine only")
+    pipes = plan.pipes
+    if pipes == 1:
+        dut = AcceleratorTop(plan.fmt)
+        cmd_ports, ext_ports = ["cmd"], ["ext"]
+        names = _counter_names()
+    else:
+        dut = MultiPipeTop(plan.fmt, pipes=pipes)
+        cmd_ports = [f"cmd{k}" for k in range(pipes)]
+        ext_ports = [f"ext{k}" for k in range(pipes)]
+        names = ["active_cycles"] + [
+            f"p{k}_{n}" for k in range(pipes) for n in MultiPipeTop.counter_names()
+        ]
+    inputs = dict(zip(cmd_ports, plan.pipe_words))
+    total_words = sum(len(w) for w in plan.pipe_words)
+    lay = plan.layout
+    expected = len(rasterize_commands(plan.cmds))
+    deadline = 200 * (expected + total_words) + 20000
+    t0 = time.perf_counter()
     if engine == "compiled":
         if vcd:
             raise AkcelError("--vcd: waveforms are dumped by the pysim engine only")
@@ -172,77 +189,103 @@ def run_top(
             memory = BoardMemoryConfig(**{**memory.__dict__, "row_miss_cycles": 0})
         from .compiled import MemoryImage, compile_component
 
-        model = compile_component(dut, "akcel_top", progress=progress)
+        model = compile_component(dut, f"akcel_top{pipes}", progress=progress)
         t0 = time.perf_counter()
+        image = MemoryImage(lay.words, memory.memory_config(4), plan.memory_init)
         run = model.run(
-            {"cmd": plan.words},
+            inputs,
             {},
             seed=seed,
             valid_prob=valid_prob,
-            memories={"ext": MemoryImage(lay.words, memory.memory_config(4), plan.memory_init)},
+            memories={e: image for e in ext_ports},
             wait_for={"idle": 1},
-            max_cycles=200 * (expected + len(plan.words)) + 20000,
+            max_cycles=deadline,
         )
-        res = run.memories["ext"]
-        store = np.asarray(res.store).astype(np.uint32)
-        counters = {k: int(run.signals[k]) for k in names}
-        mem_counters = dict(res.counters)
+        stores = [np.asarray(run.memories[e].store).astype(np.uint32) for e in ext_ports]
+        raw = {k: int(run.signals[k]) for k in names}
+        mem_counters = [dict(run.memories[e].counters) for e in ext_ports]
     else:
         init = plan.memory_init.astype(np.uint64)
-        if isinstance(memory, MemoryConfig):
-            mem = MemoryModel(dut.ext, lay.words, memory, init=init)
-        else:
-            mem = BoardMemory(dut.ext, lay.words, memory, init=init)
-        counters = {}
-        deadline = 200 * (expected + len(plan.words)) + 20000
+        mems = []
+        for e in ext_ports:
+            port = getattr(dut, e)
+            if isinstance(memory, MemoryConfig):
+                mems.append(MemoryModel(port, lay.words, memory, init=init))
+            else:
+                mems.append(BoardMemory(port, lay.words, memory, init=init))
+        raw = {}
         bar = None
         if progress:
             from tqdm import tqdm
 
             bar = tqdm(total=expected, unit="frag", desc="accelerator top (pysim)", leave=False)
+        frag_sigs = (
+            [dut.fragments]
+            if pipes == 1
+            else [getattr(dut, f"p{k}_fragments") for k in range(pipes)]
+        )
+        ports = [getattr(dut, c) for c in cmd_ports]
+        counts = [len(w) for w in plan.pipe_words]
 
         async def finish(ctx):
             # every command taken and the top idle: the frame is in memory
-            taken = 0
+            taken = [0] * len(ports)
             cycle = 0
+            probes = [*[p.valid for p in ports], *[p.ready for p in ports], dut.idle, *frag_sigs]
             while True:
-                *_, valid, ready, idle, frags = await ctx.tick().sample(
-                    dut.cmd.valid, dut.cmd.ready, dut.idle, dut.fragments
-                )
+                vals = (await ctx.tick().sample(*probes))[-len(probes) :]
                 cycle += 1
-                taken += int(bool(valid and ready))
+                for k in range(len(ports)):
+                    taken[k] += int(bool(vals[k] and vals[len(ports) + k]))
                 if bar is not None and cycle % 256 == 0:
-                    bar.update(int(frags) - bar.n)
-                if taken == len(plan.words) and idle:
+                    bar.update(sum(int(v) for v in vals[2 * len(ports) + 1 :]) - bar.n)
+                if taken == counts and vals[2 * len(ports)]:
                     break
                 if cycle > deadline:
                     raise StreamTimeout(
-                        f"accelerator top: not idle after {cycle} cycles ({taken} of "
-                        f"{len(plan.words)} commands taken)"
+                        f"accelerator top: not idle after {cycle} cycles ({sum(taken)} of "
+                        f"{total_words} commands taken)"
                     )
             for n in names:
-                counters[n] = int(ctx.get(getattr(dut, n)))
+                raw[n] = int(ctx.get(getattr(dut, n)))
 
         try:
             run_streams(
                 dut,
-                {"cmd": plan.words},
+                inputs,
                 {},
                 seed=seed,
                 valid_prob=valid_prob,
                 vcd=vcd,
-                extra_processes=[mem.process],
+                extra_processes=[m.process for m in mems],
                 finish=finish,
             )
         finally:
             if bar is not None:
                 bar.update(expected - bar.n)
                 bar.close()
-        store = mem.store.astype(np.uint32)
-        mem_counters = dict(mem.counters)
+        stores = [m.store.astype(np.uint32) for m in mems]
+        mem_counters = [dict(m.counters) for m in mems]
     seconds = time.perf_counter() - t0
-    frame = read_color(store, plan.pixel, lay.width, lay.height)
-    return TopRun(frame, store, counters, mem_counters, seconds, engine)
+    frames = [read_color(st, plan.pixel, lay.width, lay.height) for st in stores]
+    if pipes == 1:
+        frame, counters, board = frames[0], raw, mem_counters[0]
+    else:
+        owner = (np.arange(lay.height) // plan.band_rows) % pipes
+        frame = frames[0].copy()
+        for k in range(1, pipes):
+            frame[owner == k] = frames[k][owner == k]
+        counters = {n: sum(raw[f"p{k}_{n}"] for k in range(pipes)) for n in _counter_names()}
+        counters["active_cycles"] = raw["active_cycles"]
+        counters["per_pipe_active_cycles"] = [raw[f"p{k}_active_cycles"] for k in range(pipes)]
+        board = {
+            key: sum(c.get(key, 0) for c in mem_counters)
+            for key in mem_counters[0]
+            if key != "cycles"
+        }
+        board["cycles"] = max(c.get("cycles", 0) for c in mem_counters)
+        board["channels"] = pipes
+    return TopRun(frame, stores[0], counters, board, seconds, engine, stores)
 
 
 def _report(plan: DrawPlan, run: TopRun, memory: BoardMemoryConfig) -> dict:
@@ -263,6 +306,9 @@ def _report(plan: DrawPlan, run: TopRun, memory: BoardMemoryConfig) -> dict:
     return {
         "cycles_per_pass": [cycles],
         "passes": 1,
+        "pipes": plan.pipes,
+        "band_rows": plan.band_rows if plan.pipes > 1 else None,
+        "per_pipe_active_cycles": c.get("per_pipe_active_cycles", [cycles]),
         "commands": plan.draws,
         "fragments": {
             "generated": c["fragments"],
@@ -328,12 +374,12 @@ def render(
             f"scene {getattr(scene, 'name', '')!r}: the accelerator top renders "
             "hardware-level scenes without AA so far"
         )
-    if pipes != 1:
-        raise AkcelError(f"--pipes {pipes}: the accelerator top has one pipe so far")
+    if pipes not in (1, 2, 4):
+        raise AkcelError(f"--pipes {pipes}: allowed 1, 2 or 4")
     if vcd_window is not None and progress:
         print("akcel: note: the pysim waveform covers the whole run (--vcd-window ignored)")
     memory = memory or BoardMemoryConfig()
-    plan = plan_pass(scene)
+    plan = plan_pass(scene, pipes=pipes)
     run = run_top(plan, engine=engine, memory=memory, progress=progress, vcd=vcd)
     extra = _report(plan, run, memory)
     return RenderResult(

@@ -172,3 +172,21 @@ def test_bad_configs_are_refused():
         buf.load(np.zeros((12, 12, 3), np.uint8), scale=3)
     with pytest.raises(AccumConfigError, match="resolve divisor 0"):
         buf.resolve()
+
+
+def test_one_and_a_half_downsample_is_the_area_filter():
+    rng = np.random.default_rng(7)
+    big = rng.integers(0, 256, (9, 12, 3), dtype=np.uint8)
+    buf = AccumBuffer(AccumConfig(8, 6, ogss15=True))
+    buf.load(big, scale=1.5)
+    assert buf.weight == 9
+    half = np.repeat(np.repeat(big.astype(float), 2, axis=0), 2, axis=1)
+    area = half.reshape(6, 3, 8, 3, 3).mean(axis=(1, 3))
+    assert np.array_equal(buf.sums, 9 * area)  # exact: taps 4/2/1, 9 per output
+    assert np.abs(buf.resolve() - area).max() <= 0.5 + 1e-9
+    with pytest.raises(AccumConfigError, match="weight 1 only"):
+        buf.accumulate(big, weight=2, scale=1.5)
+    with pytest.raises(AccumConfigError, match="without ogss15"):
+        AccumBuffer(AccumConfig(8, 6)).load(big, scale=1.5)
+    with pytest.raises(AccumConfigError, match="even buffer size"):
+        AccumConfig(7, 6, ogss15=True)

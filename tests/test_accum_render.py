@@ -128,3 +128,32 @@ def test_vcd_dump(tmp_path):
     vcd = tmp_path / "accum.vcd"
     render(_scene("rgss2", 6, 4), progress=False, vcd=str(vcd))
     assert vcd.stat().st_size > 1000 and b"resolved" in vcd.read_bytes()[:200000]
+
+
+def test_ogss15_frame_against_float_area_filter():
+    """A 1.5x1.5 ordered-grid frame: the scene drawn at 1.5x the size (float model), one
+    pass through the blender's 1.5 downsample, against the float area-weighted filter."""
+    import dataclasses
+
+    from hdl.accum import AccumBlender
+    from model.raster import render_hw_pass
+    from sim.memory import MemoryConfig
+    from sim.rtl_accum import load, model_run, resolve, run_blender
+
+    scene = _scene("none", 16, 12)
+    big_scene = dataclasses.replace(scene, width=24, height=18, xy=scene.xy * 1.5)
+    big = render_hw_pass(big_scene)
+    big_u8 = np.clip(np.floor(big * 255 + 0.5), 0, 255).astype(np.uint8)
+    dut = AccumBlender(16, 12, max_weight=16, ogss15=True)
+    cmds = [load(1, 1.5), resolve(9)]
+    run = run_blender(
+        dut, cmds, [big_u8], memory=MemoryConfig(latency=(2, 6), seed=4), ready_prob=0.7
+    )
+    assert np.array_equal(run.resolved[0], model_run(dut.config, cmds, [big_u8])[0][0])
+    # independent float reference: each output pixel is the mean of the big frame over
+    # its 1.5 x 1.5 square (big pixels split in half-pixels, 3x3 half-pixels averaged)
+    half = np.repeat(np.repeat(big, 2, axis=0), 2, axis=1)
+    area = half.reshape(12, 3, 16, 3, 3).mean(axis=(1, 3))
+    err = run.resolved[0] - 255 * area
+    assert np.abs(err).max() <= 1.0
+    assert compare_images(run.resolved[0], area)["psnr_db"] >= 40

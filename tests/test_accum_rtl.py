@@ -286,3 +286,63 @@ def test_random_configurations(case):
         valid_prob=float(rng.uniform(0.4, 1.0)),
         ready_prob=float(rng.uniform(0.3, 1.0)),
     )
+
+
+@pytest.mark.parametrize("w,h,outstanding", [(4, 2, 8), (2, 4, 2)])
+def test_ogss15_one_and_a_half_downsample(w, h, outstanding):
+    """GeForce2-style 1.5 x 1.5: 3x3 input blocks into 2x2 words (line buffer, two items
+    per three pixels), mixed with an integer-scale pass, under the hostile memory."""
+    rng = np.random.default_rng(30 + w)
+    dut = AccumBlender(w, h, max_weight=64, max_scale=2, outstanding=outstanding, ogss15=True)
+    big = [rng.integers(0, 256, (h * 3 // 2, w * 3 // 2, 3), dtype=np.uint8) for _ in range(2)]
+    frames = big + _frames(rng, 1, h, w, 2)
+    cmds = [load(1, 1.5), accumulate(1, 1.5), accumulate(1, 2), resolve(22)]
+    cmds.append(resolve(22, rgb565=True, dither=True))
+    run = _check(dut, cmds, frames, HOSTILE, seed=w, **BUSY)
+    # a 1.5 pass makes one item (one read-modify-write) per big row and output column:
+    # 3H/2 rows x W columns; the scale-2 pass one per input pixel
+    assert run.memory_counters["writes"] == 2 * (3 * h // 2) * w + 4 * h * w
+
+
+def test_ogss15_refusals():
+    with pytest.raises(AccumConfigError, match="even buffer size"):
+        AccumBlender(5, 4, ogss15=True)
+    dut = AccumBlender(4, 4)
+    with pytest.raises(AccumConfigError, match="built with ogss15"):
+        run_blender(dut, [load(1, 1.5), resolve(9)], [np.zeros((6, 6, 3), np.uint8)])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", range(8))
+def test_random_ogss15_configurations(case):
+    rng = np.random.default_rng(2000 + case)
+    w, h = 2 * int(rng.integers(1, 6)), 2 * int(rng.integers(1, 4))
+    outstanding = int(rng.choice([2, 4, 8, 16]))
+    dut = AccumBlender(
+        w,
+        h,
+        max_weight=128,
+        outstanding=outstanding,
+        ogss15=True,
+        base_addr=int(rng.integers(0, 30)),
+    )
+    n = int(rng.integers(1, 5))
+    frames = [rng.integers(0, 256, (3 * h // 2, 3 * w // 2, 3), dtype=np.uint8) for _ in range(n)]
+    cmds = [load(1, 1.5)] + [accumulate(1, 1.5) for _ in range(n - 1)]
+    cmds += [resolve(9 * n), resolve(9 * n, rgb565=True, dither=True)]
+    lo = int(rng.integers(1, 8))
+    mem = MemoryConfig(
+        latency=(lo, lo + int(rng.integers(0, 12))),
+        words_per_clock=float(rng.choice([0.5, 1.0, 2.0])),
+        stall_prob=float(rng.uniform(0, 0.3)),
+        seed=case,
+    )
+    _check(
+        dut,
+        cmds,
+        frames,
+        mem,
+        seed=case,
+        valid_prob=float(rng.uniform(0.4, 1.0)),
+        ready_prob=float(rng.uniform(0.3, 1.0)),
+    )

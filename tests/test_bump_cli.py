@@ -26,6 +26,7 @@ def check_report(out: Path, min_fragments: int):
     assert rep["max_abs_error"] <= 2, rep
     assert rep["fragments"] >= min_fragments
     assert rep["cycles"] >= rep["fragments"] + rep["latency"]
+    assert rep["busy_cycles"] == rep["fragments"] and rep["idle_cycles"] > 0
     return rep
 
 

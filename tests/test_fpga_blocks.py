@@ -259,9 +259,9 @@ def test_gouraud_lint_and_cross_simulate(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["accum", "pixel"])
+@pytest.mark.parametrize("name", ["accum", "pixel", "top"])
 def test_memory_port_blocks_export_and_lint(tmp_path, name):
-    # their cross-simulation needs a memory model in the harness (not yet: see docs)
+    # their cross-simulation (the harness plays the memory) is in test_compiled_memory.py
     desc = export_block(name, None, tmp_path)
     _lint_ok(desc["lint"])
     assert any(p["name"].endswith("read_req__payload") for p in desc["ports"])

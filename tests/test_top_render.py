@@ -213,3 +213,68 @@ def test_read_color_helper_consistent():
     frame = read_color(mem, plan.pixel, 6, 4)
     assert frame[1, 1].tolist() == [10, 20, 30]
     assert frame[0, 0].tolist() == plan.background_u8.tolist()
+
+
+def test_cli_dispatches_to_top_and_writes_csv(tmp_path, capsys):
+    """`akcel render SCENE --backend rtl` picks the top for a hardware-level scene without
+    AA; report.json and report.csv agree; `--backend fixed` renders the same frame."""
+    import csv
+    import json
+
+    from sim.cli import main
+    from sim.compare import load_rgb
+
+    out = tmp_path / "rtl"
+    args = ["render", "gouraud_tri", "--size", "12x9", "--no-progress"]
+    assert main([*args, "--backend", "rtl", "--out", str(out)]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["fill_rate_mpix_s"] > 0 and rep["clock_mhz"] == rp.CLOCK_MHZ  # the top's report
+    assert rep["fragments"]["written"] > 0
+    rows = dict(csv.reader((out / "report.csv").read_text().splitlines()[1:]))
+    assert int(rows["cycles"]) == rep["cycles"]
+    assert int(rows["memory.clients.depth.reads"]) == rep["memory"]["clients"]["depth"]["reads"]
+    fixed = tmp_path / "fixed"
+    assert main([*args, "--backend", "fixed", "--out", str(fixed)]) == 0
+    assert np.array_equal(load_rgb(out / "frame.png"), load_rgb(fixed / "frame.png"))
+    assert "PSNR" in capsys.readouterr().out
+
+
+def test_split_bands_is_exact():
+    """Cutting commands into interleaved bands keeps every fragment bit for bit (the
+    integer model of the cut commands against the uncut ones), for several band heights."""
+    from model.raster_int import rasterize_commands
+    from sim.driver import split_bands
+
+    scene = _random_scene(8, 40, 30, 12)
+    plan = plan_pass(scene)
+    whole = rasterize_commands(plan.cmds)
+    key = np.lexsort((whole.x, whole.y, whole.cmd))
+    for band_rows, pipes in ((1, 2), (3, 4), (8, 2), (64, 4)):
+        parts = split_bands(plan.cmds, band_rows, pipes)
+        frags = [rasterize_commands(p) for p in parts]
+        for k, f in enumerate(frags):
+            assert np.all((f.y // band_rows) % pipes == k)  # each pipe draws only its bands
+        x = np.concatenate([f.x for f in frags])
+        y = np.concatenate([f.y for f in frags])
+        tri = np.concatenate([p.tri[f.cmd] for p, f in zip(parts, frags)])
+        order = np.lexsort((x, y, tri))
+        assert x.size == whole.x.size
+        assert np.array_equal(x[order], whole.x[key]) and np.array_equal(y[order], whole.y[key])
+        for ch in "rgbaz":
+            v = np.concatenate([f.values[ch] for f in frags])
+            assert np.array_equal(v[order], whole.values[ch][key]), (band_rows, ch)
+
+
+def test_top_pipes_bitexact_and_faster():
+    """pipes=4 (scan-line bands, one memory channel per pipe) renders the same frame as
+    the one-pipe integer model, in fewer cycles than pipes=1."""
+    scene = _random_scene(9, 12, 8, 3)
+    fixed = rp.run_fixed(plan_pass(scene))
+    cycles = {}
+    for pipes in (1, 4):
+        plan = plan_pass(scene, pipes=pipes, band_rows=2)
+        run = rp.run_top(plan, memory=BoardMemoryConfig(latency=4))
+        _assert_frame(run.frame, fixed.frame)
+        assert run.counters["pixel_written"] == fixed.counters["written"]
+        cycles[pipes] = run.counters["active_cycles"]
+    assert cycles[4] < 0.7 * cycles[1], cycles
