@@ -160,6 +160,13 @@ BLOCKS: dict[str, Block] = {
             _sampler_texture,
         ),
         Block(
+            "top4",
+            "hdl.top",
+            "MultiPipeTop",
+            "four accelerator pipes, scan-line bands, one memory channel each",
+            {"pipes": 4},
+        ),
+        Block(
             "top",
             "hdl.top",
             ("AcceleratorTop", "AkcelTop", "Accelerator", "Top"),
@@ -245,5 +252,12 @@ def parse_params(block: Block | str, text: str | None) -> dict:
             raise RegistryError(
                 f"block {block.name!r} has no parameter {key!r}; parameters (defaults): {allowed}"
             )
-        out[key] = _convert(block, key, value.strip(), defaults.get(key))
+        default = defaults.get(key)
+        note = str(known[key].annotation)
+        if default is None and not any(t in note for t in ("int", "float", "str", "bool")):
+            raise RegistryError(
+                f"block {block.name!r}: parameter {key!r} ({note}) cannot be "
+                "set from the command line; use the Python API"
+            )
+        out[key] = _convert(block, key, value.strip(), default)
     return out

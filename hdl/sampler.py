@@ -154,9 +154,12 @@ class TextureSampler(wiring.Component):
         with m.If(ctl.en):
             m.d.sync += [r.eq(c) for r, c in zip(tx + ty, tx_now + ty_now)]
         if self.filter == "bilinear":
+            # the weights and their complements 2^F - w, registered so that the blend's
+            # multipliers start from flip-flops
             fu, fv = Signal(f, name="fu"), Signal(f, name="fv")
+            gu, gv = Signal(f + 1, name="gu"), Signal(f + 1, name="gv")
             with m.If(ctl.en):
-                m.d.sync += [fu.eq(su[:f]), fv.eq(sv[:f])]
+                m.d.sync += [fu.eq(su[:f]), fv.eq(sv[:f]), gu.eq(one - su[:f]), gv.eq(one - sv[:f])]
 
         # stage 2: block fetch, tap order 00, 10, 01, 11
         taps = [(0, 0), (1, 0), (0, 1), (1, 1)][: self.taps]
@@ -186,7 +189,9 @@ class TextureSampler(wiring.Component):
         # stages 7-10: blend, a register after every multiply and every add
         dl = decoder_latency(self.mode)
         fu_d = delay(m, ctl, fu, 1 + dl, "fu")
+        gu_d = delay(m, ctl, gu, 1 + dl, "gu")
         fv_d = delay(m, ctl, fv, 3 + dl, "fv")
+        gv_d = delay(m, ctl, gv, 3 + dl, "gv")
         for ch in range(4):
             t00, t10, t01, t11 = (t[ch] for t in texels)
             prods = [Signal(8 + f, name=f"h{k}_{ch}") for k in range(4)]
@@ -196,13 +201,13 @@ class TextureSampler(wiring.Component):
             out = Signal(8, name=f"out{ch}")
             with m.If(ctl.en):
                 m.d.sync += [
-                    prods[0].eq(t00 * (one - fu_d)),
+                    prods[0].eq(t00 * gu_d),
                     prods[1].eq(t10 * fu_d),
-                    prods[2].eq(t01 * (one - fu_d)),
+                    prods[2].eq(t01 * gu_d),
                     prods[3].eq(t11 * fu_d),
                     top.eq(prods[0] + prods[1]),
                     bot.eq(prods[2] + prods[3]),
-                    vert[0].eq(top * (one - fv_d)),
+                    vert[0].eq(top * gv_d),
                     vert[1].eq(bot * fv_d),
                     out.eq((vert[0] + vert[1] + (1 << (2 * f - 1))) >> (2 * f)),
                 ]

@@ -109,8 +109,9 @@ class AcceleratorTop(wiring.Component):
 
     Parameters: ``fmt`` (the rasterizer's :class:`~model.setup.RasterFormat`, default
     Gouraud RGBA + Z16), ``addr_bits`` (word address width of the external memory),
-    ``pipes`` (1: more pipes are not built yet), ``queue_depth`` (the pixel engine's reads
-    in flight per port), ``max_outstanding`` (reads in flight at the external memory).
+    ``pipes`` (1; several pipes are :class:`MultiPipeTop`), ``queue_depth`` (the pixel
+    engine's reads in flight per port), ``max_outstanding`` (reads in flight at the
+    external memory).
 
     Ports
     -----
@@ -153,7 +154,7 @@ class AcceleratorTop(wiring.Component):
                 f"accelerator top: the rasterizer must iterate r, g, b, a, z, not {names}"
             )
         if pipes != 1:
-            raise ConfigError(f"accelerator top: pipes={pipes}: only 1 pipe is built so far")
+            raise ConfigError(f"accelerator top: pipes={pipes}: one pipe (see MultiPipeTop)")
         self._MustUse__silence = False
         self.addr_bits = addr_bits
         self.pipes = pipes

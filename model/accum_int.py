@@ -20,9 +20,10 @@ memory word). Operations, each over a whole frame, in the order the hardware run
   ``t <= 255*divisor + divisor//2``, checked residue by residue, and exhaustively in the
   tests); saturated to 255. Output RGB888, or RGB565 through the Voodoo dither formula.
 
-The total weight ``sum of weight * scale**2`` (9 per 1.5 x 1.5 pass) since the last clear/load may not exceed
-``max_weight`` (the channel width follows from it); more is a :class:`ConfigError`, as is
-a frame that does not fit the memory's address space or channels that do not fit a word.
+The total weight ``sum of weight * scale**2`` (9 per 1.5 x 1.5 pass) since the last
+clear/load may not exceed ``max_weight`` (the channel width follows from it); more is a
+:class:`ConfigError`, as is a frame that does not fit the memory's address space or
+channels that do not fit a word.
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ RESULTS = ROOT / "build" / "fpga" / "results.json"
 PAGE = ROOT / "docs" / "fpga.md"
 
 #: the issue's targets: every block >= 125 MHz on the LFE5U-25F; DXT1 lane <= 250 LUTs, no DSP
-FMAX_TARGET_MHZ = {"ecp5-25k": 125.0}
+FMAX_TARGET_MHZ = {"ecp5-25k": 125.0}  # the top's target (100 MHz, 85F) is in write_page
 DXT1_LUT_LIMIT = 250
 
 
@@ -150,6 +150,8 @@ def write_page(results: dict, missing: dict[str, str]) -> str:
                 continue
             if "error" in rep:
                 lines.append(f"| {name} | {tname} | failed | | | | | | {rep['error'][:120]} |")
+                if tname in FMAX_TARGET_MHZ or (name == "top" and tname == "ecp5-85k"):
+                    checks.append(f"- {name} on {tname}: **MISSED**: {rep['error'][:160]}")
                 continue
             w = rep.get("wrapper", {})
             lines.append(
@@ -158,6 +160,8 @@ def write_page(results: dict, missing: dict[str, str]) -> str:
                 f" | {_fmt_path(rep.get('critical_path'))} |"
             )
             limit = FMAX_TARGET_MHZ.get(tname)
+            if name == "top":  # the top: >= 100 MHz with pipes=1, fitting an LFE5U-85F
+                limit = 100.0 if tname == "ecp5-85k" else None
             if limit is not None:
                 ok = rep["fmax_mhz"] is not None and rep["fmax_mhz"] >= limit
                 checks.append(

@@ -86,6 +86,8 @@ def test_registry_names_and_typed_params():
         parse_params("dxt1", "lane=4")
     with pytest.raises(RegistryError, match="not key=value"):
         parse_params("dxt1", "lanes")
+    with pytest.raises(RegistryError, match="'fmt' .*cannot be set from the command line"):
+        parse_params("gouraud", "fmt=x")
     with pytest.raises(RegistryError, match="unknown block 'dxt2'.*dxt1"):
         get_block("dxt2")
 

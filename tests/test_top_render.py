@@ -8,6 +8,8 @@ and pysim == compiled (frames and cycle counts) on a small frame.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -88,6 +90,7 @@ def test_top_register_write_between_draws():
     cmds_b = setup_hw_scene(b, plan.fmt)
     extra = command_words(plan.fmt, cmds_b, {REG_CONTROL: control_word(plan.mode, cfg2)})
     plan.words = plan.words + extra
+    plan.pipe_words = [plan.words]
     # the integer model: draw A with the first registers, then draw B with the second
     fixed_a = rp.run_fixed(plan)
     plan_b = plan_pass(b)
@@ -136,12 +139,12 @@ def test_fixed_model_psnr_builtin_scenes():
 def test_supports_and_errors():
     assert rp.supports(load_scene("gouraud_tri"))
     assert not rp.supports(load_scene("aa_lines"))
-    assert not rp.supports(load_scene("demo"))
+    assert not rp.supports(SimpleNamespace(aa="none", name="not a HwScene"))
     scene = load_scene("gouraud_tri", size=(8, 6))
     with pytest.raises(AkcelError, match="engine"):
         rp.run_top(plan_pass(scene), engine="spice")
     with pytest.raises(AkcelError, match="pipes"):
-        rp.render(scene, pipes=4, progress=False)
+        rp.render(scene, pipes=3, progress=False)
     with pytest.raises(AkcelError, match="without AA"):
         rp.render_fixed(load_scene("aa_lines"))
 
