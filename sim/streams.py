@@ -176,7 +176,15 @@ def run_streams(
                 ctx.set(port.payload.as_value() if hasattr(port.payload, "as_value")
                         else port.payload, item)
                 ctx.set(port.valid, 1)
-                await ctx.tick().until(port.ready)
+                # wait for the transfer edge, but give up at the deadline so that a block
+                # that stops accepting input fails the run instead of hanging it
+                while True:
+                    *_, ready = await ctx.tick().sample(port.ready)
+                    if ready:
+                        break
+                    if state["cycle"] > max_cycles:
+                        ctx.set(port.valid, 0)
+                        return
                 result.in_cycles[name].append(state["cycle"])
                 ctx.set(port.valid, 0)
             state["inputs_done"] += 1

@@ -76,3 +76,22 @@ def test_lost_items_are_caught():
     with pytest.raises(StreamTimeout, match="of 100 items"):
         run_streams(AddPipe(drop_every=7), {"i": pack(Item, {"a": range(100), "b": [0] * 100})},
                     {"o": 100}, max_cycles=2000)
+
+
+class NeverReady(wiring.Component):
+    """A broken block that never accepts input."""
+
+    def __init__(self):
+        super().__init__({"i": In(stream.Signature(Item)), "o": Out(stream.Signature(Sum))})
+
+    def elaborate(self, platform):
+        m = Module()
+        dummy = Signal()
+        m.d.sync += dummy.eq(~dummy)
+        return m
+
+
+def test_stalled_input_fails_instead_of_hanging():
+    with pytest.raises(StreamTimeout, match="0 of 5 items"):
+        run_streams(NeverReady(), {"i": pack(Item, {"a": range(5), "b": [0] * 5})}, {"o": 5},
+                    max_cycles=300)
