@@ -217,7 +217,8 @@ class PixelEngine(wiring.Component):
         # Hazard tracking: every fragment from issue until its writes are accepted holds a
         # slot of a ring (allocated in issue order, freed in retire order) with its (x, y).
         # The fragment entering the issue stage (E2) is compared with every slot while in
-        # E1; the match vector and its OR over the valid slots (``conflict``) are registered.
+        # E1 and the match vector is registered: the issue decision is an AND-OR of
+        # registers. (Registering the OR as well measured slower after place and route.)
         c = self.cam_slots
         cam_valid = Signal(c)
         cam_x = Array(Signal(self.x_bits, name=f"cam_x{k}") for k in range(c))
@@ -238,11 +239,8 @@ class PixelEngine(wiring.Component):
         rctl = PipeCtrl(m, r_in, w_out, depth=rs, name="resolve")
         head_entry = data.View(entry_layout, queue.r_data)
 
-        # conflict == (issue_match & cam_valid).any() at all times, kept as a register (next
-        # state below) so that the OR over the slots is not on the issue -> enable path
-        conflict = Signal()
         hazard = Signal()
-        m.d.comb += hazard.eq(conflict & (need_zr | need_cr))
+        m.d.comb += hazard.eq((issue_match & cam_valid).any() & (need_zr | need_cr))
 
         zr_sent = Signal()
         cr_sent = Signal()
@@ -324,18 +322,11 @@ class PixelEngine(wiring.Component):
         # E1's fragment against every slot; the slot the issuing fragment takes on this very
         # edge holds its (x, y) from the next cycle on, so compare with it for that one
         issuing_same = (ei_frag.x == e1_frag.x) & (ei_frag.y == e1_frag.y)
-        kept = cam_valid & ~clr_mask  # slots still valid after this edge, new one aside
-        slot_same = Signal(c)
-        for k in range(c):
-            m.d.comb += slot_same[k].eq((cam_x[k] == e1_frag.x) & (cam_y[k] == e1_frag.y))
         with m.If(ectl.en):
             for k in range(c):
+                slot_same = (cam_x[k] == e1_frag.x) & (cam_y[k] == e1_frag.y)
                 mine = issue & (cam_tail == k)
-                m.d.sync += issue_match[k].eq(Mux(mine, issuing_same, slot_same[k]))
-            # the issuing fragment's slot was free (kept is 0 there): its term is issuing_same
-            m.d.sync += conflict.eq((slot_same & kept).any() | (issue & issuing_same))
-        with m.Else():
-            m.d.sync += conflict.eq((issue_match & kept).any())
+                m.d.sync += issue_match[k].eq(Mux(mine, issuing_same, slot_same))
 
         # ---- R1: depth compare, destination colour unpack ---------------------------
         zword = zresp.r_data
