@@ -131,11 +131,6 @@ class Rasterizer(wiring.Component):
         grows = [Signal(name=f"e{e}_grows") for e in range(3)]  # e_dx > 0: a left edge
         val = [[Signal(signed(ew), name=f"e{e}_at{c}") for c in LOOKAHEAD] for e in range(3)]
         row = [[Signal(signed(ew), name=f"e{e}_row{c}") for c in LOOKAHEAD] for e in range(3)]
-        # registered coverage flags of the current look-ahead values (timing: the decision
-        # starts from flip-flops, the flags of every possible next state are computed from
-        # the sums' sign bits in parallel with it)
-        left = [Signal(name=f"left{c}") for c in LOOKAHEAD]  # some growing edge < 0 at x+c
-        right = [Signal(name=f"right{c}") for c in LOOKAHEAD]  # some other edge < 0 at x+c
         chans = []
         for a in fmt.attrs:
             w = a.fmt.width
@@ -149,16 +144,15 @@ class Rasterizer(wiring.Component):
                 )
             )
 
-        def flags(values, grow):
-            """(left, right) bits per look-ahead for edge values[e][k] and grow[e]."""
-            lf, rt = [], []
-            for k in range(nk):
-                neg = [values[e][k][-1] for e in range(3)]
-                lf.append((neg[0] & grow[0]) | (neg[1] & grow[1]) | (neg[2] & grow[2]))
-                rt.append((neg[0] & ~grow[0]) | (neg[1] & ~grow[1]) | (neg[2] & ~grow[2]))
-            return lf, rt
-
-        # ---- decision, from registered bits only (flags, remain vs constants)
+        # ---- decision, from registered bits only (sign bits, flags, remain vs constants)
+        left = [Signal(name=f"left{c}") for c in LOOKAHEAD]  # some growing edge < 0 at x+c
+        right = [Signal(name=f"right{c}") for c in LOOKAHEAD]  # some other edge < 0 at x+c
+        for k in range(nk):
+            neg = [val[e][k][-1] for e in range(3)]
+            m.d.comb += left[k].eq((neg[0] & grows[0]) | (neg[1] & grows[1]) | (neg[2] & grows[2]))
+            m.d.comb += right[k].eq(
+                (neg[0] & ~grows[0]) | (neg[1] & ~grows[1]) | (neg[2] & ~grows[2])
+            )
         fits = [Signal(name=f"fits{1 << k}") for k in range(nk)]  # x + 2**k < x1
         for k in range(nk):
             m.d.comb += fits[k].eq(remain > (1 << k))
@@ -178,98 +172,80 @@ class Rasterizer(wiring.Component):
         m.d.comb += stay.eq(
             Mux(inside, ~right[1] & fits[0], ~right[0] & ~right_at_jump & fits_at_jump)
         )
-        # Every walker register takes: go ? <stepped> : alt, where alt (load / next row /
-        # hold) depends on registered bits only, so the late stay/step reach each
-        # flip-flop through one 2:1 and one 5:1 select.
-        adv = Signal()  # the walker advances this clock
-        go = Signal()  # ... within its row
-        load = Signal()  # takes the buffered command, unless go
-        next_row = Signal()  # steps down a row, unless go
-        m.d.comb += [
-            adv.eq(en & active),
-            go.eq(adv & stay),
-            load.eq(p_valid & en & (~active | last_row)),
-            next_row.eq(adv & ~last_row),
-            take.eq(load & ~go),
-        ]
+        done = Signal()
+        m.d.comb += done.eq(active & ~stay & last_row)
+        m.d.comb += take.eq(p_valid & en & (~active | done))
 
-        def update(reg, stepped, row_value, load_value):
-            alt = Mux(load, load_value, Mux(next_row, row_value, reg))
-            m.d.sync += reg.eq(Mux(go, stepped, alt))
-
-        def select_step(value, inc, name):
-            # all five step sizes added in parallel; the decision only selects
+        def stepped(value, inc, name):
+            # all five step sizes added in parallel; the decision only selects (timing)
             sums = []
             for k in range(nk):
                 s_k = Signal(value.shape(), name=f"{name}_plus{1 << k}")
-                m.d.comb += s_k.eq(value + (inc << k) if inc is not None else value + (1 << k))
+                m.d.comb += s_k.eq(value + (inc << k))
                 sums.append(s_k)
             out = Signal(value.shape(), name=f"{name}_next")
             with m.Switch(step):
                 for k in range(nk):
                     with m.Case(k):
                         m.d.comb += out.eq(sums[k])
-            return out, sums
+            return out
 
-        row_next = [
-            [Signal(signed(ew), name=f"e{e}_row{c}_next") for c in LOOKAHEAD] for e in range(3)
+        nxt_val = [
+            [stepped(val[e][k], ea[e], f"e{e}_at{c}") for k, c in enumerate(LOOKAHEAD)]
+            for e in range(3)
         ]
-        stepped_val = [[None] * nk for _ in range(3)]
-        sums_val = [[None] * nk for _ in range(3)]
-        for e in range(3):
-            for k, c in enumerate(LOOKAHEAD):
-                m.d.comb += row_next[e][k].eq(row[e][k] + eb[e])
-                stepped_val[e][k], sums_val[e][k] = select_step(val[e][k], ea[e], f"e{e}_at{c}")
-                update(val[e][k], stepped_val[e][k], row_next[e][k], p_look[e][k])
-                update(row[e][k], row[e][k], row_next[e][k], p_look[e][k])
-
-        # flags of each possible next state
-        p_grows = [p_cmd[f"e{e}_dx"] > 0 for e in range(3)]
-        p_left, p_right = flags(p_look, p_grows)
-        r_left, r_right = flags(row_next, grows)
-        s_flags = [
-            flags([[sums_val[e][k][s] for k in range(nk)] for e in range(3)], grows)
-            for s in range(nk)
-        ]
-        for k in range(nk):
-            for bit, pick in ((left[k], 0), (right[k], 1)):
-                sel = Signal(name=f"{bit.name}_next")
-                with m.Switch(step):
-                    for s in range(nk):
-                        with m.Case(s):
-                            m.d.comb += sel.eq(s_flags[s][pick][k])
-                update(bit, sel, (r_left, r_right)[pick][k], (p_left, p_right)[pick][k])
-
-        x_stepped, _ = select_step(x, None, "x")
-        update(x, x_stepped, x0, p_cmd.x0)
-        remain_sums = [remain - (1 << k) for k in range(nk)]
-        remain_stepped = Signal.like(remain)
-        with m.Switch(step):
-            for k in range(nk):
-                with m.Case(k):
-                    m.d.comb += remain_stepped.eq(remain_sums[k])
-        update(remain, remain_stepped, width, p_width)
-        update(y, y, y + 1, p_cmd.y0)
-        update(last_row, last_row, y + 2 == y1, p_last_row)
-        for reg, value in (
-            [(x0, p_cmd.x0), (y1, p_cmd.y1), (width, p_width)]
-            + [(ea[e], p_cmd[f"e{e}_dx"]) for e in range(3)]
-            + [(eb[e], p_cmd[f"e{e}_dy"]) for e in range(3)]
-            + [(grows[e], p_grows[e]) for e in range(3)]
-        ):
-            update(reg, reg, reg, value)
-        for a, p, prow, dx, dy in chans:
-            p_stepped, _ = select_step(p, dx, a.name)
-            row_p = Signal.like(p, name=f"{a.name}_row_next")
-            m.d.comb += row_p.eq(prow + dy)
-            update(p, p_stepped, row_p, p_cmd[a.name])
-            update(prow, prow, row_p, p_cmd[a.name])
-            update(dx, dx, dx, p_cmd[f"{a.name}_dx"])
-            update(dy, dy, dy, p_cmd[f"{a.name}_dy"])
+        nxt_p = [stepped(p, dx, a.name) for a, p, _prow, dx, _dy in chans]
+        with m.If(en & active):
+            with m.If(stay):
+                m.d.sync += [x.eq(x + (1 << step)), remain.eq(remain - (1 << step))]
+                for e in range(3):
+                    for k in range(nk):
+                        m.d.sync += val[e][k].eq(nxt_val[e][k])
+                for (_a, p, _prow, _dx, _dy), nxt in zip(chans, nxt_p):
+                    m.d.sync += p.eq(nxt)
+            with m.Elif(~last_row):
+                m.d.sync += [
+                    y.eq(y + 1),
+                    x.eq(x0),
+                    remain.eq(width),
+                    last_row.eq(y + 2 == y1),
+                ]
+                for e in range(3):
+                    for k in range(nk):
+                        m.d.sync += [
+                            val[e][k].eq(row[e][k] + eb[e]),
+                            row[e][k].eq(row[e][k] + eb[e]),
+                        ]
+                for _a, p, prow, _dx, dy in chans:
+                    m.d.sync += [p.eq(prow + dy), prow.eq(prow + dy)]
+            with m.Else():
+                m.d.sync += active.eq(0)
         with m.If(take):
-            m.d.sync += active.eq(1)
-        with m.Elif(adv & ~stay & last_row):
-            m.d.sync += active.eq(0)
+            m.d.sync += [
+                active.eq(1),
+                x.eq(p_cmd.x0),
+                y.eq(p_cmd.y0),
+                x0.eq(p_cmd.x0),
+                y1.eq(p_cmd.y1),
+                width.eq(p_width),
+                remain.eq(p_width),
+                last_row.eq(p_last_row),
+            ]
+            for e in range(3):
+                m.d.sync += [
+                    ea[e].eq(p_cmd[f"e{e}_dx"]),
+                    eb[e].eq(p_cmd[f"e{e}_dy"]),
+                    grows[e].eq(p_cmd[f"e{e}_dx"] > 0),
+                ]
+                for k in range(nk):
+                    m.d.sync += [val[e][k].eq(p_look[e][k]), row[e][k].eq(p_look[e][k])]
+            for a, p, prow, dx, dy in chans:
+                m.d.sync += [
+                    p.eq(p_cmd[a.name]),
+                    prow.eq(p_cmd[a.name]),
+                    dx.eq(p_cmd[f"{a.name}_dx"]),
+                    dy.eq(p_cmd[f"{a.name}_dy"]),
+                ]
 
         # ---- output register: round and clamp the iterated values of the emitted pixel
         out = self.frag.payload

@@ -24,7 +24,19 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from amaranth.hdl import Cat, Const, Elaboratable, Module, Shape, Signal, Value, ValueCastable
+from amaranth.hdl import (
+    Cat,
+    ClockDomain,
+    ClockSignal,
+    Const,
+    Elaboratable,
+    Module,
+    ResetSignal,
+    Shape,
+    Signal,
+    Value,
+    ValueCastable,
+)
 from amaranth.lib import data, stream, wiring
 
 from hdl.registry import get_block
@@ -290,6 +302,8 @@ class RegisteredWrapper(Elaboratable):
             self._plan.append((member.flow, v, Signal(len(v), name=name), name))
         self.in_bits = sum(len(v) for flow, v, _p, _n in self._plan if flow == wiring.In)
         self.out_bits = sum(len(v) for flow, v, _p, _n in self._plan if flow == wiring.Out)
+        self.clk = Signal(name="clk")
+        self.rst = Signal(name="rst")
         self.si = Signal(name="si")
         self.so = Signal(name="so")
         self.overhead_luts = 0
@@ -305,12 +319,14 @@ class RegisteredWrapper(Elaboratable):
     def port_map(self):
         from amaranth.hdl import _ir
 
+        out = {
+            "clk": (self.clk, _ir.PortDirection.Input),
+            "rst": (self.rst, _ir.PortDirection.Input),
+        }
         if self.pins == "serial":
-            return {
-                "si": (self.si, _ir.PortDirection.Input),
-                "so": (self.so, _ir.PortDirection.Output),
-            }
-        out = {}
+            out["si"] = (self.si, _ir.PortDirection.Input)
+            out["so"] = (self.so, _ir.PortDirection.Output)
+            return out
         for flow, _v, pin, name in self._plan:
             out[name] = (
                 pin,
@@ -321,6 +337,17 @@ class RegisteredWrapper(Elaboratable):
     def elaborate(self, platform):
         m = Module()
         m.submodules.dut = self.block
+        # the reset pin is registered too (a reset-less "pins" domain on the same clock),
+        # so a pin-to-every-flop reset route does not pose as the critical path
+        m.domains.pins = ClockDomain("pins", reset_less=True)
+        m.domains.sync = ClockDomain("sync")
+        rst_q = Signal(name="rst_reg", init=1)
+        m.d.comb += [
+            ClockSignal("pins").eq(self.clk),
+            ClockSignal("sync").eq(self.clk),
+            ResetSignal("sync").eq(rst_q),
+        ]
+        m.d.pins += rst_q.eq(self.rst)
         if self.pins == "direct":
             for flow, v, pin, name in self._plan:
                 reg = Signal(len(v), name=f"{name}_reg")
@@ -439,8 +466,10 @@ def _cell_counts(stat: dict) -> dict[str, int]:
 
 def _critical_path(report: dict) -> dict | None:
     paths = report.get("critical_paths") or []
+    # the clock-to-clock path sets fmax; pin paths ("<async>") are reported by nextpnr too
+    internal = [p for p in paths if "<async>" not in (p.get("from"), p.get("to"))]
     best = None
-    for p in paths:
+    for p in internal or paths:
         steps = p.get("path") or []
         if not steps:
             continue
@@ -598,10 +627,10 @@ def synth_block(
             "in_bits": wrapper.in_bits,
             "out_bits": wrapper.out_bits,
             "overhead_luts": wrapper.overhead_luts,
-            "port_register_ffs": wrapper.in_bits + wrapper.out_bits + wrapper.overhead_ffs,
+            "port_register_ffs": wrapper.in_bits + wrapper.out_bits + wrapper.overhead_ffs + 1,
         },
         "block_luts": int(luts) - wrapper.overhead_luts,
-        "block_ffs": int(ffs) - wrapper.in_bits - wrapper.out_bits - wrapper.overhead_ffs,
+        "block_ffs": int(ffs) - wrapper.in_bits - wrapper.out_bits - wrapper.overhead_ffs - 1,
         "lut_count": lut_note,
         "yosys_cells": dict(sorted(cells.items())),
         "nextpnr_utilization": {k: v for k, v in util.items() if v},

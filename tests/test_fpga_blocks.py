@@ -188,7 +188,7 @@ def test_registered_wrapper_counts_its_overhead():
     assert (w.in_bits, w.out_bits) == (68 + 2, 32 + 2)
     # 34 output bits -> 9 -> 3 -> 1 XOR4 nodes
     assert w.overhead_luts == 9 + 3 + 1
-    assert set(w.port_map()) == {"si", "so"}
+    assert set(w.port_map()) == {"clk", "rst", "si", "so"}
     direct = RegisteredWrapper(_probe(get_block("dxt1")), pins="direct")
     direct._MustUse__silence = True
     assert "i__payload" in direct.port_map()
