@@ -135,7 +135,10 @@ def run_streams(
     rng = random.Random(seed)
     total_in = sum(len(v) for v in inputs.values())
     total_out = sum(outputs.values())
-    if max_cycles is None:
+    if max_cycles is None and finish is not None:
+        # the finish testbench decides when the run is over and keeps its own deadline
+        max_cycles = float("inf")
+    elif max_cycles is None:
         slow = 1.0 / max(1e-3, min(valid_prob, ready_prob))
         max_cycles = int(200 + 4 * slow * (total_in + total_out)) + 1000
     result = StreamRun({k: [] for k in outputs}, 0, {k: [] for k in outputs},
