@@ -221,6 +221,8 @@ class LightingUnit(wiring.Component):
             17,
             _Staged(sn.value[36 - li.RSQRT_INDEX_BITS : 36], sn.stage),
         )
+        # the block RAM's clock-to-out is slow: register its data before the multiplier
+        g0 = st.reg(unsigned(17), lambda x: x, g0, name=f"{name}_g0")
         g0sq = self._mul(st, unsigned(34), g0, g0, f"{name}_g0sq")
         a = st.reg(unsigned(18), lambda p: (p + (1 << 15)) >> 16, g0sq, name=f"{name}_a")
         bh = self._mul(st, unsigned(36), t_hi, a, f"{name}_bh")

@@ -82,24 +82,42 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("scene", nargs="?", default="demo", help="built-in scene name or JSON file")
     r.add_argument("--backend", choices=BACKENDS, default="model")
-    r.add_argument("--engine", choices=ENGINES, default="pysim",
-                   help="RTL simulator: Amaranth's pysim, or the compiled engine (rtl backend)")
+    r.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="pysim",
+        help="RTL simulator: Amaranth's pysim, or the compiled engine (rtl backend)",
+    )
     r.add_argument("--size", type=_parse_size, metavar="WxH", help="override the scene's size")
-    r.add_argument("--aa", metavar="MODE",
-                   help="override the AA mode: none, ogss2, rgss2, rgss4, grid4, grid16, jitterN")
-    r.add_argument("--pipes", type=int, choices=(1, 2, 4), default=1,
-                   help="fragment pipes in the RTL top (rtl backend)")
+    r.add_argument(
+        "--aa",
+        metavar="MODE",
+        help="override the AA mode: none, ogss2, rgss2, rgss4, grid4, grid16, jitterN",
+    )
+    r.add_argument(
+        "--pipes",
+        type=int,
+        choices=(1, 2, 4),
+        default=1,
+        help="fragment pipes in the RTL top (rtl backend)",
+    )
     r.add_argument("--save-passes", action="store_true", help="also write each AA pass as a PNG")
     r.add_argument("--vcd", metavar="FILE", help="dump a waveform of the RTL run (rtl backend)")
-    r.add_argument("--vcd-window", metavar="START:END",
-                   help="cycle window of the waveform dump (default: the first 2000 cycles)")
+    r.add_argument(
+        "--vcd-window",
+        metavar="START:END",
+        help="cycle window of the waveform dump (default: the first 2000 cycles)",
+    )
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
     r.set_defaults(func=cmd_render)
 
-    c = sub.add_parser("compare", help="compare two images: PSNR, max error, diff heatmap",
-                       description="Compare A.png with B.png: PSNR, max absolute error per "
-                       "channel, count of differing pixels; --diff writes a heatmap.")
+    c = sub.add_parser(
+        "compare",
+        help="compare two images: PSNR, max error, diff heatmap",
+        description="Compare A.png with B.png: PSNR, max absolute error per "
+        "channel, count of differing pixels; --diff writes a heatmap.",
+    )
     c.add_argument("a", metavar="A.png")
     c.add_argument("b", metavar="B.png")
     c.add_argument("--diff", metavar="D.png", help="write a diff heatmap here")

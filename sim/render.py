@@ -71,32 +71,51 @@ def render_command(args) -> int:
         for k, p in enumerate(golden.passes or []):
             save_png(out / f"pass{k:02d}.png", p)
         elapsed = time.perf_counter() - t0
-        (out / "report.json").write_text(json.dumps({
-            "scene": scene.name, "backend": "model", "width": golden.frame.shape[1],
-            "height": golden.frame.shape[0], "seconds": round(elapsed, 3),
-        }, indent=2) + "\n")
-        print(f"{scene.name}: golden model frame {golden.frame.shape[1]}x"
-              f"{golden.frame.shape[0]} in {elapsed:.2f} s -> {out / 'frame.png'}")
+        (out / "report.json").write_text(
+            json.dumps(
+                {
+                    "scene": scene.name,
+                    "backend": "model",
+                    "width": golden.frame.shape[1],
+                    "height": golden.frame.shape[0],
+                    "seconds": round(elapsed, 3),
+                },
+                indent=2,
+            )
+            + "\n"
+        )
+        print(
+            f"{scene.name}: golden model frame {golden.frame.shape[1]}x"
+            f"{golden.frame.shape[0]} in {elapsed:.2f} s -> {out / 'frame.png'}"
+        )
         return 0
 
     if args.backend == "fixed":
         mod = _try_import("sim.rtl_pipeline")
         if mod is None or not hasattr(mod, "render_fixed"):
-            raise AkcelError("--backend fixed needs the full pipeline's integer model, "
-                             "which is not built yet")
+            raise AkcelError(
+                "--backend fixed needs the full pipeline's integer model, which is not built yet"
+            )
         result = mod.render_fixed(scene)
     else:
         mod = rtl_path_for(scene)
-        result = mod.render(scene, engine=args.engine, pipes=args.pipes,
-                            progress=not args.no_progress, vcd=args.vcd,
-                            vcd_window=args.vcd_window)
+        result = mod.render(
+            scene,
+            engine=args.engine,
+            pipes=args.pipes,
+            progress=not args.no_progress,
+            vcd=args.vcd,
+            vcd_window=args.vcd_window,
+        )
     result.scene = scene.name
     report = write_render(result, out)
     elapsed = time.perf_counter() - t0
     from .compare import compare_images
 
-    print(f"{scene.name}: {result.backend}/{result.engine} {report['width']}x{report['height']}"
-          f" in {elapsed:.1f} s, {report['cycles']} cycles")
+    print(
+        f"{scene.name}: {result.backend}/{result.engine} {report['width']}x{report['height']}"
+        f" in {elapsed:.1f} s, {report['cycles']} cycles"
+    )
     print(format_summary(compare_images(result.frame, result.golden)))
     print(f"files: {out}/frame.png golden.png diff.png report.json")
     return 0

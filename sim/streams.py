@@ -141,8 +141,9 @@ def run_streams(
     elif max_cycles is None:
         slow = 1.0 / max(1e-3, min(valid_prob, ready_prob))
         max_cycles = int(200 + 4 * slow * (total_in + total_out)) + 1000
-    result = StreamRun({k: [] for k in outputs}, 0, {k: [] for k in outputs},
-                       {k: [] for k in inputs})
+    result = StreamRun(
+        {k: [] for k in outputs}, 0, {k: [] for k in outputs}, {k: [] for k in inputs}
+    )
     state = {"setup_done": setup is None, "cycle": 0, "inputs_done": 0}
     seeds = {name: rng.randrange(1 << 30) for name in list(inputs) + list(outputs)}
 
@@ -176,8 +177,10 @@ def run_streams(
             for item in items:
                 while valid_prob < 1.0 and r.random() >= valid_prob:
                     await ctx.tick()
-                ctx.set(port.payload.as_value() if hasattr(port.payload, "as_value")
-                        else port.payload, item)
+                ctx.set(
+                    port.payload.as_value() if hasattr(port.payload, "as_value") else port.payload,
+                    item,
+                )
                 ctx.set(port.valid, 1)
                 # wait for the transfer edge, but give up at the deadline so that a block
                 # that stops accepting input fails the run instead of hanging it

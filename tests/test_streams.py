@@ -59,8 +59,14 @@ def test_pipeline_under_gaps_and_backpressure(valid_prob, ready_prob):
     rng = np.random.default_rng(2)
     a = rng.integers(0, 256, 300)
     b = rng.integers(-256, 256, 300)
-    run = run_streams(AddPipe(), {"i": pack(Item, {"a": a, "b": b})}, {"o": 300},
-                      seed=3, valid_prob=valid_prob, ready_prob=ready_prob)
+    run = run_streams(
+        AddPipe(),
+        {"i": pack(Item, {"a": a, "b": b})},
+        {"o": 300},
+        seed=3,
+        valid_prob=valid_prob,
+        ready_prob=ready_prob,
+    )
     got = unpack(Sum, run.outputs["o"])
     assert np.array_equal(got["s"], a + 2 * b)
     assert np.array_equal(got["a"], a)
@@ -74,8 +80,12 @@ def test_full_throughput_without_gaps():
 
 def test_lost_items_are_caught():
     with pytest.raises(StreamTimeout, match="of 100 items"):
-        run_streams(AddPipe(drop_every=7), {"i": pack(Item, {"a": range(100), "b": [0] * 100})},
-                    {"o": 100}, max_cycles=2000)
+        run_streams(
+            AddPipe(drop_every=7),
+            {"i": pack(Item, {"a": range(100), "b": [0] * 100})},
+            {"o": 100},
+            max_cycles=2000,
+        )
 
 
 class NeverReady(wiring.Component):
@@ -93,5 +103,6 @@ class NeverReady(wiring.Component):
 
 def test_stalled_input_fails_instead_of_hanging():
     with pytest.raises(StreamTimeout, match="0 of 5 items"):
-        run_streams(NeverReady(), {"i": pack(Item, {"a": range(5), "b": [0] * 5})}, {"o": 5},
-                    max_cycles=300)
+        run_streams(
+            NeverReady(), {"i": pack(Item, {"a": range(5), "b": [0] * 5})}, {"o": 5}, max_cycles=300
+        )
