@@ -149,8 +149,8 @@ class LightingUnit(wiring.Component):
     register stages, so the registers must be stable 2 clocks before the first fragment
     of a draw is accepted.
 
-    Latency :attr:`latency` clocks: ``phong`` 43 (height source 46), ``blinn`` 58,
-    ``seed`` 41, for any number of lights; throughput one fragment per clock
+    Latency :attr:`latency` clocks: ``phong`` 44 (height source 47), ``blinn`` 60,
+    ``seed`` 42, for any number of lights; throughput one fragment per clock
     (:class:`hdl.pipe.PipeCtrl`, globally stalled). Every multiply has its operands and
     its product registered and is at most 18x18 (signed x signed or unsigned x
     unsigned, an unsigned operand against a signed one at most 17 bits): one
@@ -202,7 +202,7 @@ class LightingUnit(wiring.Component):
         return st.reg(shape, lambda x, y: x * y, a, b, name=name)
 
     def _renormalize(self, st: _Stages, v, name: str):
-        """:func:`model.lighting_int.renormalize`: 16 stages, 10 multipliers."""
+        """:func:`model.lighting_int.renormalize`: 17 stages, 10 multipliers."""
         sq = [self._mul(st, unsigned(35), c, c, f"{name}_sq{i}") for i, c in enumerate(v)]
         s = st.reg(unsigned(36), lambda a, b, c: a + b + c, *sq, name=f"{name}_s")
 
