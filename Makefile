@@ -16,8 +16,15 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# The demo scene itself (textures, bump, lighting, AA) renders through the golden model until
+# the accelerator top carries the texture and lighting units (issue 7); the three RTL paths
+# that exist render their scenes cycle by cycle on the compiled engine, each with golden.png,
+# diff.png and report.json beside the RTL's frame.png.
 demo: $(STAMP)
-	$(BIN)/akcel render demo --backend rtl --out out/demo
+	$(BIN)/akcel render demo --backend model --out out/demo
+	$(BIN)/akcel render gouraud --backend rtl --engine compiled --out out/gouraud
+	$(BIN)/akcel render bump_sphere --backend rtl --engine compiled --out out/bump_sphere
+	$(BIN)/akcel render aa_lines --backend rtl --engine compiled --out out/aa_lines
 
 test: $(STAMP)
 	$(BIN)/pytest -n 2 -m "not slow" -q
