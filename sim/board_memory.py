@@ -29,7 +29,6 @@ harness plays (it has no row model): both engines then give the same cycle count
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 from model.errors import ConfigError
@@ -90,104 +89,19 @@ class BoardMemory(MemoryModel):
         super().__init__(port, words, self.board.memory_config(word_bytes), init)
         self.word_bytes = word_bytes
         self.counters.update({"row_hits": 0, "row_misses": 0, "row_busy_cycles": 0})
+        self.open_rows: list = [None] * self.board.banks
 
-    def _row_penalty(self, addr: int, open_rows: list) -> int:
+    busy_counter = "row_busy_cycles"
+
+    def _access_penalty(self, addr: int) -> int:
+        """Row hit: 0; miss: open the row, ``row_miss_cycles`` (MemoryModel's hook)."""
         b = self.board
         byte = addr * self.word_bytes
         bank = (byte // b.row_bytes) % b.banks
         row = byte // (b.row_bytes * b.banks)
-        if open_rows[bank] == row:
+        if self.open_rows[bank] == row:
             self.counters["row_hits"] += 1
             return 0
-        open_rows[bank] = row
+        self.open_rows[bank] = row
         self.counters["row_misses"] += 1
         return b.row_miss_cycles
-
-    async def process(self, ctx):
-        """The testbench body: runs forever (add it as a background testbench)."""
-        b = self.board
-        lat = b.latency
-        rate = b.words_per_clock(self.word_bytes)
-        cap = max(1.0, rate)
-        tokens = cap
-        pending: deque[tuple[int, int]] = deque()
-        last_time = 0
-        last_rv = last_wv = False
-        prefer_read = True
-        open_rows = [None] * b.banks
-        busy_until = 0  # no request accepted before this cycle (a row being opened)
-        c = self.counters
-        rq, rs, wq = self.port.read_req, self.port.read_resp, self.port.write_req
-        a_bits, d_bits = self.addr_width, self.data_width
-        d_mask = (1 << d_bits) - 1
-        full_mask = (1 << (d_bits // 8)) - 1
-        cycle = 0
-        while True:
-            tokens = min(cap, tokens + rate) if cycle else tokens
-            rd_ok = wr_ok = False
-            if cycle >= busy_until:
-                n = int(tokens + 1e-9)
-                if n >= 2:
-                    rd_ok = wr_ok = True
-                elif n == 1:
-                    if last_rv and last_wv:
-                        rd_ok, wr_ok = prefer_read, not prefer_read
-                        prefer_read = not prefer_read
-                    elif last_wv:
-                        wr_ok = True
-                    else:
-                        rd_ok = True
-                rd_ok = rd_ok and len(pending) < b.max_outstanding
-            else:
-                c["row_busy_cycles"] += 1
-            head = pending[0] if (pending and pending[0][0] <= cycle) else None
-            ctx.set(rq.ready, rd_ok)
-            ctx.set(wq.ready, wr_ok)
-            ctx.set(rs.valid, head is not None)
-            if head is not None:
-                ctx.set(rs.payload.as_value(), head[1])
-            *_, rv, raddr, wv, wpay, rsr = await ctx.tick().sample(
-                rq.valid, rq.payload.as_value(), wq.valid, wq.payload.as_value(), rs.ready
-            )
-            c["cycles"] += 1
-            last_rv, last_wv = bool(rv), bool(wv)
-            penalty = 0
-            if wv:
-                if wr_ok:
-                    wpay = int(wpay)
-                    addr = wpay & ((1 << a_bits) - 1)
-                    wdata = (wpay >> a_bits) & d_mask
-                    mask = wpay >> (a_bits + d_bits)
-                    self._check(addr, "write")
-                    if mask == full_mask:
-                        self.store[addr] = wdata
-                    elif mask:
-                        keep = self._mask_bits(mask)
-                        self.store[addr] = (int(self.store[addr]) & ~keep) | (wdata & keep)
-                    c["writes"] += 1
-                    c["bytes_written"] += bin(mask).count("1")
-                    tokens -= 1
-                    penalty += self._row_penalty(addr, open_rows)
-                else:
-                    c["write_wait_cycles"] += 1
-            if rv:
-                if rd_ok:
-                    addr = int(raddr)
-                    self._check(addr, "read")
-                    miss = self._row_penalty(addr, open_rows)
-                    penalty += miss
-                    last_time = max(cycle + lat + penalty, last_time)
-                    pending.append((last_time, int(self.store[addr])))
-                    c["reads"] += 1
-                    c["bytes_read"] += d_bits // 8
-                    tokens -= 1
-                else:
-                    c["read_wait_cycles"] += 1
-            if penalty:
-                busy_until = cycle + 1 + penalty
-            if head is not None:
-                if rsr:
-                    pending.popleft()
-                else:
-                    c["response_wait_cycles"] += 1
-            cycle += 1

@@ -117,6 +117,14 @@ class MemoryModel:
                 m |= bm
         return m
 
+    # Hooks for timing models built on this one (sim.board_memory adds SDRAM rows): the
+    # extra delay an accepted access costs, during which no further request is accepted
+    # (a read's response comes that much later too), and the counter those cycles go to.
+    busy_counter = "stall_cycles"
+
+    def _access_penalty(self, addr: int) -> int:
+        return 0
+
     async def process(self, ctx):
         """The testbench body: runs forever (add it as a background testbench)."""
         cfg = self.config
@@ -129,6 +137,7 @@ class MemoryModel:
         last_time = 0
         last_rv = last_wv = False
         prefer_read = True
+        busy_until = 0  # no request is accepted before this cycle (an access penalty)
         c = self.counters
         rq, rs, wq = self.port.read_req, self.port.read_resp, self.port.write_req
         a_bits = self.addr_width
@@ -140,7 +149,11 @@ class MemoryModel:
             stalled = cfg.stall_prob > 0.0 and rng.random() < cfg.stall_prob
             tokens = min(cap, tokens + rate) if cycle else tokens
             rd_ok = wr_ok = False
-            if not stalled:
+            if stalled:
+                c["stall_cycles"] += 1
+            elif cycle < busy_until:
+                c[self.busy_counter] += 1
+            else:
                 n = int(tokens + 1e-9)
                 if n >= 2:
                     rd_ok = wr_ok = True
@@ -153,8 +166,6 @@ class MemoryModel:
                     else:
                         rd_ok = True
                 rd_ok = rd_ok and len(pending) < cfg.max_outstanding
-            else:
-                c["stall_cycles"] += 1
             head = pending[0] if (pending and pending[0][0] <= cycle and not stalled) else None
             ctx.set(rq.ready, rd_ok)
             ctx.set(wq.ready, wr_ok)
@@ -166,6 +177,7 @@ class MemoryModel:
             )
             c["cycles"] += 1
             last_rv, last_wv = bool(rv), bool(wv)
+            penalty = 0
             if wv:
                 if wr_ok:
                     wpay = int(wpay)
@@ -181,20 +193,24 @@ class MemoryModel:
                     c["writes"] += 1
                     c["bytes_written"] += bin(mask).count("1")
                     tokens -= 1
+                    penalty += self._access_penalty(addr)
                 else:
                     c["write_wait_cycles"] += 1
             if rv:
                 if rd_ok:
                     addr = int(raddr)
                     self._check(addr, "read")
+                    penalty += self._access_penalty(addr)
                     lat = lo if lo == hi else rng.randint(lo, hi)
-                    last_time = max(cycle + lat, last_time)
+                    last_time = max(cycle + lat + penalty, last_time)
                     pending.append((last_time, int(self.store[addr])))
                     c["reads"] += 1
                     c["bytes_read"] += d_bits // 8
                     tokens -= 1
                 else:
                     c["read_wait_cycles"] += 1
+            if penalty:
+                busy_until = cycle + 1 + penalty
             if head is not None:
                 if rsr:
                     pending.popleft()
