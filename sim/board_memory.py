@@ -2,8 +2,8 @@
 
 :class:`BoardMemory` plays the memory side of the accelerator's external port
 (:class:`hdl.memsys.MemoryArbiter` ``ext``), cycle by cycle, as an async testbench
-(``extra_processes=[mem.process]``), like :class:`sim.memory.MemoryModel`, whose store,
-bounds checks and traffic counters it reuses. What it adds:
+(``extra_processes=[mem.process]``): a :class:`sim.memory.MemoryModel` whose access loop,
+store, bounds checks and counters it reuses, adding through its access-penalty hook:
 
 - **bandwidth in bytes**: ``bytes_per_clock`` (default 16: a 128-bit SDR bus at the core
   clock, like the Voodoo3's) divided by the port's word size gives the words accepted
