@@ -3,7 +3,8 @@
 :class:`BoardMemory` plays the memory side of the accelerator's external port
 (:class:`hdl.memsys.MemoryArbiter` ``ext``), cycle by cycle, as an async testbench
 (``extra_processes=[mem.process]``): a :class:`sim.memory.MemoryModel` whose access loop,
-store, bounds checks and counters it reuses, adding through its access-penalty hook:
+store, bounds checks and counters it reuses (rows come in through its access-penalty
+hook). What it adds:
 
 - **bandwidth in bytes**: ``bytes_per_clock`` (default 16: a 128-bit SDR bus at the core
   clock, like the Voodoo3's) divided by the port's word size gives the words accepted
