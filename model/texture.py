@@ -99,33 +99,12 @@ def sample(texels, uv, filter: str = "bilinear", wrap: str = "wrap") -> np.ndarr
     tex = np.asarray(texels, dtype=np.float64)
     if tex.ndim == 2:
         tex = tex[..., None]
-    h, w, c = tex.shape
-    flat = tex.reshape(-1, c)
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     if not np.all(np.isfinite(uv)):
         raise TextureError("texture coordinates contain NaN or infinite values")
-    if filter == "nearest":
-        x = _indices(np.floor(uv[:, 0] * w).astype(np.int64), w, wrap)
-        y = _indices(np.floor(uv[:, 1] * h).astype(np.int64), h, wrap)
-        return np.take(flat, y * w + x, axis=0)
-    fx = uv[:, 0] * w - 0.5
-    fy = uv[:, 1] * h - 0.5
-    x0f = np.floor(fx)
-    y0f = np.floor(fy)
-    ax = (fx - x0f)[:, None]
-    ay = (fy - y0f)[:, None]
-    x0 = x0f.astype(np.int64)
-    y0 = y0f.astype(np.int64)
-    xa = _indices(x0, w, wrap)
-    xb = _indices(x0 + 1, w, wrap)
-    ya = _indices(y0, h, wrap) * w
-    yb = _indices(y0 + 1, h, wrap) * w
-    top = np.take(flat, ya + xa, axis=0)
-    top += (np.take(flat, ya + xb, axis=0) - top) * ax
-    bot = np.take(flat, yb + xa, axis=0)
-    bot += (np.take(flat, yb + xb, axis=0) - bot) * ax
-    top += (bot - top) * ay
-    return top
+    # one gather for every filter: a single-level atlas sampled at level 0
+    level = np.zeros(len(uv), dtype=np.int64)
+    return _sample_levels(mip_atlas([tex]), uv, level, filter, wrap)
 
 
 def build_mips(texels) -> list:
