@@ -435,26 +435,28 @@ def _normal_map_from_texture(tex):
         filter=tex.filter,
         wrap=tex.wrap,
         u8=u8[..., :3],
+        mip_u8=[u8[..., :3]],
     )
 
 
 def _normal_map_from_height(tex, strength: float, flt: str):
     """A height texture turned into an 8-bit DOT3 normal map (what the hardware stores)."""
     from .bump import encode_normal_u8, expand_normal_u8, height_to_normals
-    from .texture import Texture, build_mips, grey
+    from .texture import Texture, grey, quantized_mips
 
     normals = height_to_normals(grey(tex.texels), strength, wrap=tex.wrap == "wrap")
     u8 = encode_normal_u8(normals)
-    texels = expand_normal_u8(u8)
     # the height texture's mipmap flag carries over: averaged normals (renormalized when
-    # sampled) keep distant bumps from sparkling
+    # sampled) keep distant bumps from sparkling; each level is stored as 8-bit texels
+    mip_u8 = quantized_mips(u8) if tex.mips is not None else [u8]
     return Texture(
-        texels=texels,
+        texels=expand_normal_u8(u8),
         name=f"{tex.name}:normals",
         filter=flt,
         wrap=tex.wrap,
         u8=u8,
-        mips=build_mips(texels) if tex.mips is not None else None,
+        mips=[expand_normal_u8(lv) for lv in mip_u8] if len(mip_u8) > 1 else None,
+        mip_u8=mip_u8,
     )
 
 

@@ -115,6 +115,34 @@ TEXTURE_ATTRS = (
 LIGHT_ATTRS = tuple(AttrSpec(n, FixedFormat(4, 12, signed=True)) for n in ("lx", "ly", "lz"))
 
 
+#: The full top's channels (see docs/arch/top.md): base colour R, G, B, A and the
+#: separate specular colour SR, SG, SB (Gouraud/flat meshes: vertex-lit, screen-linear),
+#: Z; the texture iterators Q = k/w (k per triangle: the largest vertex Q is 1.0), UQ, VQ
+#: = u*Q, v*Q (normalized texture units) and the LOD numerators NUX, NVX, NUY, NVY =
+#: du/dx*Q^2 ... (screen-linear, so iterated exactly); the tangent-space light vectors
+#: L0, L1 and view vector V, each multiplied by Q (perspective-correct up to a scale the
+#: lighting unit's normalization removes), signed 2.26 (the fragment keeps 2.16).
+Q_FMT = FixedFormat(2, 38, signed=True)
+UQ_FMT = FixedFormat(8, 32, signed=True)
+LOD_FMT = FixedFormat(4, 44, signed=True)
+VEC_FMT = FixedFormat(2, 26, signed=True)
+#: number of light vectors the full format iterates (the lighting unit takes 1..4)
+FULL_LIGHTS = 2
+
+
+def full_attrs(lights: int = FULL_LIGHTS) -> tuple[AttrSpec, ...]:
+    """The full top's rasterizer channels for ``lights`` light vectors (0..4)."""
+    attrs = list(GOURAUD_ATTRS[:4])
+    attrs += [AttrSpec(n, COLOUR, 255.0, 8) for n in ("sr", "sg", "sb")]
+    attrs.append(GOURAUD_ATTRS[4])
+    attrs.append(AttrSpec("q", Q_FMT))
+    attrs += [AttrSpec(n, UQ_FMT) for n in ("uq", "vq")]
+    attrs += [AttrSpec(n, LOD_FMT) for n in ("nux", "nvx", "nuy", "nvy")]
+    vecs = [f"l{k}" for k in range(lights)] + (["v"] if lights else [])
+    attrs += [AttrSpec(f"{v}{c}", VEC_FMT) for v in vecs for c in "xyz"]
+    return tuple(attrs)
+
+
 @dataclass(frozen=True)
 class RasterFormat:
     """Command and fragment formats of one rasterizer configuration.
@@ -365,24 +393,35 @@ def setup_triangles(
     ox = (cx - X[:, 0]).astype(np.float64) / unit  # box start relative to vertex 0
     oy = (cy - Y[:, 0]).astype(np.float64) / unit
     margin = (1 + bw + bh) / 2.0  # iterator error bound, LSB
+    # box corners relative to the first pixel centre: a covered pixel lies inside the
+    # triangle and inside the (scissored) box, so its value is bounded by the vertex
+    # values and also by the values at the box's corner pixels; either bound suffices
+    # (the box bound accepts triangles whose vertices lie far off screen in the guard band)
+    corner_i = np.stack([np.zeros(n), bw - 1, np.zeros(n), bw - 1], axis=1).astype(np.float64)
+    corner_j = np.stack([np.zeros(n), np.zeros(n), bh - 1, bh - 1], axis=1).astype(np.float64)
     for c, (a, v) in enumerate(zip(fmt.attrs, vals)):
         v = v[keep]
         scale = float(a.fmt.scale)
         lo = (a.fmt.min_int + margin) / scale
         hi = (a.fmt.max_int - margin) / scale
-        bad = np.nonzero((v < lo[:, None]) | (v > hi[:, None]))
-        if bad[0].size:
-            k, vert = bad[0][0], bad[1][0]
-            raise SetupError(
-                f"{source}: triangle {keep[k]} vertex {vert} attribute {a.name} = "
-                f"{v[k, vert] / a.scale:g} does not fit {a.fmt} (scale {a.scale:g}); allowed "
-                f"[{lo[k] / a.scale:g}, {hi[k] / a.scale:g}]"
-            )
         d1 = v[:, 1] - v[:, 0]
         d2 = v[:, 2] - v[:, 0]
         gx = (d1 * dy2 - d2 * dy1) / det
         gy = (d2 * dx1 - d1 * dx2) / det
         start = v[:, 0] + gx * ox + gy * oy
+        vert_bad = np.any((v < lo[:, None]) | (v > hi[:, None]), axis=1)
+        corners = start[:, None] + gx[:, None] * corner_i + gy[:, None] * corner_j
+        box_bad = np.any((corners < lo[:, None]) | (corners > hi[:, None]), axis=1)
+        bad_tri = np.nonzero(vert_bad & box_bad)[0]
+        if bad_tri.size:
+            k = bad_tri[0]
+            vert = int(np.argmax((v[k] < lo[k]) | (v[k] > hi[k])))
+            raise SetupError(
+                f"{source}: triangle {keep[k]} vertex {vert} attribute {a.name} = "
+                f"{v[k, vert] / a.scale:g} does not fit {a.fmt} (scale {a.scale:g}); allowed "
+                f"[{lo[k] / a.scale:g}, {hi[k] / a.scale:g}] at its vertices or at the "
+                "corners of its on-screen box"
+            )
         for k, q in enumerate((start, gx, gy)):
             raw = np.floor(q * scale + 0.5)
             # exact modulo 2**width in float first: |raw| may exceed int64 for a sliver

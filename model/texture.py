@@ -48,6 +48,12 @@ class Texture:
     ``u8`` holds the 8-bit texels the hardware would read (None for float-only sources);
     ``blocks`` the DXT1 blocks ((H/4, W/4) uint64) when the texture is DXT1-compressed.
     ``mips`` is the mip chain (level 0 = ``texels``) when mipmapping is on.
+
+    What the hardware stores, level by level (:func:`stored_levels`): ``mip_u8`` the 8-bit
+    texels of each level (uncompressed textures), ``mip_blocks`` the DXT1 blocks of each
+    level (compressed ones). The float ``mips`` are exactly those stored levels expanded
+    (uncompressed: ``u8/255``; DXT1: the real-arithmetic decode of each level's blocks), so
+    the golden model samples the data the texture unit reads, as a DDS file holds it.
     """
 
     texels: np.ndarray
@@ -58,6 +64,8 @@ class Texture:
     blocks: np.ndarray | None = None
     dxt1_mode: str | None = None
     mips: list | None = None
+    mip_u8: list | None = None
+    mip_blocks: list | None = None
     _atlas: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -119,6 +127,41 @@ def build_mips(texels) -> list:
             t = 0.5 * (t[:, 0 : w - w % 2 : 2] + t[:, 1 : w - w % 2 : 2])
         levels.append(t)
     return levels
+
+
+def quantized_mips(u8) -> list:
+    """The stored mip chain of an uncompressed 8-bit texture: the box-filtered float chain of
+    ``u8/255`` (:func:`build_mips`), each level rounded to 8 bits on its own (no rounding
+    carried from level to level). Level 0 is ``u8`` itself."""
+    levels = build_mips(np.asarray(u8, dtype=np.float64) / 255.0)
+    return [np.asarray(u8, dtype=np.uint8)] + [
+        np.floor(lv * 255.0 + 0.5).astype(np.uint8) for lv in levels[1:]
+    ]
+
+
+def _pad4(img: np.ndarray) -> np.ndarray:
+    """A level smaller than one DXT1 block on a side, padded to 4 by edge replication."""
+    h, w = img.shape[:2]
+    if h >= 4 and w >= 4:
+        return img
+    return np.pad(img, ((0, max(0, 4 - h)), (0, max(0, 4 - w)), (0, 0)), mode="edge")
+
+
+def dxt1_mips(source_u8: np.ndarray, mode: str = "ideal"):
+    """The stored DXT1 mip chain of a source image: each level box-filtered from the
+    *uncompressed* source (:func:`quantized_mips`) and then compressed on its own, as
+    texture tools write DDS files. Returns ``(float levels, blocks per level, u8 decode
+    per level in mode)``; levels below 4 texels use the top-left texels of one block."""
+    from . import dxt1
+
+    floats, blocks, decoded = [], [], []
+    for lv in quantized_mips(source_u8):
+        h, w = lv.shape[:2]
+        b = dxt1.encode(np.ascontiguousarray(_pad4(lv)), mode=mode)
+        floats.append(dxt1.decode_float(b, max(w, 4), max(h, 4))[:h, :w, :3])
+        decoded.append(dxt1.decode(b, max(w, 4), max(h, 4), mode=mode, alpha=False)[:h, :w, :3])
+        blocks.append(b)
+    return floats, blocks, decoded
 
 
 def mip_atlas(mips):
@@ -467,17 +510,41 @@ def _load_texture(
         if mode not in modes:
             raise TextureError(f"{where}.dxt1: {dx!r} must be true or one of {', '.join(modes)}")
         rgb = u8 if u8.shape[2] == 3 else np.repeat(u8, 3, axis=2)
+        if spec.get("mipmap", False):
+            mips, mip_blocks, mip_u8 = dxt1_mips(rgb, mode)
+            return Texture(
+                texels=mips[0],
+                name=name or source,
+                filter=flt,
+                wrap=wrap,
+                u8=mip_u8[0],
+                blocks=mip_blocks[0],
+                dxt1_mode=mode,
+                mips=mips,
+                mip_u8=mip_u8,
+                mip_blocks=mip_blocks,
+            )
         texels, blocks, u8 = dxt1_roundtrip(rgb, mode)
-    mips = build_mips(texels) if spec.get("mipmap", False) else None
+        return Texture(
+            texels=texels,
+            name=name or source,
+            filter=flt,
+            wrap=wrap,
+            u8=u8,
+            blocks=blocks,
+            dxt1_mode=mode,
+            mip_u8=[u8],
+            mip_blocks=[blocks],
+        )
+    mip_u8 = quantized_mips(u8) if spec.get("mipmap", False) else [u8]
     return Texture(
         texels=texels,
         name=name or source,
         filter=flt,
         wrap=wrap,
         u8=u8,
-        blocks=blocks,
-        dxt1_mode=mode,
-        mips=mips,
+        mips=[lv.astype(np.float64) / 255.0 for lv in mip_u8] if len(mip_u8) > 1 else None,
+        mip_u8=mip_u8,
     )
 
 
@@ -504,15 +571,23 @@ def _load_dds(path: Path, spec: dict, where: str, name: str, flt: str, wrap: str
     w, h = tex.width, tex.height
     texels = dxt1.decode_float(tex.levels[0], w, h)[..., :3]
     u8 = dxt1.decode(tex.levels[0], w, h, "ideal", alpha=False)[..., :3]
-    mips = None
+    mips = mip_u8 = None
+    mip_blocks = [tex.levels[0]]
     if spec.get("mipmap", False):
         if len(tex.levels) > 1:
             mips = [
                 dxt1.decode_float(lv, *tex.level_size(k))[..., :3]
                 for k, lv in enumerate(tex.levels)
             ]
+            mip_blocks = list(tex.levels)
+            mip_u8 = [
+                dxt1.decode(lv, *tex.level_size(k), "ideal", alpha=False)[..., :3]
+                for k, lv in enumerate(tex.levels)
+            ]
         else:
-            mips = build_mips(texels)
+            # a file without mip levels: the chain is built and compressed as for sources
+            mips, mip_blocks, mip_u8 = dxt1_mips(u8, "ideal")
+            mips[0], mip_blocks[0], mip_u8[0] = texels, tex.levels[0], u8
     return Texture(
         texels=texels,
         name=name,
@@ -522,6 +597,8 @@ def _load_dds(path: Path, spec: dict, where: str, name: str, flt: str, wrap: str
         blocks=tex.levels[0],
         dxt1_mode="ideal",
         mips=mips,
+        mip_u8=mip_u8 if mip_u8 is not None else [u8],
+        mip_blocks=mip_blocks,
     )
 
 
