@@ -15,33 +15,30 @@ and ``specular`` inputs, held at zero here.
 
 from __future__ import annotations
 
-from amaranth.hdl import Cat, Module, Mux, Signal
+from dataclasses import dataclass
+
+from amaranth.hdl import Cat, Module, Mux, Signal, signed
 from amaranth.lib import data, stream, wiring
+from amaranth.lib.fifo import SyncFIFOBuffered
 from amaranth.lib.wiring import In, Out, connect
 
 from model.combine_int import CombineMode
 from model.errors import ConfigError
 from model.pixel_int import PixelConfig
-from model.setup import RasterFormat
+from model.setup import RasterFormat, full_attrs
 
 from .combine import ColourCombine
 from .memport import MemPortSignature
 from .memsys import CLIENT_COUNTERS, MemoryArbiter
 from .pixel import WORD_BITS, PixelEngine
 from .raster import Rasterizer, command_layout
+from .regmap import register_entries, register_name
 
-#: register addresses of the register file (32-bit registers, written by ``cmd`` op 1)
-REG_CONTROL = 0
-REG_DEPTH_BASE = 1
-REG_COLOR_BASE = 2
-REG_STRIDE = 3
-REGISTER_NAMES = {
-    REG_CONTROL: "control",
-    REG_DEPTH_BASE: "depth_base",
-    REG_COLOR_BASE: "color_base",
-    REG_STRIDE: "stride",
-}
-REG_ADDR_BITS = 4
+#: the top's own registers (the first entries of the register map)
+TOP_REGISTERS = ("control", "depth_base", "color_base", "stride")
+REG_CONTROL, REG_DEPTH_BASE, REG_COLOR_BASE, REG_STRIDE = range(4)
+REGISTER_NAMES = dict(enumerate(TOP_REGISTERS))
+REG_ADDR_BITS = 8
 
 #: CONTROL register fields: (name, lsb, width)
 CONTROL_FIELDS = (
@@ -59,11 +56,13 @@ CONTROL_FIELDS = (
 
 OP_DRAW = 0
 OP_REG = 1
+OP_ACCUM = 2
+OP_BITS = 2
 
 #: the top's counters: ``Out(32)`` ports (wrap at 2**32)
 TOP_COUNTERS = (
     "active_cycles",  # clocks with anything inside the top
-    "flush_cycles",  # clocks a register write waited for earlier draws to retire
+    "flush_cycles",  # clocks a register write / accumulation command waited for draws
     "fragments",  # fragments out of the rasterizer
     "raster_busy",
     "raster_stall",
@@ -77,19 +76,120 @@ TOP_COUNTERS = (
     "pixel_hazard_stall",
     "pixel_input_stall",
 )
+#: per-stage counters of the full top's texture / lighting chain (``<stage>_<name>``)
+STAGE_COUNTERS = ("busy", "stall")
+#: the texture units' own counters, passed through as ``tmu<k>_<name>`` when present
+TMU_COUNTERS = ("cache_hits", "cache_misses", "mem_reads", "miss_stall_cycles")
 MEM_CLIENTS = ("depth", "color")
+
+
+@dataclass(frozen=True)
+class TopConfig:
+    """What an :class:`AcceleratorTop` is built with (elaboration parameters).
+
+    ``tmus``: 0 (the Gouraud path: rasterizer -> combine -> pixel engine) or 2 (the full
+    path: texture-coordinate unit, colour-texture unit, normal-map unit); ``lights``:
+    0 (no lighting unit) or 1..4 (a :class:`hdl.lighting.LightingUnit` with that many
+    lights and specular model ``specular``; needs ``tmus=2``); ``accum``: an
+    accumulation unit (:class:`hdl.accum_unit.AccumUnit`) for AA passes, sums up to
+    ``accum_max_weight``; ``dxt1_mode``: the texture units' DXT1 decoder variant.
+    """
+
+    tmus: int = 0
+    lights: int = 0
+    specular: str = "blinn"
+    accum: bool = False
+    accum_max_weight: int = 4
+    dxt1_mode: str = "ideal"
+    subpixel_bits: int = 4
+    #: fragments the side FIFO beside the texture / lighting chain holds
+    side_depth: int = 128
+
+    def __post_init__(self):
+        if self.tmus not in (0, 2):
+            raise ConfigError(f"top config: tmus={self.tmus}: allowed 0 or 2")
+        if not 0 <= self.lights <= 4:
+            raise ConfigError(f"top config: lights={self.lights}: allowed 0..4")
+        if self.lights and not self.tmus:
+            raise ConfigError("top config: the lighting unit needs tmus=2 (its normal map)")
+
+    @property
+    def full(self) -> bool:
+        return self.tmus > 0
+
+    def raster_format(self) -> RasterFormat:
+        if not self.full:
+            return RasterFormat(subpixel_bits=self.subpixel_bits)
+        return RasterFormat(subpixel_bits=self.subpixel_bits, attrs=full_attrs(self.lights))
+
+    @property
+    def clients(self) -> tuple[str, ...]:
+        c = list(MEM_CLIENTS)
+        if self.full:
+            c += ["tex0", "tex1"]
+        if self.accum:
+            c.append("accum")
+        return tuple(c)
+
+    @property
+    def stages(self) -> tuple[str, ...]:
+        """The full path's chain stages between the rasterizer and the combine unit."""
+        if not self.full:
+            return ()
+        return ("texcoord", "tmu0", "tmu1") + (("lighting",) if self.lights else ())
+
+
+def top_register_layout(addr_bits: int) -> data.StructLayout:
+    return data.StructLayout(
+        {"control": 32, "depth_base": addr_bits, "color_base": addr_bits, "stride": 12}
+    )
+
+
+def register_blocks(config: TopConfig, addr_bits: int = 24) -> list:
+    """``[(block, cfg layout)]`` in register-map order for a top built with ``config``."""
+    blocks = [("top", top_register_layout(addr_bits))]
+    if config.full:
+        from .texcoord import cfg_layout as texcoord_cfg
+        from .tmu import cfg_layout as tmu_cfg
+
+        blocks += [
+            ("texcoord", texcoord_cfg(config.tmus)),
+            ("tmu0", tmu_cfg(addr_bits)),
+            ("tmu1", tmu_cfg(addr_bits)),
+        ]
+    if config.lights:
+        from .lighting import config_layout
+
+        blocks.append(("lighting", config_layout(config.lights)))
+    if config.accum:
+        from .accum_unit import cfg_layout as accum_cfg
+
+        blocks.append(("accum", accum_cfg(addr_bits)))
+    return blocks
+
+
+def register_map(config: TopConfig, addr_bits: int = 24) -> dict[str, tuple[int, int]]:
+    """``{"block.field.path": (address, width)}`` of every register of the top."""
+    entries = register_entries(register_blocks(config, addr_bits))
+    if len(entries) > (1 << REG_ADDR_BITS):
+        raise ConfigError(f"register map: {len(entries)} registers exceed {REG_ADDR_BITS} bits")
+    return {register_name(b, p): (a, w) for a, (b, p, w) in enumerate(entries)}
 
 
 def register_write_layout() -> data.StructLayout:
     return data.StructLayout({"addr": REG_ADDR_BITS, "data": 32})
 
 
-def top_command_layout(fmt: RasterFormat) -> data.StructLayout:
-    """``op`` (1 bit: 0 draw, 1 register write) and ``arg``: the rasterizer command
-    (:func:`hdl.raster.command_layout`) or a register write ``{addr 4, data 32}``
-    (sharing the low bits)."""
-    arg = data.UnionLayout({"tri": command_layout(fmt), "reg": register_write_layout()})
-    return data.StructLayout({"op": 1, "arg": arg})
+def top_command_layout(fmt: RasterFormat, config: TopConfig | None = None) -> data.StructLayout:
+    """``op`` (2 bits: 0 draw, 1 register write, 2 accumulation command) and ``arg``: the
+    rasterizer command (:func:`hdl.raster.command_layout`), a register write ``{addr 8,
+    data 32}`` or an accumulation-unit command (sharing the low bits)."""
+    arg = {"tri": command_layout(fmt), "reg": register_write_layout()}
+    if config is not None and config.accum:
+        from .accum_unit import command_layout as accum_command_layout
+
+        arg["accum"] = accum_command_layout(config.accum_max_weight)
+    return data.StructLayout({"op": OP_BITS, "arg": data.UnionLayout(arg)})
 
 
 def control_word(mode: CombineMode, pixel: PixelConfig) -> int:
@@ -104,55 +204,77 @@ def control_word(mode: CombineMode, pixel: PixelConfig) -> int:
     return word
 
 
-class AcceleratorTop(wiring.Component):
-    """The Gouraud-path accelerator: rasterizer, colour combine, pixel engine, memory.
+def _vec_fields(lights: int) -> list[str]:
+    return [f"l{k}" for k in range(lights)] + (["v"] if lights else [])
 
-    Parameters: ``fmt`` (the rasterizer's :class:`~model.setup.RasterFormat`, default
-    Gouraud RGBA + Z16), ``addr_bits`` (word address width of the external memory),
-    ``pipes`` (1; several pipes are :class:`MultiPipeTop`), ``queue_depth`` (the pixel
-    engine's reads in flight per port), ``max_outstanding`` (reads in flight at the
-    external memory).
+
+class AcceleratorTop(wiring.Component):
+    """The accelerator: command stream in, frames in external memory.
+
+    Parameters: ``fmt`` (the rasterizer's :class:`~model.setup.RasterFormat`; by default
+    the one ``config`` implies), ``config`` (:class:`TopConfig`: which units are built),
+    ``addr_bits`` (word address width of the external memory), ``pipes`` (1; several
+    pipes are :class:`MultiPipeTop`), ``queue_depth`` (the pixel engine's reads in
+    flight per port), ``max_outstanding`` (reads in flight at the external memory).
+
+    Data flow of the full path (``config.tmus == 2``)::
+
+        cmd -> Rasterizer -+-> TexCoordUnit -> tmu0 -> tmu1 -> LightingUnit --+
+                           |   (u = uq/q, LOD) (colour) (normal) (diffuse, spec) |
+                           +-> side FIFO (x, y, z, Gouraud base, specular) ------+-> ColourCombine
+                                                            -> PixelEngine -> [AccumUnit]
+        depth, color, tex0, tex1, accum memory ports -> MemoryArbiter -> ext
+
+    The rasterizer's fragment is forked once (a fragment leaves only when both the chain
+    and the side FIFO take it) and joined once before the combine unit, so order is kept
+    and every stall reaches the rasterizer; the side FIFO (``config.side_depth`` deep)
+    only holds what the chain does not use. With ``tmus == 0`` the rasterizer feeds the
+    combine unit directly (the Gouraud path; texel, diffuse and specular inputs held at 0).
 
     Ports
     -----
-    ``cmd``: ``In(stream.Signature(top_command_layout(fmt)))``. ``op`` 0: a rasterizer
-    command (box, edges, R/G/B/A signed 12.12, Z signed 20.12; see :mod:`model.setup`);
-    ``op`` 1: a register write ``{addr, data}``: CONTROL (0, :data:`CONTROL_FIELDS`: the
-    combine mode and the pixel engine's flags), DEPTH_BASE (1) and COLOR_BASE (2), word
-    addresses, STRIDE (3), pixels per row. A register write waits until every fragment of
-    earlier draws has left the pixel engine (a flush, as state changes on the Voodoo did),
-    so it takes effect exactly between two draws.
+    ``cmd``: ``In(stream.Signature(top_command_layout(fmt, config)))``. ``op`` 0: a
+    rasterizer command; ``op`` 1: a register write ``{addr, data}`` (:func:`register_map`:
+    CONTROL (0, :data:`CONTROL_FIELDS`), DEPTH_BASE (1), COLOR_BASE (2) word addresses,
+    STRIDE (3) pixels per row, then every field of every unit's configuration layout);
+    ``op`` 2: an accumulation-unit command. Register writes and accumulation commands
+    wait until every fragment of earlier draws has left the pixel engine (a flush, as
+    state changes on the Voodoo did) and the accumulation unit is idle; draws wait for the
+    accumulation unit too (it reads the colour buffer the next pass overwrites).
 
     ``ext``: ``Out(MemPortSignature(addr_bits, 32))``: depth buffer (Z16, two pixels per
-    word), colour buffer (RGB888 or RGB565) and, later, textures, in one memory.
+    word), colour buffer (RGB888 or RGB565), textures, accumulation buffer, one memory.
 
     ``idle``: ``Out(1)``: nothing inside (every write handed to the memory).
-    Counters ``Out(32)``: :data:`TOP_COUNTERS`, and ``mem_<client>_<counter>`` for clients
-    ``depth``, ``color`` (:data:`hdl.memsys.CLIENT_COUNTERS`).
+    Counters ``Out(32)``: :meth:`counter_names` (:data:`TOP_COUNTERS`, per-stage
+    ``<stage>_busy`` / ``_stall``, ``tmu<k>_<cache counter>``, ``accum_busy``, and
+    ``mem_<client>_<counter>`` per memory client, :data:`hdl.memsys.CLIENT_COUNTERS`).
 
-    Latency: command to first fragment 3 clocks (rasterizer), + 4 (combine), + memory
-    latency + 10 (pixel engine) + 1 (arbiter) to its writes. Throughput: one fragment per
-    clock while the memory keeps up: without depth test one colour write per fragment;
-    with depth test a depth read and two writes per fragment, so the arbiter's single
-    write channel limits it to one fragment every two clocks.
+    Latency (Gouraud path): command to first fragment 3 clocks (rasterizer), + 4
+    (combine), + memory latency + 10 (pixel engine) + 1 (arbiter) to its writes; the full
+    path adds the chain's latencies (texture-coordinate unit, two texture units with
+    their cache misses, lighting unit). Throughput: one fragment per clock while the
+    memory keeps up; with depth test a depth read and two writes per fragment, so the
+    arbiter's single write channel limits it to one fragment every two clocks.
     """
 
     def __init__(
         self,
         fmt: RasterFormat | None = None,
         *,
+        config: TopConfig | None = None,
         addr_bits: int = 24,
         pipes: int = 1,
         queue_depth: int = 16,
         max_outstanding: int = 32,
     ):
         self._MustUse__silence = True
-        self.fmt = fmt or RasterFormat()
+        self.config = config = config or TopConfig()
+        self.fmt = fmt or config.raster_format()
         names = [a.name for a in self.fmt.attrs]
-        if names != ["r", "g", "b", "a", "z"]:
-            raise ConfigError(
-                f"accelerator top: the rasterizer must iterate r, g, b, a, z, not {names}"
-            )
+        want = [a.name for a in config.raster_format().attrs]
+        if names != want:
+            raise ConfigError(f"accelerator top: the rasterizer must iterate {want}, not {names}")
         if pipes != 1:
             raise ConfigError(f"accelerator top: pipes={pipes}: one pipe (see MultiPipeTop)")
         self._MustUse__silence = False
@@ -161,21 +283,31 @@ class AcceleratorTop(wiring.Component):
         self.queue_depth = queue_depth
         self.max_outstanding = max_outstanding
         self.z_bits = 16
-        self.cmd_layout = top_command_layout(self.fmt)
+        self.cmd_layout = top_command_layout(self.fmt, config)
+        self.registers = register_map(config, addr_bits)
         ports = {
             "cmd": In(stream.Signature(self.cmd_layout)),
             "ext": Out(MemPortSignature(addr_bits, WORD_BITS)),
             "idle": Out(1),
         }
-        for n in TOP_COUNTERS:
+        for n in self.counter_names():
             ports[n] = Out(32)
-        for c in MEM_CLIENTS:
-            for k in CLIENT_COUNTERS:
-                ports[f"mem_{c}_{k}"] = Out(32)
         super().__init__(ports)
+
+    def counter_names(self) -> list[str]:
+        cfg = self.config
+        names = list(TOP_COUNTERS)
+        names += [f"{st}_{k}" for st in cfg.stages for k in STAGE_COUNTERS]
+        if cfg.full:
+            names += [f"tmu{t}_{k}" for t in range(cfg.tmus) for k in TMU_COUNTERS]
+        if cfg.accum:
+            names += ["accum_busy"]
+        names += [f"mem_{c}_{k}" for c in cfg.clients for k in CLIENT_COUNTERS]
+        return names
 
     def elaborate(self, platform):
         m = Module()
+        cfg = self.config
         fmt = self.fmt
         xb = yb = fmt.pixel_bits - 1  # frames are at most 2**(pixel_bits-1) a side
         m.submodules.raster = rast = Rasterizer(fmt)
@@ -184,85 +316,161 @@ class AcceleratorTop(wiring.Component):
             xb, yb, self.z_bits, self.addr_bits, queue_depth=self.queue_depth
         )
         m.submodules.memsys = mem = MemoryArbiter(
-            MEM_CLIENTS, self.addr_bits, WORD_BITS, max_outstanding=self.max_outstanding
+            cfg.clients, self.addr_bits, WORD_BITS, max_outstanding=self.max_outstanding
         )
+        units = {}  # block name -> its cfg port (register targets)
+        units["top"] = None
+        if cfg.full:
+            from .texcoord import TexCoordUnit
+            from .tmu import TextureUnit
 
-        # ---- register file
-        control = Signal(32)
-        depth_base = Signal(self.addr_bits)
-        color_base = Signal(self.addr_bits)
-        stride = Signal(12)
+            vec_bits = 18 * 3 * len(_vec_fields(cfg.lights))
+            m.submodules.texcoord = tc = TexCoordUnit(n_tmus=cfg.tmus, tag_width=vec_bits)
+            tmu0_tag = vec_bits + 2 * 32 + 12
+            m.submodules.tmu0 = tmu0 = TextureUnit(
+                self.addr_bits, tag_width=tmu0_tag, dxt1_mode=cfg.dxt1_mode
+            )
+            m.submodules.tmu1 = tmu1 = TextureUnit(
+                self.addr_bits, tag_width=vec_bits + 32, dxt1_mode=cfg.dxt1_mode
+            )
+            units.update(texcoord=tc.cfg, tmu0=tmu0.cfg, tmu1=tmu1.cfg)
+        if cfg.lights:
+            from .lighting import LightingUnit
+
+            m.submodules.lighting = light = LightingUnit(
+                cfg.lights, cfg.specular, "map", tag_width=32
+            )
+            units["lighting"] = light.regs
+        if cfg.accum:
+            from .accum_unit import AccumUnit
+
+            m.submodules.accum = acc = AccumUnit(
+                addr_bits=self.addr_bits, max_weight=cfg.accum_max_weight
+            )
+            units["accum"] = acc.cfg
+
+        # ---- register file: one register per configuration field (hdl.regmap)
+        regs = register_blocks(cfg, self.addr_bits)
+        top_regs = Signal(regs[0][1])
+        entries = register_entries(regs)
+        targets = []
+        for block, path, _width in entries:
+            view = top_regs if block == "top" else units[block]
+            for p in path:
+                view = view[p]
+            targets.append(view)
+        control = top_regs.control
         ctl = {name: control[lsb : lsb + w] for name, lsb, w in CONTROL_FIELDS}
         for name in ("shading", "texture", "tex_fn", "specular"):
             m.d.comb += comb.mode[name].eq(ctl[name])
         for name in ("depth_func", "depth_write", "color_write", "color_format", "dither", "blend"):
             m.d.comb += pix.cfg[name].eq(ctl[name])
         m.d.comb += [
-            pix.cfg.depth_base.eq(depth_base),
-            pix.cfg.color_base.eq(color_base),
-            pix.cfg.stride.eq(stride),
+            pix.cfg.depth_base.eq(top_regs.depth_base),
+            pix.cfg.color_base.eq(top_regs.color_base),
+            pix.cfg.stride.eq(top_regs.stride),
         ]
+        # block cfg ports are inputs of the blocks: registers drive them
+        block_regs = []
+        for (block, path, width), target in zip(entries, targets):
+            if block == "top":
+                block_regs.append(target)
+                continue
+            r = Signal(width, name="reg_" + register_name(block, path).replace(".", "_"))
+            m.d.comb += target.eq(r)
+            block_regs.append(r)
 
-        # ---- rasterizer idle, seen from its counters one clock late (it has no idle
-        # port): the walker was inactive last clock when idle_cycles moved; its command
-        # buffer was empty last clock and is now; no fragment waits at its output
-        prev_idle_count = Signal(32)
-        buf_empty_prev = Signal()
-        m.d.sync += [prev_idle_count.eq(rast.idle_cycles), buf_empty_prev.eq(rast.cmd.ready)]
-        rast_quiet = Signal()
-        m.d.comb += rast_quiet.eq(
-            (rast.idle_cycles != prev_idle_count)
-            & buf_empty_prev
-            & rast.cmd.ready
-            & ~rast.frag.valid
-        )
+        # ---- rasterizer idle
+        if hasattr(rast, "idle"):
+            rast_quiet = rast.idle
+        else:
+            # seen from its counters one clock late: the walker was inactive last clock
+            # when idle_cycles moved; its command buffer was empty last clock and is now;
+            # no fragment waits at its output
+            prev_idle_count = Signal(32)
+            buf_empty_prev = Signal()
+            m.d.sync += [
+                prev_idle_count.eq(rast.idle_cycles),
+                buf_empty_prev.eq(rast.cmd.ready),
+            ]
+            rast_quiet = Signal()
+            m.d.comb += rast_quiet.eq(
+                (rast.idle_cycles != prev_idle_count)
+                & buf_empty_prev
+                & rast.cmd.ready
+                & ~rast.frag.valid
+            )
 
-        # fragments inside the combine unit (its latency is 4: at most 4)
+        # fragments between the rasterizer's output and the pixel engine's input
         comb_inflight = Signal(range(8))
         comb_in = comb.i.valid & comb.i.ready
         comb_out = comb.o.valid & comb.o.ready
         m.d.sync += comb_inflight.eq(comb_inflight + comb_in - comb_out)
+        frag_out = rast.frag.valid & rast.frag.ready
+        chain_inflight = Signal(range(4096))
+        m.d.sync += chain_inflight.eq(chain_inflight + frag_out - comb_in)
+        accum_idle = ~acc.busy if cfg.accum else 1
         drained = Signal()
-        m.d.comb += drained.eq(rast_quiet & (comb_inflight == 0) & pix.idle)
+        m.d.comb += drained.eq(
+            rast_quiet & (chain_inflight == 0) & (comb_inflight == 0) & pix.idle & accum_idle
+        )
 
-        # ---- front end: draws to the rasterizer, register writes once drained
+        # ---- front end: draws to the rasterizer, register writes / accumulation once drained
         cmd = self.cmd.payload
+        is_draw = cmd.op == OP_DRAW
         is_reg = cmd.op == OP_REG
+        is_acc = cmd.op == OP_ACCUM
+        draw_ok = accum_idle
         m.d.comb += [
-            rast.cmd.valid.eq(self.cmd.valid & ~is_reg),
+            rast.cmd.valid.eq(self.cmd.valid & is_draw & draw_ok),
             rast.cmd.payload.eq(cmd.arg.tri),
-            self.cmd.ready.eq(Mux(is_reg, drained, rast.cmd.ready)),
         ]
+        if cfg.accum:
+            m.d.comb += [
+                acc.cmd.valid.eq(self.cmd.valid & is_acc & drained),
+                acc.cmd.payload.eq(cmd.arg.accum),
+            ]
+            acc_ready = acc.cmd.ready & drained
+        else:
+            acc_ready = 1  # an unknown op is consumed and ignored
+        m.d.comb += self.cmd.ready.eq(
+            Mux(is_draw, rast.cmd.ready & draw_ok, Mux(is_reg, drained, acc_ready))
+        )
         reg = cmd.arg.reg
         with m.If(self.cmd.valid & is_reg & drained):
             with m.Switch(reg.addr):
-                with m.Case(REG_CONTROL):
-                    m.d.sync += control.eq(reg.data)
-                with m.Case(REG_DEPTH_BASE):
-                    m.d.sync += depth_base.eq(reg.data)
-                with m.Case(REG_COLOR_BASE):
-                    m.d.sync += color_base.eq(reg.data)
-                with m.Case(REG_STRIDE):
-                    m.d.sync += stride.eq(reg.data)
+                for addr, target in enumerate(block_regs):
+                    with m.Case(addr):
+                        m.d.sync += target.eq(reg.data)
 
-        # ---- rasterizer -> combine: the join where the sampler and lighting slot in
+        # ---- rasterizer -> (chain, side FIFO) -> combine
         frag = rast.frag.payload
         ci = comb.i.payload
-        m.d.comb += [
-            comb.i.valid.eq(rast.frag.valid),
-            rast.frag.ready.eq(comb.i.ready),
-            ci.x.eq(frag.x),
-            ci.y.eq(frag.y),
-            ci.z.eq(frag.z),
-        ]
-        for ch in "rgba":
-            m.d.comb += ci.shade[ch].eq(frag[ch])
-        # texel, diffuse, specular: no texture / lighting unit yet (held at 0)
+        stage_counts = {}
+        if not cfg.full:
+            m.d.comb += [
+                comb.i.valid.eq(rast.frag.valid),
+                rast.frag.ready.eq(comb.i.ready),
+                ci.x.eq(frag.x),
+                ci.y.eq(frag.y),
+                ci.z.eq(frag.z),
+            ]
+            for ch in "rgba":
+                m.d.comb += ci.shade[ch].eq(frag[ch])
+        else:
+            self._full_path(
+                m, rast, comb, tc, tmu0, tmu1, light if cfg.lights else None, ctl, stage_counts
+            )
 
         # ---- combine -> pixel engine -> memory
         connect(m, comb.o, pix.i)
         connect(m, pix.depth_mem, mem.depth)
         connect(m, pix.color_mem, mem.color)
+        if cfg.full:
+            connect(m, tmu0.mem, mem.tex0)
+            connect(m, tmu1.mem, mem.tex1)
+        if cfg.accum:
+            connect(m, acc.mem, mem.accum)
         connect(m, mem.ext, wiring.flipped(self.ext))
 
         idle = Signal()
@@ -275,10 +483,20 @@ class AcceleratorTop(wiring.Component):
                 m.d.sync += sig.eq(sig + 1)
 
         count("active_cycles", ~(drained & mem.idle))
-        count("flush_cycles", self.cmd.valid & is_reg & ~drained)
-        count("fragments", rast.frag.valid & rast.frag.ready)
+        count("flush_cycles", self.cmd.valid & ~is_draw & ~drained)
+        count("fragments", frag_out)
         count("combine_busy", comb_inflight != 0)
         count("combine_stall", comb.o.valid & ~comb.o.ready)
+        for st, (busy, stall) in stage_counts.items():
+            count(f"{st}_busy", busy)
+            count(f"{st}_stall", stall)
+        if cfg.accum:
+            count("accum_busy", acc.busy)
+        if cfg.full:
+            for t, unit in enumerate((tmu0, tmu1)):
+                for k in TMU_COUNTERS:
+                    if hasattr(unit, k):
+                        m.d.comb += getattr(self, f"tmu{t}_{k}").eq(getattr(unit, k))
         m.d.comb += [
             self.raster_busy.eq(rast.busy_cycles),
             self.raster_stall.eq(rast.stall_cycles),
@@ -290,10 +508,136 @@ class AcceleratorTop(wiring.Component):
             self.pixel_hazard_stall.eq(pix.stats.hazard_stall_cycles),
             self.pixel_input_stall.eq(pix.stats.input_stall_cycles),
         ]
-        for c in MEM_CLIENTS:
+        for c in cfg.clients:
             for k in CLIENT_COUNTERS:
                 m.d.comb += getattr(self, f"mem_{c}_{k}").eq(getattr(mem, f"{c}_{k}"))
         return m
+
+    def _full_path(self, m, rast, comb, tc, tmu0, tmu1, light, ctl, stage_counts):
+        """Fork the rasterizer's fragment into the texture / lighting chain and the side
+        FIFO, and join both at the combine unit's input (see the class docstring)."""
+        cfg = self.config
+        frag = rast.frag.payload
+        vecs = _vec_fields(cfg.lights)
+        vec_layout = data.StructLayout(
+            {f"{v}{c}": signed(18) for v in vecs for c in "xyz"} or {"none": 0}
+        )
+        side_layout = data.StructLayout(
+            {
+                "x": frag.x.shape(),
+                "y": frag.y.shape(),
+                "z": self.z_bits,
+                "shade": data.StructLayout({c: 8 for c in "rgba"}),
+                "spec": data.StructLayout({c: 8 for c in "rgb"}),
+            }
+        )
+        m.submodules.side = side = SyncFIFOBuffered(width=side_layout.size, depth=cfg.side_depth)
+        side_in = Signal(side_layout)
+        m.d.comb += [side_in.x.eq(frag.x), side_in.y.eq(frag.y), side_in.z.eq(frag.z)]
+        for c in "rgba":
+            m.d.comb += side_in.shade[c].eq(frag[c])
+        for c, src in zip("rgb", ("sr", "sg", "sb")):
+            m.d.comb += side_in.spec[c].eq(frag[src])
+        vec_now = Signal(vec_layout)
+        for v in vecs:
+            for c in "xyz":
+                # signed 2.26 iterator -> signed 2.16 (floor): the top 18 bits
+                m.d.comb += vec_now[f"{v}{c}"].eq(frag[f"{v}{c}"][10:])
+
+        # fork: the fragment leaves the rasterizer when both the chain and the FIFO take it
+        ti = tc.i.payload
+        m.d.comb += [
+            tc.i.valid.eq(rast.frag.valid & side.w_rdy),
+            side.w_en.eq(rast.frag.valid & tc.i.ready),
+            side.w_data.eq(side_in),
+            rast.frag.ready.eq(tc.i.ready & side.w_rdy),
+            ti.tag.eq(vec_now.as_value()),
+        ]
+        for n in ("q", "uq", "vq", "nux", "nvx", "nuy", "nvy"):
+            m.d.comb += ti[n].eq(frag[n])
+
+        # texcoord -> tmu0 (colour texel): carries the vectors, u, v and the second LOD
+        to = tc.o.payload
+        t0 = tmu0.i.payload
+        m.d.comb += [
+            tmu0.i.valid.eq(tc.o.valid),
+            tc.o.ready.eq(tmu0.i.ready),
+            t0.u.eq(to.u),
+            t0.v.eq(to.v),
+            t0.level.eq(to.lod[0].level),
+            t0.frac.eq(to.lod[0].frac),
+            t0.tag.eq(Cat(to.tag, to.u, to.v, to.lod[1].level, to.lod[1].frac)),
+        ]
+        vec_bits = vec_layout.size
+        # tmu0 -> tmu1 (normal texel): carries the vectors and the colour texel
+        o0 = tmu0.o.payload
+        t1 = tmu1.i.payload
+        tag0 = o0.tag
+        m.d.comb += [
+            tmu1.i.valid.eq(tmu0.o.valid),
+            tmu0.o.ready.eq(tmu1.i.ready),
+            t1.u.eq(tag0[vec_bits : vec_bits + 32]),
+            t1.v.eq(tag0[vec_bits + 32 : vec_bits + 64]),
+            t1.level.eq(tag0[vec_bits + 64 : vec_bits + 68]),
+            t1.frac.eq(tag0[vec_bits + 68 : vec_bits + 76]),
+            t1.tag.eq(Cat(tag0[:vec_bits], o0.rgba.as_value())),
+        ]
+        o1 = tmu1.o.payload
+        texel0 = data.View(data.StructLayout({c: 8 for c in "rgba"}), o1.tag[vec_bits:])
+        if light is not None:
+            li = light.i.payload
+            vec1 = data.View(vec_layout, o1.tag[:vec_bits])
+            m.d.comb += [
+                light.i.valid.eq(tmu1.o.valid),
+                tmu1.o.ready.eq(light.i.ready),
+                li.normal.x.eq(o1.rgba.r),
+                li.normal.y.eq(o1.rgba.g),
+                li.normal.z.eq(o1.rgba.b),
+                li.tag.eq(texel0.as_value()),
+            ]
+            for k in range(cfg.lights):
+                for c in "xyz":
+                    m.d.comb += li.light[k][c].eq(vec1[f"l{k}{c}"])
+            for c in "xyz":
+                m.d.comb += li.view[c].eq(vec1[f"v{c}"])
+            last = light.o
+            texel = data.View(data.StructLayout({c: 8 for c in "rgba"}), light.o.payload.tag)
+        else:
+            last = tmu1.o
+            texel = texel0
+
+        # join: the combine unit takes a fragment when the chain and the FIFO both have it
+        side_out = data.View(side_layout, side.r_data)
+        ci = comb.i.payload
+        m.d.comb += [
+            comb.i.valid.eq(last.valid & side.r_rdy),
+            last.ready.eq(comb.i.ready & side.r_rdy),
+            side.r_en.eq(last.valid & comb.i.ready),
+            ci.x.eq(side_out.x),
+            ci.y.eq(side_out.y),
+            ci.z.eq(side_out.z),
+            ci.shade.eq(side_out.shade),
+            ci.texel.eq(texel),
+        ]
+        if light is not None:
+            lo = light.o.payload
+            lit = ctl["shading"] >= 2  # phong / perpixel: the lighting unit's colours
+            m.d.comb += ci.diffuse.eq(lo.diffuse)
+            for c in "rgb":
+                m.d.comb += ci.specular[c].eq(Mux(lit, lo.specular[c], side_out.spec[c]))
+        else:
+            m.d.comb += ci.specular.eq(side_out.spec)
+
+        # per-stage counters: busy = a fragment inside, stall = output waiting
+        chain = [("texcoord", tc), ("tmu0", tmu0), ("tmu1", tmu1)]
+        if light is not None:
+            chain.append(("lighting", light))
+        for name, unit in chain:
+            inside = Signal(range(256), name=f"{name}_inside")
+            i_go = unit.i.valid & unit.i.ready
+            o_go = unit.o.valid & unit.o.ready
+            m.d.sync += inside.eq(inside + i_go - o_go)
+            stage_counts[name] = (inside != 0, unit.o.valid & ~unit.o.ready)
 
 
 class MultiPipeTop(wiring.Component):
@@ -315,11 +659,14 @@ class MultiPipeTop(wiring.Component):
         if pipes not in (2, 4):
             raise ConfigError(f"multi-pipe top: pipes={pipes}: allowed 2 or 4")
         self._MustUse__silence = False
-        self.fmt = fmt or RasterFormat()
         self.pipes = pipes
         self.kw = kw
-        self.pipe_tops = [AcceleratorTop(self.fmt, **kw) for _ in range(pipes)]
+        self.pipe_tops = [AcceleratorTop(fmt, **kw) for _ in range(pipes)]
         one = self.pipe_tops[0]
+        self.fmt = one.fmt
+        self.config = one.config
+        self.registers = one.registers
+        self._names = one.counter_names()
         ports = {"idle": Out(1), "active_cycles": Out(32)}
         for k in range(pipes):
             ports[f"cmd{k}"] = In(stream.Signature(one.cmd_layout))
@@ -328,9 +675,9 @@ class MultiPipeTop(wiring.Component):
                 ports[f"p{k}_{name}"] = Out(32)
         super().__init__(ports)
 
-    @staticmethod
-    def counter_names() -> list[str]:
-        return list(TOP_COUNTERS) + [f"mem_{c}_{k}" for c in MEM_CLIENTS for k in CLIENT_COUNTERS]
+    def counter_names(self) -> list[str]:
+        """The counters of one pipe (each exported as ``p<k>_<name>``)."""
+        return list(self._names)
 
     def elaborate(self, platform):
         m = Module()

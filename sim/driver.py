@@ -98,15 +98,33 @@ def pass_registers(scene, layout: FrameLayout) -> tuple[CombineMode, PixelConfig
 
 def command_words(fmt: RasterFormat, cmds: RasterCommands, registers: dict) -> list[int]:
     """Register writes ``{address: value}`` (in that order), then one draw per command."""
+    words = register_words(registers)
+    words += draw_words(fmt, cmds)
+    return words
+
+
+def register_words(registers: dict) -> list[int]:
+    """Command words of register writes ``{address: value}`` (in that order)."""
+    from hdl.top import OP_BITS, OP_REG, REG_ADDR_BITS
+
+    for addr, v in registers.items():
+        if not 0 <= int(v) < (1 << 32):
+            raise SceneError(f"register {addr}: value {int(v)} does not fit 32 bits")
+    return [
+        OP_REG | ((addr | (int(v) << REG_ADDR_BITS)) << OP_BITS) for addr, v in registers.items()
+    ]
+
+
+def draw_words(fmt: RasterFormat, cmds: RasterCommands) -> list[int]:
+    """Command words of the draws ``cmds`` (one per rasterizer command)."""
     from hdl.raster import command_layout
-    from hdl.top import OP_DRAW, OP_REG
+    from hdl.top import OP_BITS, OP_DRAW
 
     from .streams import pack
 
-    words = [OP_REG | ((addr | (int(v) << 4)) << 1) for addr, v in registers.items()]
-    if len(cmds):
-        words += [OP_DRAW | (w << 1) for w in pack(command_layout(fmt), cmds.fields())]
-    return words
+    if not len(cmds):
+        return []
+    return [OP_DRAW | (w << OP_BITS) for w in pack(command_layout(fmt), cmds.fields())]
 
 
 def split_bands(cmds: RasterCommands, band_rows: int, pipes: int) -> list[RasterCommands]:

@@ -15,25 +15,13 @@ payload packing every test of the unit uses.
 from __future__ import annotations
 
 import numpy as np
-from amaranth.hdl import Shape
-from amaranth.lib import data
 
 from hdl.lighting import LightingUnit
+from hdl.regmap import layout_leaves
 from model import lighting_int as li
 from model.errors import AkcelError
 
-
-def _leaves(layout, offset=0, path=()):
-    """(path, offset, width, signed) of every scalar field of a nested layout."""
-    if isinstance(layout, data.StructLayout):
-        for name, fld in layout:
-            yield from _leaves(fld.shape, offset + fld.offset, path + (name,))
-    elif isinstance(layout, data.ArrayLayout):
-        for idx, fld in layout:
-            yield from _leaves(fld.shape, offset + fld.offset, path + (idx,))
-    else:
-        shape = Shape.cast(layout)
-        yield path, offset, shape.width, shape.signed
+_leaves = layout_leaves
 
 
 def pack_leaves(layout, values: dict) -> list[int]:

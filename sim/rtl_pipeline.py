@@ -172,9 +172,7 @@ def run_top(
         dut = MultiPipeTop(plan.fmt, pipes=pipes)
         cmd_ports = [f"cmd{k}" for k in range(pipes)]
         ext_ports = [f"ext{k}" for k in range(pipes)]
-        names = ["active_cycles"] + [
-            f"p{k}_{n}" for k in range(pipes) for n in MultiPipeTop.counter_names()
-        ]
+        names = ["active_cycles"] + [f"p{k}_{n}" for k in range(pipes) for n in dut.counter_names()]
     inputs = dict(zip(cmd_ports, plan.pipe_words))
     total_words = sum(len(w) for w in plan.pipe_words)
     lay = plan.layout
