@@ -162,9 +162,9 @@ def register_blocks(config: TopConfig, addr_bits: int = 24) -> list:
 
         blocks.append(("lighting", config_layout(config.lights)))
     if config.accum:
-        from .accum_unit import cfg_layout as accum_cfg
+        from .accum_unit import unit_config_layout
 
-        blocks.append(("accum", accum_cfg(addr_bits)))
+        blocks.append(("accum", unit_config_layout(addr_bits)))
     return blocks
 
 
@@ -180,15 +180,19 @@ def register_write_layout() -> data.StructLayout:
     return data.StructLayout({"addr": REG_ADDR_BITS, "data": 32})
 
 
-def top_command_layout(fmt: RasterFormat, config: TopConfig | None = None) -> data.StructLayout:
+def top_command_layout(
+    fmt: RasterFormat, config: TopConfig | None = None, addr_bits: int = 24
+) -> data.StructLayout:
     """``op`` (2 bits: 0 draw, 1 register write, 2 accumulation command) and ``arg``: the
     rasterizer command (:func:`hdl.raster.command_layout`), a register write ``{addr 8,
     data 32}`` or an accumulation-unit command (sharing the low bits)."""
     arg = {"tri": command_layout(fmt), "reg": register_write_layout()}
     if config is not None and config.accum:
-        from .accum_unit import command_layout as accum_command_layout
+        from model.accum_int import AccumUnitParams
 
-        arg["accum"] = accum_command_layout(config.accum_max_weight)
+        from .accum_unit import unit_command_layout
+
+        arg["accum"] = unit_command_layout(AccumUnitParams(addr_bits, config.accum_max_weight))
     return data.StructLayout({"op": OP_BITS, "arg": data.UnionLayout(arg)})
 
 
@@ -283,7 +287,7 @@ class AcceleratorTop(wiring.Component):
         self.queue_depth = queue_depth
         self.max_outstanding = max_outstanding
         self.z_bits = 16
-        self.cmd_layout = top_command_layout(self.fmt, config)
+        self.cmd_layout = top_command_layout(self.fmt, config, addr_bits)
         self.registers = register_map(config, addr_bits)
         ports = {
             "cmd": In(stream.Signature(self.cmd_layout)),

@@ -233,3 +233,555 @@ class TextureSlot:
     wrap: int  #: 0 repeat, 1 clamp
     mip: int  #: 0 off, 2 trilinear
     words: np.ndarray = field(repr=False, default=None)
+
+
+# ----------------------------------------------------------------------------- memory
+
+
+def _log2_size(n: int, where: str) -> int:
+    if n < 1 or n & (n - 1) or n > 1024:
+        raise SceneError(
+            f"{where}: size {n} — the texture unit takes power-of-two sizes 1..1024 "
+            "(resize the texture with its 'size' field)"
+        )
+    return n.bit_length() - 1
+
+
+def _rgba_levels(levels) -> list:
+    """8-bit texel levels (h, w, C) with C = 1, 3 or 4 -> (h, w, 4) RGBA8888."""
+    out = []
+    for lv in levels:
+        a = np.asarray(lv, dtype=np.uint8)
+        if a.ndim == 2:
+            a = a[..., None]
+        if a.shape[2] == 1:
+            a = np.repeat(a, 3, axis=2)
+        if a.shape[2] == 3:
+            a = np.concatenate([a, np.full(a.shape[:2] + (1,), 255, np.uint8)], axis=2)
+        out.append(np.ascontiguousarray(a[..., :4]))
+    return out
+
+
+def texture_slot(tex, name: str, base: int) -> TextureSlot:
+    """Place a :class:`model.texture.Texture` at word ``base`` (its stored mip chain)."""
+    from model.tmu_int import FMT_DXT1, FMT_RGBA8888, texture_words
+
+    where = f"texture {name!r}"
+    lw = _log2_size(tex.width, f"{where} width")
+    lh = _log2_size(tex.height, f"{where} height")
+    if tex.mip_blocks is not None:
+        fmt, levels = FMT_DXT1, list(tex.mip_blocks)
+    else:
+        levels = tex.mip_u8 if tex.mip_u8 is not None else [tex.u8]
+        if levels[0] is None:
+            raise SceneError(f"{where}: float-only texels; the texture unit reads 8-bit texels")
+        fmt, levels = FMT_RGBA8888, _rgba_levels(levels)
+    words = texture_words(levels, fmt)
+    return TextureSlot(
+        name=name,
+        base=base,
+        lw=lw,
+        lh=lh,
+        fmt=fmt,
+        levels=len(levels),
+        filter=1 if tex.filter == "bilinear" else 0,
+        wrap=0 if tex.wrap == "wrap" else 1,
+        mip=2 if len(levels) > 1 else 0,
+        words=words,
+    )
+
+
+def _solid_texture(rgb, name):
+    from model.texture import Texture
+
+    u8 = np.array(rgb, np.uint8).reshape(1, 1, 3)
+    return Texture(texels=u8 / 255.0, name=name, filter="nearest", u8=u8, mip_u8=[u8])
+
+
+#: the 1x1 textures untextured draws sample: white (modulate = identity) and the flat
+#: normal (128, 128, 255): DOT3 expands it to (1/255, 1/255, 1), within 0.3 degrees of +z
+WHITE, FLAT_NORMAL = (255, 255, 255), (128, 128, 255)
+
+
+@dataclass
+class SceneLayout:
+    """Board memory map of a full scene (32-bit word addresses)."""
+
+    width: int  #: the final frame
+    height: int
+    pass_width: int  #: one pass (ogss: scale times larger)
+    pass_height: int
+    depth_base: int  #: Z16, two pixels a word
+    color_base: int  #: RGB888, the pass's colour buffer
+    accum_base: int | None  #: the accumulation buffer (AA)
+    final_base: int | None  #: the resolved frame (AA), RGB888
+    texture_base: int
+    words: int
+
+    @property
+    def frame_base(self) -> int:
+        return self.final_base if self.final_base is not None else self.color_base
+
+    @property
+    def frame_stride(self) -> int:
+        return self.width if self.final_base is not None else self.pass_width
+
+
+def _align(n: int) -> int:
+    from .driver import ROW_WORDS
+
+    return -(-n // ROW_WORDS) * ROW_WORDS
+
+
+# ----------------------------------------------------------------------------- the plan
+
+
+@dataclass
+class PlanItem:
+    """One step of the command stream: ``kind`` "regs" (``regs`` {name: value}), "draw"
+    (``cmds``, its ``group``), or "accum" (``accum`` command, with its ``accum_regs``
+    written just before)."""
+
+    kind: str
+    regs: dict | None = None
+    cmds: RasterCommands | None = None
+    group: DrawGroup | None = None
+    accum: object = None
+    pass_index: int = 0
+
+
+@dataclass
+class ScenePlan:
+    """A full scene, every AA pass, ready for the full top."""
+
+    scene_name: str
+    config: object  #: hdl.top.TopConfig
+    fmt: RasterFormat
+    layout: SceneLayout
+    pattern: object  #: model.aa.AAPattern
+    items: list
+    memory_init: np.ndarray
+    textures: dict
+    registers: dict  #: name -> (address, width): hdl.top.register_map
+    accum_params: object = None
+    pipes: int = 1
+    draws: int = 0
+    triangles: int = 0
+
+    @property
+    def words(self) -> list[int]:
+        return command_stream(self)
+
+
+def scene_config(scene, pattern):
+    from hdl.top import TopConfig
+
+    weight = pattern.passes * pattern.scale**2 if pattern.kind != "none" else 1
+    return TopConfig(
+        tmus=2,
+        lights=len(scene.lights),
+        specular=scene.specular_model,
+        accum=pattern.kind != "none",
+        accum_max_weight=4 if weight <= 4 else max(16, 1 << (weight - 1).bit_length()),
+        subpixel_bits=scene.subpixel_bits,
+    )
+
+
+def _tmu_regs(prefix: str, slot: TextureSlot) -> dict:
+    return {
+        f"{prefix}.base": slot.base,
+        f"{prefix}.lw": slot.lw,
+        f"{prefix}.lh": slot.lh,
+        f"{prefix}.fmt": slot.fmt,
+        f"{prefix}.filter": slot.filter,
+        f"{prefix}.mip": slot.mip,
+        f"{prefix}.wrap_u": slot.wrap,
+        f"{prefix}.wrap_v": slot.wrap,
+        f"{prefix}.max_level": slot.levels - 1,
+    }
+
+
+def _texcoord_regs(k: int, slot: TextureSlot) -> dict:
+    return {
+        f"texcoord.{k}.lw": slot.lw,
+        f"texcoord.{k}.lh": slot.lh,
+        f"texcoord.{k}.max_level": slot.levels - 1,
+        f"texcoord.{k}.mip": 1 if slot.mip else 0,
+    }
+
+
+def _lighting_regs(cfg) -> dict:
+    out = {"lighting.shininess": cfg.shininess, "lighting.strength": cfg.strength}
+    for c in range(3):
+        out[f"lighting.ambient.{c}"] = int(cfg.ambient[c])
+        out[f"lighting.mat_ambient.{c}"] = int(cfg.mat_ambient[c])
+        out[f"lighting.mat_diffuse.{c}"] = int(cfg.mat_diffuse[c])
+        out[f"lighting.mat_specular.{c}"] = int(cfg.mat_specular[c])
+        for k in range(cfg.light_rgb.shape[0]):
+            out[f"lighting.light_rgb.{k}.{c}"] = int(cfg.light_rgb[k, c])
+    return out
+
+
+def _clear_draw(fmt: RasterFormat, width: int, height: int) -> RasterCommands:
+    """Two triangles covering the pass: background colour (given by the CONTROL /
+    register values of the clear) and Z = far; every other channel 0."""
+    xy = np.array(
+        [[[0, 0], [width, 0], [0, height]], [[width, 0], [width, height], [0, height]]],
+        dtype=np.float64,
+    )
+    vals = {a.name: np.zeros((2, 3)) for a in fmt.attrs}
+    vals["z"][:] = 1.0
+    vals["q"][:] = 1.0
+    return setup_triangles(xy, vals, fmt, scissor=(0, 0, width, height), source="clear")
+
+
+def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
+    """Every pass of a full scene as the full top's command stream and memory image."""
+    from hdl.top import control_word, register_map
+    from model.aa import aa_pattern
+    from model.accum_int import (
+        OP_ACCUMULATE,
+        OP_LOAD,
+        OP_RESOLVE,
+        AccumCommand,
+        AccumRegs,
+        AccumUnitParams,
+        check_unit_passes,
+    )
+    from model.combine_int import CombineMode
+    from model.pipeline import prepare
+    from model.pixel_int import PixelConfig
+    from model.scenes import Scene
+
+    from .rtl_bump import scene_config as lighting_config
+
+    name = getattr(scene, "name", "")
+    if not isinstance(scene, Scene):
+        raise SceneError(f"scene {name!r}: the full top's driver takes full scenes")
+    if pipes != 1:
+        raise SceneError(f"scene {name!r}: full scenes run on one pipe (--pipes {pipes})")
+    if len(scene.lights) > 4:
+        raise SceneError(f"scene {name!r}: {len(scene.lights)} lights; the top takes 0..4")
+    pattern = aa_pattern(scene.aa, seed)
+    config = scene_config(scene, pattern)
+    registers = register_map(config)
+    scale = pattern.scale
+    pw, ph = scene.width * scale, scene.height * scale
+    # ---- memory map
+    depth_words = (pw * ph + 1) // 2
+    color_base = _align(depth_words)
+    top = color_base + pw * ph
+    accum_base = final_base = None
+    params = None
+    if pattern.kind != "none":
+        params = AccumUnitParams(24, config.accum_max_weight, max(2, scale))
+        wpp = 1 if config.accum_max_weight <= 4 else 2
+        accum_base = _align(top)
+        final_base = _align(accum_base + wpp * scene.width * scene.height)
+        top = final_base + scene.width * scene.height
+    texture_base = _align(top)
+    slots = {}
+    cursor = texture_base
+    for key, tex in (("__white", _solid_texture(WHITE, "white")), ("__flat", None)):
+        if tex is None:
+            tex = _solid_texture(FLAT_NORMAL, "flat normal")
+        slots[key] = texture_slot(tex, key, cursor)
+        cursor = _align(cursor + slots[key].words.size)
+    for mat in scene.materials:
+        for role, tex in (("texture", mat.texture), ("normal_map", mat.normal_map)):
+            if tex is None:
+                continue
+            key = f"{mat.name}.{role}"
+            slots[key] = texture_slot(tex, f"materials.{mat.name}.{role}", cursor)
+            cursor = _align(cursor + slots[key].words.size)
+    if cursor > 1 << 24:
+        raise SceneError(f"scene {name!r}: {cursor} words exceed the 24-bit memory")
+    memory = np.zeros(cursor, dtype=np.uint32)
+    for slot in slots.values():
+        memory[slot.base : slot.base + slot.words.size] = slot.words
+    layout = SceneLayout(
+        scene.width,
+        scene.height,
+        pw,
+        ph,
+        0,
+        color_base,
+        accum_base,
+        final_base,
+        texture_base,
+        cursor,
+    )
+    pixel = PixelConfig.named(
+        "less",
+        "rgb888",
+        depth_write=True,
+        color_write=True,
+        depth_base=0,
+        color_base=color_base,
+        stride=pw,
+    )
+    clear_pixel = PixelConfig.named(
+        "always",
+        "rgb888",
+        depth_write=True,
+        color_write=True,
+        depth_base=0,
+        color_base=color_base,
+        stride=pw,
+    )
+    bg = np.clip(np.floor(np.asarray(scene.background, np.float64) * 255 + 0.5), 0, 255)
+    light_cfgs = [
+        lighting_config(scene, mat, f"scene {name!r}: ") if scene.lights else None
+        for mat in scene.materials
+    ]
+    base_regs = {"top.depth_base": 0, "top.color_base": color_base, "top.stride": pw}
+    prep = prepare(scene)
+    items: list[PlanItem] = []
+    offsets = pattern.offsets if pattern.kind == "accum" else np.zeros((1, 2))
+    if pattern.kind != "none":
+        check_unit_passes(params, len(offsets), 1, scale)
+    draws = tris = 0
+    fmt = config.raster_format()
+    for p, off in enumerate(offsets):
+        fmt_p, groups = scene_draws(scene, tuple(off), scale, prep)
+        assert fmt_p == fmt
+        # the clear: a flat background quad, depth always, Z far
+        clear = {
+            **base_regs,
+            "top.control": control_word(CombineMode.named("flat"), clear_pixel),
+            **_tmu_regs("tmu0", slots["__white"]),
+            **_tmu_regs("tmu1", slots["__flat"]),
+            **_texcoord_regs(0, slots["__white"]),
+            **_texcoord_regs(1, slots["__flat"]),
+        }
+        if light_cfgs and light_cfgs[0] is not None:
+            clear.update(_lighting_regs(light_cfgs[0]))
+        items.append(PlanItem("regs", regs=clear, pass_index=p))
+        cmds = _clear_draw(fmt, pw, ph)
+        # the background colour goes in as the flat base colour of the clear quad
+        for c, ch in enumerate("rgb"):
+            ci = [a.name for a in fmt.attrs].index(ch)
+            cmds.attr[:, ci, 0] = int(bg[c]) << fmt.attrs[ci].fmt.frac_bits
+            cmds.attr[:, ci, 1:] = 0
+        items.append(PlanItem("draw", cmds=cmds, pass_index=p))
+        for g in groups:
+            mat = scene.materials[g.material]
+            t0 = slots[f"{mat.name}.texture"] if mat.texture is not None else slots["__white"]
+            t1 = slots[f"{mat.name}.normal_map"] if mat.normal_map is not None else slots["__flat"]
+            mode = CombineMode.named(
+                ("flat", "gouraud", "phong", "perpixel")[g.shading],
+                texture=mat.texture is not None,
+                specular=True,
+            )
+            regs = {
+                **base_regs,
+                "top.control": control_word(mode, pixel),
+                **_tmu_regs("tmu0", t0),
+                **_tmu_regs("tmu1", t1),
+                **_texcoord_regs(0, t0),
+                **_texcoord_regs(1, t1),
+            }
+            if light_cfgs[g.material] is not None:
+                regs.update(_lighting_regs(light_cfgs[g.material]))
+            items.append(PlanItem("regs", regs=regs, pass_index=p))
+            items.append(PlanItem("draw", cmds=g.cmds, group=g, pass_index=p))
+            draws += 1
+            tris += len(g.cmds)
+        if pattern.kind != "none":
+            aregs = AccumRegs(
+                width=scene.width,
+                height=scene.height,
+                src_base=color_base,
+                src_stride=pw,
+                scale=scale,
+                accum_base=accum_base,
+                dst_base=final_base,
+                dst_stride=scene.width,
+            )
+            areg_vals = {f"accum.{k}": int(v) for k, v in aregs.fields().items()}
+            items.append(PlanItem("regs", regs=areg_vals, pass_index=p))
+            op = OP_LOAD if p == 0 else OP_ACCUMULATE
+            items.append(PlanItem("accum", accum=AccumCommand(op, weight=1), pass_index=p))
+    if pattern.kind != "none":
+        n = len(offsets) * scale * scale
+        items.append(PlanItem("accum", accum=AccumCommand(OP_RESOLVE, divisor=n), pass_index=p))
+    plan = ScenePlan(
+        name,
+        config,
+        fmt,
+        layout,
+        pattern,
+        items,
+        memory,
+        slots,
+        registers,
+        params,
+        1,
+        draws,
+        tris,
+    )
+    return plan
+
+
+def command_stream(plan: ScenePlan) -> list[int]:
+    """The packed command words of ``plan`` (register writes only where a value changes)."""
+    from hdl.top import OP_ACCUM, OP_BITS, top_command_layout
+
+    from .driver import draw_words, register_words
+    from .streams import pack
+
+    words: list[int] = []
+    current: dict = {}
+    acc_layout = None
+    for it in plan.items:
+        if it.kind == "regs":
+            changed = {}
+            for name, value in it.regs.items():
+                if name not in plan.registers:
+                    raise SceneError(f"driver: register {name!r} is not in the top's map")
+                addr, width = plan.registers[name]
+                if not 0 <= int(value) < (1 << width):
+                    raise SceneError(
+                        f"driver: register {name} = {int(value)} does not fit {width} bits"
+                    )
+                if current.get(addr) != int(value):
+                    changed[addr] = int(value)
+                    current[addr] = int(value)
+            words += register_words(changed)
+        elif it.kind == "draw":
+            words += draw_words(plan.fmt, it.cmds)
+        else:
+            if acc_layout is None:
+                acc_layout = top_command_layout(plan.fmt, plan.config).members["arg"]
+                acc_layout = acc_layout.members["accum"]
+            (w,) = pack(acc_layout, {k: np.array([v]) for k, v in it.accum.fields().items()})
+            words.append(OP_ACCUM | (w << OP_BITS))
+    return words
+
+
+# ----------------------------------------------------------------------------- the model
+
+
+def _reg_block(regs: dict, prefix: str) -> dict:
+    n = len(prefix) + 1
+    return {k[n:]: v for k, v in regs.items() if k.startswith(prefix + ".")}
+
+
+def run_fixed_scene(plan: ScenePlan):
+    """The full top's bit-exact integer model on every item of ``plan``: the blocks'
+    models chained exactly as the RTL joins them. Returns (frame (H, W, 3) uint8, final
+    memory, counters)."""
+    from hdl.top import CONTROL_FIELDS
+    from model import lighting_int as li
+    from model.accum_int import unit_run
+    from model.combine_int import CombineMode, combine
+    from model.pixel_int import PixelConfig, process_fragments, read_color
+    from model.raster_int import rasterize_commands
+    from model.texcoord_int import TmuLodConfig, texcoord
+    from model.tmu_int import TmuConfig, sample
+
+    memory = plan.memory_init.copy()
+    regs: dict = {}
+    lights = plan.config.lights
+    counters = {"fragments": 0, "depth_passed": 0, "written": 0, "draws": 0}
+    for it in plan.items:
+        if it.kind == "regs":
+            regs.update(it.regs)
+            continue
+        if it.kind == "accum":
+            from model.accum_int import AccumRegs
+
+            a = _reg_block(regs, "accum")
+            unit_run(memory, plan.accum_params, AccumRegs(**a), [it.accum])
+            continue
+        frags = rasterize_commands(it.cmds)
+        n = len(frags)
+        if n == 0:
+            continue
+        v = frags.values
+        control = regs["top.control"]
+        ctl = {nm: (control >> lsb) & ((1 << w) - 1) for nm, lsb, w in CONTROL_FIELDS}
+        mode = CombineMode(
+            ctl["shading"], bool(ctl["texture"]), ctl["tex_fn"], bool(ctl["specular"])
+        )
+        pixel = PixelConfig(
+            depth_func=ctl["depth_func"],
+            depth_write=bool(ctl["depth_write"]),
+            color_write=bool(ctl["color_write"]),
+            color_format=ctl["color_format"],
+            dither=bool(ctl["dither"]),
+            blend=bool(ctl["blend"]),
+            depth_base=regs["top.depth_base"],
+            color_base=regs["top.color_base"],
+            stride=regs["top.stride"],
+        )
+        lod_cfgs = [TmuLodConfig(**_reg_block(regs, f"texcoord.{k}")) for k in range(2)]
+        tc = texcoord(v["q"], v["uq"], v["vq"], v["nux"], v["nvx"], v["nuy"], v["nvy"], lod_cfgs)
+        texels = []
+        for k in range(2):
+            cfg = TmuConfig(**_reg_block(regs, f"tmu{k}"))
+            texels.append(
+                sample(
+                    memory,
+                    cfg,
+                    tc["u"],
+                    tc["v"],
+                    tc["level"][:, k],
+                    tc["frac"][:, k],
+                    mode=plan.config.dxt1_mode,
+                ).astype(np.int64)
+            )
+        shade = np.stack([v[c] for c in "rgba"], axis=1)
+        spec = np.stack([v[c] for c in ("sr", "sg", "sb")], axis=1)
+        diffuse = np.zeros((n, 3), np.int64)
+        if lights:
+            lc = _reg_block(regs, "lighting")
+            cfg = li.LightingConfig(
+                ambient=[lc[f"ambient.{c}"] for c in range(3)],
+                light_rgb=[[lc[f"light_rgb.{k}.{c}"] for c in range(3)] for k in range(lights)],
+                mat_ambient=[lc[f"mat_ambient.{c}"] for c in range(3)],
+                mat_diffuse=[lc[f"mat_diffuse.{c}"] for c in range(3)],
+                mat_specular=[lc[f"mat_specular.{c}"] for c in range(3)],
+                shininess=lc["shininess"],
+                strength=lc["strength"],
+            )
+            # signed 2.26 iterators -> signed 2.16 (floor), as the top takes their top bits
+            vec = {
+                f"{w}{c}": v[f"{w}{c}"] >> 10
+                for w in [f"l{k}" for k in range(lights)] + ["v"]
+                for c in "xyz"
+            }
+            light = np.stack(
+                [np.stack([vec[f"l{k}{c}"] for c in "xyz"], axis=1) for k in range(lights)],
+                axis=1,
+            )
+            view = np.stack([vec[f"v{c}"] for c in "xyz"], axis=1)
+            res = li.light_fragments(
+                cfg, light, view, specular=plan.config.specular, texel=texels[1][:, :3]
+            )
+            diffuse = np.asarray(res.diffuse, np.int64)
+            if mode.shading >= 2:
+                spec = np.asarray(res.specular, np.int64)
+        rgb, alpha = combine(mode, shade, texels[0], diffuse, spec)
+        pix = process_fragments(
+            {
+                "x": frags.x,
+                "y": frags.y,
+                "z": v["z"],
+                "r": rgb[:, 0],
+                "g": rgb[:, 1],
+                "b": rgb[:, 2],
+                "a": alpha,
+            },
+            pixel,
+            memory,
+            z_bits=16,
+        )
+        counters["fragments"] += n
+        counters["depth_passed"] += pix.depth_passed
+        counters["written"] += pix.written
+        counters["draws"] += 1
+    lay = plan.layout
+    out_cfg = PixelConfig(color_base=lay.frame_base, stride=lay.frame_stride)
+    frame = read_color(memory, out_cfg, lay.width, lay.height)
+    return frame, memory, counters
