@@ -20,7 +20,7 @@ import numpy as np
 from model.errors import AkcelError
 
 from .board_memory import BoardMemory, BoardMemoryConfig
-from .driver import DrawPlan, plan_pass
+from .driver import DrawPlan
 from .memory import MemoryConfig, MemoryModel
 from .report import RenderResult
 
@@ -30,10 +30,11 @@ CLOCK_MHZ = 100.0
 
 
 def supports(scene) -> bool:
-    """True for what the top really renders: hardware-level scenes without AA."""
+    """True for what the top renders: every full scene and every triangle scene."""
     from model.hwscene import HwScene
+    from model.scenes import Scene
 
-    return isinstance(scene, HwScene) and getattr(scene, "aa", "none") == "none"
+    return isinstance(scene, HwScene | Scene)
 
 
 # ---------------------------------------------------------------------------------------
@@ -81,31 +82,33 @@ def run_fixed(plan: DrawPlan) -> FixedRun:
     return FixedRun(frame, memory, counters)
 
 
-def render_fixed(scene) -> RenderResult:
-    """The bit-exact integer model of the whole top (``akcel render --backend fixed``)."""
-    from model.aa import render_hw_scene
+def render_fixed(scene, pipes: int = 1) -> RenderResult:
+    """The bit-exact integer model of the whole top (``akcel render --backend fixed``):
+    every pass, the accumulation and the resolve, without simulation."""
+    from model.pipeline import render_golden
+
+    from .scene_driver import plan_any, run_fixed_scene
 
     if not supports(scene):
-        raise AkcelError(
-            f"scene {getattr(scene, 'name', '')!r}: the top's integer model renders "
-            "hardware-level scenes without AA"
-        )
+        raise AkcelError(f"scene {getattr(scene, 'name', '')!r}: not a scene the top renders")
     t0 = time.perf_counter()
-    plan = plan_pass(scene)
-    run = run_fixed(plan)
+    plan = plan_any(scene, pipes=pipes)
+    frame, _, counters = run_fixed_scene(plan)
     extra = {
-        **run.counters,
-        "commands": plan.draws,
+        **counters,
+        "passes": plan.pattern.passes if plan.pattern.kind == "accum" else 1,
+        "aa": plan.pattern.mode,
+        "triangles": plan.triangles,
         "model_seconds": round(time.perf_counter() - t0, 3),
-        "golden": "model.aa.render_hw_scene (float, model.raster rules)",
+        "golden": plan.golden,
     }
     return RenderResult(
-        frame=run.frame,
-        golden=render_hw_scene(scene).frame,
+        frame=frame,
+        golden=render_golden(scene).frame,
         cycles=0,
         backend="fixed",
         engine="numpy",
-        scene=scene.name,
+        scene=plan.scene_name,
         extra=extra,
     )
 
@@ -126,13 +129,6 @@ class TopRun:
     memories: list = field(default_factory=list)
 
 
-def _counter_names():
-    from hdl.memsys import CLIENT_COUNTERS
-    from hdl.top import MEM_CLIENTS, TOP_COUNTERS
-
-    return list(TOP_COUNTERS) + [f"mem_{c}_{k}" for c in MEM_CLIENTS for k in CLIENT_COUNTERS]
-
-
 def run_top(
     plan: DrawPlan,
     *,
@@ -142,6 +138,7 @@ def run_top(
     valid_prob: float = 1.0,
     progress: bool = False,
     vcd: str | None = None,
+    vcd_window=None,
 ) -> TopRun:
     """Simulate the top on one pass; the frame comes from the board memory's colour buffer.
 
@@ -156,6 +153,76 @@ def run_top(
     from model.pixel_int import read_color
     from model.raster_int import rasterize_commands
 
+    pipes = plan.pipes
+    if pipes == 1:
+        dut = AcceleratorTop(plan.fmt)
+    else:
+        dut = MultiPipeTop(plan.fmt, pipes=pipes)
+    expected = len(rasterize_commands(plan.cmds))
+    sim = simulate(
+        dut,
+        plan.pipe_words,
+        plan.memory_init,
+        expected,
+        engine=engine,
+        memory=memory,
+        seed=seed,
+        valid_prob=valid_prob,
+        progress=progress,
+        vcd=vcd,
+        vcd_window=vcd_window,
+        name=f"akcel_top{pipes}",
+    )
+    lay = plan.layout
+    frames = [read_color(st, plan.pixel, lay.width, lay.height) for st in sim.stores]
+    if pipes == 1:
+        frame = frames[0]
+    else:
+        owner = (np.arange(lay.height) // plan.band_rows) % pipes
+        frame = frames[0].copy()
+        for k in range(1, pipes):
+            frame[owner == k] = frames[k][owner == k]
+    return TopRun(
+        frame,
+        sim.stores[0],
+        sim.counters,
+        sim.board,
+        sim.seconds,
+        engine,
+        sim.stores,
+    )
+
+
+@dataclass
+class SimResult:
+    stores: list  #: final memory image per channel, uint32
+    counters: dict  #: one pipe's counter names, summed over pipes
+    board: dict  #: board-memory counters (summed over channels)
+    seconds: float
+    raw: dict  #: every counter port as read
+
+
+def simulate(
+    dut,
+    pipe_words: list,
+    memory_init: np.ndarray,
+    expected_fragments: int,
+    *,
+    engine: str = "pysim",
+    memory=None,
+    seed: int = 0,
+    valid_prob: float = 1.0,
+    progress: bool = False,
+    vcd: str | None = None,
+    vcd_window=None,
+    name: str = "akcel_top",
+    deadline: int | None = None,
+) -> SimResult:
+    """Run a top (:class:`hdl.top.AcceleratorTop` or :class:`~hdl.top.MultiPipeTop`) on
+    its command streams ``pipe_words`` (one list per pipe) until every command is taken
+    and the top is idle, on ``engine``, with ``memory_init`` in every channel's memory."""
+    from hdl.top import MultiPipeTop
+
     from .streams import StreamTimeout, run_streams
 
     if engine not in ENGINES:
@@ -163,33 +230,33 @@ def run_top(
     memory = memory or BoardMemoryConfig()
     if isinstance(memory, MemoryConfig) and engine != "pysim":
         raise AkcelError("a sim.memory.MemoryConfig memory runs on the pysim engine only")
-    pipes = plan.pipes
-    if pipes == 1:
-        dut = AcceleratorTop(plan.fmt)
-        cmd_ports, ext_ports = ["cmd"], ["ext"]
-        names = _counter_names()
-    else:
-        dut = MultiPipeTop(plan.fmt, pipes=pipes)
+    multi = isinstance(dut, MultiPipeTop)
+    pipes = dut.pipes if multi else 1
+    one = dut.counter_names()
+    if multi:
         cmd_ports = [f"cmd{k}" for k in range(pipes)]
         ext_ports = [f"ext{k}" for k in range(pipes)]
-        names = ["active_cycles"] + [f"p{k}_{n}" for k in range(pipes) for n in dut.counter_names()]
-    inputs = dict(zip(cmd_ports, plan.pipe_words))
-    total_words = sum(len(w) for w in plan.pipe_words)
-    lay = plan.layout
-    expected = len(rasterize_commands(plan.cmds))
-    deadline = 200 * (expected + total_words) + 20000
+        names = ["active_cycles"] + [f"p{k}_{n}" for k in range(pipes) for n in one]
+    else:
+        cmd_ports, ext_ports, names = ["cmd"], ["ext"], list(one)
+    inputs = dict(zip(cmd_ports, pipe_words))
+    total_words = sum(len(w) for w in pipe_words)
+    words = int(memory_init.size)
+    if deadline is None:
+        deadline = 400 * (expected_fragments + total_words) + 50000
     t0 = time.perf_counter()
     if engine == "compiled":
-        if vcd:
-            raise AkcelError("--vcd: waveforms are dumped by the pysim engine only")
         if memory.row_miss_cycles:
             # the compiled harness plays sim.memory.MemoryModel: latency and bandwidth only
             memory = BoardMemoryConfig(**{**memory.__dict__, "row_miss_cycles": 0})
         from .compiled import MemoryImage, compile_component
 
-        model = compile_component(dut, f"akcel_top{pipes}", progress=progress)
+        model = compile_component(dut, name, progress=progress)
         t0 = time.perf_counter()
-        image = MemoryImage(lay.words, memory.memory_config(4), plan.memory_init)
+        image = MemoryImage(words, memory.memory_config(4), memory_init)
+        kw = {}
+        if vcd:
+            kw = {"vcd": vcd, "vcd_window": vcd_window}
         run = model.run(
             inputs,
             {},
@@ -198,32 +265,31 @@ def run_top(
             memories={e: image for e in ext_ports},
             wait_for={"idle": 1},
             max_cycles=deadline,
+            **kw,
         )
         stores = [np.asarray(run.memories[e].store).astype(np.uint32) for e in ext_ports]
         raw = {k: int(run.signals[k]) for k in names}
         mem_counters = [dict(run.memories[e].counters) for e in ext_ports]
     else:
-        init = plan.memory_init.astype(np.uint64)
+        init = memory_init.astype(np.uint64)
         mems = []
         for e in ext_ports:
             port = getattr(dut, e)
             if isinstance(memory, MemoryConfig):
-                mems.append(MemoryModel(port, lay.words, memory, init=init))
+                mems.append(MemoryModel(port, words, memory, init=init))
             else:
-                mems.append(BoardMemory(port, lay.words, memory, init=init))
+                mems.append(BoardMemory(port, words, memory, init=init))
         raw = {}
         bar = None
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=expected, unit="frag", desc="accelerator top (pysim)", leave=False)
+            bar = tqdm(total=expected_fragments, unit="frag", desc=f"{name} (pysim)", leave=False)
         frag_sigs = (
-            [dut.fragments]
-            if pipes == 1
-            else [getattr(dut, f"p{k}_fragments") for k in range(pipes)]
+            [getattr(dut, f"p{k}_fragments") for k in range(pipes)] if multi else [dut.fragments]
         )
         ports = [getattr(dut, c) for c in cmd_ports]
-        counts = [len(w) for w in plan.pipe_words]
+        counts = [len(w) for w in pipe_words]
 
         async def finish(ctx):
             # every command taken and the top idle: the frame is in memory
@@ -236,6 +302,7 @@ def run_top(
                 for k in range(len(ports)):
                     taken[k] += int(bool(vals[k] and vals[len(ports) + k]))
                 if bar is not None and cycle % 256 == 0:
+                    bar.set_postfix_str(f"{cycle} cyc", refresh=False)
                     bar.update(sum(int(v) for v in vals[2 * len(ports) + 1 :]) - bar.n)
                 if taken == counts and vals[2 * len(ports)]:
                     break
@@ -247,6 +314,9 @@ def run_top(
             for n in names:
                 raw[n] = int(ctx.get(getattr(dut, n)))
 
+        kw = {"vcd": vcd}
+        if vcd and vcd_window is not None:
+            kw["vcd_window"] = vcd_window
         try:
             run_streams(
                 dut,
@@ -254,26 +324,21 @@ def run_top(
                 {},
                 seed=seed,
                 valid_prob=valid_prob,
-                vcd=vcd,
                 extra_processes=[m.process for m in mems],
                 finish=finish,
+                **kw,
             )
         finally:
             if bar is not None:
-                bar.update(expected - bar.n)
+                bar.update(expected_fragments - bar.n)
                 bar.close()
         stores = [m.store.astype(np.uint32) for m in mems]
         mem_counters = [dict(m.counters) for m in mems]
     seconds = time.perf_counter() - t0
-    frames = [read_color(st, plan.pixel, lay.width, lay.height) for st in stores]
-    if pipes == 1:
-        frame, counters, board = frames[0], raw, mem_counters[0]
+    if not multi:
+        counters, board = raw, mem_counters[0]
     else:
-        owner = (np.arange(lay.height) // plan.band_rows) % pipes
-        frame = frames[0].copy()
-        for k in range(1, pipes):
-            frame[owner == k] = frames[k][owner == k]
-        counters = {n: sum(raw[f"p{k}_{n}"] for k in range(pipes)) for n in _counter_names()}
+        counters = {n: sum(raw[f"p{k}_{n}"] for k in range(pipes)) for n in one}
         counters["active_cycles"] = raw["active_cycles"]
         counters["per_pipe_active_cycles"] = [raw[f"p{k}_active_cycles"] for k in range(pipes)]
         board = {
@@ -283,7 +348,7 @@ def run_top(
         }
         board["cycles"] = max(c.get("cycles", 0) for c in mem_counters)
         board["channels"] = pipes
-    return TopRun(frame, stores[0], counters, board, seconds, engine, stores)
+    return SimResult(stores, counters, board, seconds, raw)
 
 
 def _report(plan: DrawPlan, run: TopRun, memory: BoardMemoryConfig) -> dict:
@@ -354,6 +419,167 @@ def _report(plan: DrawPlan, run: TopRun, memory: BoardMemoryConfig) -> dict:
     }
 
 
+@dataclass
+class SceneRun:
+    frame: np.ndarray  #: (H, W, 3) uint8, the final frame read back from memory
+    memories: list  #: final memory image per channel (pipe)
+    counters: dict
+    board: dict
+    seconds: float
+    engine: str
+
+
+def read_frame(plan, stores) -> np.ndarray:
+    """The final frame of ``plan`` from the memory image(s): with pipes > 1 every row from
+    the pipe whose bands cover it."""
+    from model.pixel_int import PixelConfig, read_color
+
+    lay = plan.layout
+    cfg = PixelConfig(color_base=lay.frame_base, stride=lay.frame_stride)
+    frames = [read_color(st, cfg, lay.width, lay.height) for st in stores]
+    if len(frames) == 1:
+        return frames[0]
+    scale = lay.pass_width // lay.width
+    owner = ((np.arange(lay.height) * scale) // plan.band_rows) % len(frames)
+    frame = frames[0].copy()
+    for k in range(1, len(frames)):
+        frame[owner == k] = frames[k][owner == k]
+    return frame
+
+
+def build_top(plan):
+    """The top a plan runs on: :class:`hdl.top.AcceleratorTop` built with the plan's
+    :class:`hdl.top.TopConfig`, or :class:`hdl.top.MultiPipeTop` for pipes > 1."""
+    from hdl.top import AcceleratorTop, MultiPipeTop
+
+    if plan.pipes == 1:
+        return AcceleratorTop(config=plan.config)
+    return MultiPipeTop(pipes=plan.pipes, config=plan.config)
+
+
+def top_name(plan) -> str:
+    c = plan.config
+    parts = [f"akcel_top{plan.pipes}"]
+    if c.full:
+        parts.append(f"t{c.tmus}l{c.lights}{c.specular[0]}")
+    if c.accum:
+        parts.append(f"a{c.accum_max_weight}")
+    return "_".join(parts)
+
+
+def run_scene(
+    plan,
+    *,
+    engine: str = "pysim",
+    memory=None,
+    seed: int = 0,
+    valid_prob: float = 1.0,
+    progress: bool = False,
+    vcd: str | None = None,
+    vcd_window=None,
+) -> SceneRun:
+    """Simulate a :class:`sim.scene_driver.ScenePlan` (every pass, the accumulation and the
+    resolve) on the top; the frame is read back from the board memory."""
+    dut = build_top(plan)
+    sim = simulate(
+        dut,
+        plan.pipe_words,
+        plan.memory_init,
+        plan.fragments_expected,
+        engine=engine,
+        memory=memory,
+        seed=seed,
+        valid_prob=valid_prob,
+        progress=progress,
+        vcd=vcd,
+        vcd_window=vcd_window,
+        name=top_name(plan),
+    )
+    frame = read_frame(plan, sim.stores)
+    return SceneRun(frame, sim.stores, sim.counters, sim.board, sim.seconds, engine)
+
+
+def scene_report(plan, run: SceneRun, memory) -> dict:
+    """The per-frame report (JSON / CSV) of a scene run."""
+    c = run.counters
+    cycles = c["active_cycles"]
+    written = c["pixel_written"]
+    cfg = plan.config
+    per_client = {}
+    for client in cfg.clients:
+        per_client[client] = {
+            "reads": c[f"mem_{client}_reads"],
+            "writes": c[f"mem_{client}_writes"],
+            "bytes_read": 4 * c[f"mem_{client}_reads"],
+            "bytes_written": c[f"mem_{client}_bytes_written"],
+            "read_wait_cycles": c[f"mem_{client}_read_wait_cycles"],
+            "write_wait_cycles": c[f"mem_{client}_write_wait_cycles"],
+        }
+    busy = {"rasterizer": c["raster_busy"], "combine": c["combine_busy"], "pixel": c["pixel_busy"]}
+    stall = {
+        "rasterizer": c["raster_stall"],
+        "combine": c["combine_stall"],
+        "pixel_hazard": c["pixel_hazard_stall"],
+        "pixel_input": c["pixel_input_stall"],
+        "register_flush": c["flush_cycles"],
+    }
+    for st in cfg.stages:
+        busy[st] = c[f"{st}_busy"]
+        stall[st] = c[f"{st}_stall"]
+    if cfg.accum:
+        busy["accum"] = c["accum_busy"]
+    idle = {k: max(0, cycles - v) for k, v in busy.items()}
+    idle["rasterizer"] = max(0, cycles - c["raster_busy"] - c["raster_stall"])
+    tmu = {}
+    if cfg.full:
+        for t in range(cfg.tmus):
+            d = {
+                k: c.get(f"tmu{t}_{k}", 0)
+                for k in ("cache_hits", "cache_misses", "mem_reads", "miss_stall_cycles")
+            }
+            looks = d["cache_hits"] + d["cache_misses"]
+            d["hit_rate"] = round(d["cache_hits"] / looks, 4) if looks else None
+            tmu[f"tmu{t}"] = d
+    passes = plan.pattern.passes if plan.pattern.kind == "accum" else 1
+    board = run.board
+    return {
+        "passes": passes,
+        "aa": plan.pattern.mode,
+        "pipes": plan.pipes,
+        "band_rows": plan.band_rows if plan.pipes > 1 else None,
+        "per_pipe_active_cycles": c.get("per_pipe_active_cycles", [cycles]),
+        "cycles_per_pass_mean": round(cycles / passes, 1),
+        "draws": plan.draws,
+        "triangles": plan.triangles,
+        "fragments": {
+            "generated": c["fragments"],
+            "passed": c["pixel_depth_passed"],
+            "written": written,
+        },
+        "busy": busy,
+        "stall": stall,
+        "idle": idle,
+        "texture_units": tmu,
+        "memory": {
+            "clients": per_client,
+            "board": board,
+            "config": {"kind": type(memory).__name__, **memory.__dict__},
+            "bytes_per_clock_used": round(
+                (board.get("bytes_read", 0) + board.get("bytes_written", 0)) / cycles, 3
+            )
+            if cycles
+            else 0.0,
+        },
+        "top_config": {**plan.config.__dict__},
+        "clock_mhz": CLOCK_MHZ,
+        "fill_rate_mpix_s": round(written / cycles * CLOCK_MHZ, 2) if cycles else 0.0,
+        "pixels_per_clock": round(written / cycles, 4) if cycles else 0.0,
+        "sim_seconds": round(run.seconds, 3),
+        "sim_cycles_per_second": round(cycles / run.seconds, 1) if run.seconds > 0 else None,
+        "golden": plan.golden,
+    }
+
+
 def render(
     scene,
     *,
@@ -364,28 +590,24 @@ def render(
     vcd_window=None,
     memory: BoardMemoryConfig | None = None,
 ) -> RenderResult:
-    """Render ``scene`` (a HwScene without AA) through the accelerator top's RTL."""
-    from model.aa import render_hw_scene
+    """Render ``scene`` (any built-in kind: full scenes through the full top, triangle
+    scenes through the Gouraud top; every AA pass through the accumulation unit)."""
+    from model.pipeline import render_golden
 
-    if not supports(scene):
-        raise AkcelError(
-            f"scene {getattr(scene, 'name', '')!r}: the accelerator top renders "
-            "hardware-level scenes without AA so far"
-        )
-    if pipes not in (1, 2, 4):
-        raise AkcelError(f"--pipes {pipes}: allowed 1, 2 or 4")
-    if vcd_window is not None and progress:
-        print("akcel: note: the pysim waveform covers the whole run (--vcd-window ignored)")
+    from .scene_driver import plan_any
+
     memory = memory or BoardMemoryConfig()
-    plan = plan_pass(scene, pipes=pipes)
-    run = run_top(plan, engine=engine, memory=memory, progress=progress, vcd=vcd)
-    extra = _report(plan, run, memory)
+    plan = plan_any(scene, pipes=pipes)
+    run = run_scene(
+        plan, engine=engine, memory=memory, progress=progress, vcd=vcd, vcd_window=vcd_window
+    )
+    extra = scene_report(plan, run, memory)
     return RenderResult(
         frame=run.frame,
-        golden=render_hw_scene(scene).frame,
+        golden=render_golden(scene).frame,
         cycles=run.counters["active_cycles"],
         backend="rtl",
         engine=engine,
-        scene=scene.name,
+        scene=plan.scene_name,
         extra=extra,
     )

@@ -367,10 +367,27 @@ class ScenePlan:
     pipes: int = 1
     draws: int = 0
     triangles: int = 0
+    band_rows: int = 8
+    #: with pipes > 1: the item list of each pipe (draws cut into its bands)
+    pipe_items: list | None = None
+    #: what the golden frame is (for the report)
+    golden: str = "model.pipeline.render_golden (float)"
 
     @property
     def words(self) -> list[int]:
         return command_stream(self)
+
+    @property
+    def pipe_words(self) -> list[list[int]]:
+        if self.pipes == 1:
+            return [command_stream(self)]
+        return [command_stream(self, items) for items in self.pipe_items]
+
+    @property
+    def fragments_expected(self) -> int:
+        from model.raster_int import rasterize_commands
+
+        return sum(len(rasterize_commands(it.cmds)) for it in self.items if it.kind == "draw")
 
 
 def scene_config(scene, pattern):
@@ -431,7 +448,8 @@ def _clear_draw(fmt: RasterFormat, width: int, height: int) -> RasterCommands:
     )
     vals = {a.name: np.zeros((2, 3)) for a in fmt.attrs}
     vals["z"][:] = 1.0
-    vals["q"][:] = 1.0
+    if "q" in vals:
+        vals["q"][:] = 1.0
     return setup_triangles(xy, vals, fmt, scissor=(0, 0, width, height), source="clear")
 
 
@@ -458,8 +476,8 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     name = getattr(scene, "name", "")
     if not isinstance(scene, Scene):
         raise SceneError(f"scene {name!r}: the full top's driver takes full scenes")
-    if pipes != 1:
-        raise SceneError(f"scene {name!r}: full scenes run on one pipe (--pipes {pipes})")
+    if pipes not in (1, 2, 4):
+        raise SceneError(f"scene {name!r}: --pipes {pipes}: allowed 1, 2 or 4")
     if len(scene.lights) > 4:
         raise SceneError(f"scene {name!r}: {len(scene.lights)} lights; the top takes 0..4")
     pattern = aa_pattern(scene.aa, seed)
@@ -623,8 +641,9 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     return plan
 
 
-def command_stream(plan: ScenePlan) -> list[int]:
-    """The packed command words of ``plan`` (register writes only where a value changes)."""
+def command_stream(plan: ScenePlan, items=None) -> list[int]:
+    """The packed command words of ``plan``'s items (or of ``items``, one pipe's list);
+    register writes only where a value changes."""
     from hdl.top import OP_ACCUM, OP_BITS, top_command_layout
 
     from .driver import draw_words, register_words
@@ -633,7 +652,7 @@ def command_stream(plan: ScenePlan) -> list[int]:
     words: list[int] = []
     current: dict = {}
     acc_layout = None
-    for it in plan.items:
+    for it in plan.items if items is None else items:
         if it.kind == "regs":
             changed = {}
             for name, value in it.regs.items():
@@ -715,6 +734,30 @@ def run_fixed_scene(plan: ScenePlan):
             color_base=regs["top.color_base"],
             stride=regs["top.stride"],
         )
+        shade = np.stack([v[c] for c in "rgba"], axis=1)
+        if not plan.config.full:
+            zero4 = np.zeros((n, 4), np.int64)
+            zero3 = np.zeros((n, 3), np.int64)
+            rgb, alpha = combine(mode, shade, zero4, zero3, zero3)
+            pix = process_fragments(
+                {
+                    "x": frags.x,
+                    "y": frags.y,
+                    "z": v["z"],
+                    "r": rgb[:, 0],
+                    "g": rgb[:, 1],
+                    "b": rgb[:, 2],
+                    "a": alpha,
+                },
+                pixel,
+                memory,
+                z_bits=16,
+            )
+            counters["fragments"] += n
+            counters["depth_passed"] += pix.depth_passed
+            counters["written"] += pix.written
+            counters["draws"] += 1
+            continue
         lod_cfgs = [TmuLodConfig(**_reg_block(regs, f"texcoord.{k}")) for k in range(2)]
         tc = texcoord(v["q"], v["uq"], v["vq"], v["nux"], v["nvx"], v["nuy"], v["nvy"], lod_cfgs)
         texels = []
@@ -731,7 +774,6 @@ def run_fixed_scene(plan: ScenePlan):
                     mode=plan.config.dxt1_mode,
                 ).astype(np.int64)
             )
-        shade = np.stack([v[c] for c in "rgba"], axis=1)
         spec = np.stack([v[c] for c in ("sr", "sg", "sb")], axis=1)
         diffuse = np.zeros((n, 3), np.int64)
         if lights:
@@ -785,3 +827,211 @@ def run_fixed_scene(plan: ScenePlan):
     out_cfg = PixelConfig(color_base=lay.frame_base, stride=lay.frame_stride)
     frame = read_color(memory, out_cfg, lay.width, lay.height)
     return frame, memory, counters
+
+
+def split_items(plan: ScenePlan, pipes: int, band_rows: int | None = None) -> list[list]:
+    """The items of each pipe for scan-line-band interleaving (:class:`hdl.top.MultiPipeTop`):
+    every draw cut into bands of ``band_rows`` pass rows (:func:`sim.driver.split_bands`,
+    exact), band ``b`` to pipe ``b % pipes``; register writes go to every pipe; each
+    accumulation command becomes one command per band of the pipe (the unit's registers
+    moved to the band's first row), so every pipe accumulates only its own rows."""
+    from .driver import split_bands
+
+    band_rows = band_rows or plan.band_rows
+    lay = plan.layout
+    scale = lay.pass_width // lay.width
+    if band_rows % scale:
+        raise SceneError(f"band split: {band_rows} rows is not a multiple of the AA scale {scale}")
+    out = [[] for _ in range(pipes)]
+    regs: dict = {}
+    for it in plan.items:
+        if it.kind == "regs":
+            regs.update(it.regs)
+            for k in range(pipes):
+                out[k].append(it)
+        elif it.kind == "draw":
+            for k, part in enumerate(split_bands(it.cmds, band_rows, pipes)):
+                if len(part):
+                    out[k].append(
+                        PlanItem("draw", cmds=part, group=it.group, pass_index=it.pass_index)
+                    )
+        else:
+            rows = band_rows // scale  # final-frame rows per band
+            nb = -(-lay.height // rows)
+            for b in range(nb):
+                y0, y1 = b * rows, min(lay.height, (b + 1) * rows)
+                k = b % pipes
+                band = {
+                    "accum.height": y1 - y0,
+                    "accum.src_base": regs["accum.src_base"]
+                    + y0 * scale * regs["accum.src_stride"],
+                    "accum.dst_base": regs["accum.dst_base"] + y0 * regs["accum.dst_stride"],
+                    "accum.accum_base": regs["accum.accum_base"]
+                    + y0 * lay.width * (1 if plan.config.accum_max_weight <= 4 else 2),
+                }
+                out[k].append(PlanItem("regs", regs=band, pass_index=it.pass_index))
+                out[k].append(PlanItem("accum", accum=it.accum, pass_index=it.pass_index))
+            for k in range(pipes):  # restore the whole-frame registers
+                out[k].append(
+                    PlanItem("regs", regs={n: regs[n] for n in band}, pass_index=it.pass_index)
+                )
+    return out
+
+
+def plan_hw_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
+    """A hardware-level triangle scene (:class:`model.hwscene.HwScene`) as a plan for the
+    Gouraud top (``tmus=0``), with its AA passes through the accumulation unit."""
+    from hdl.top import TopConfig, control_word, register_map
+    from model.aa import aa_pattern
+    from model.accum_int import (
+        OP_ACCUMULATE,
+        OP_LOAD,
+        OP_RESOLVE,
+        AccumCommand,
+        AccumRegs,
+        AccumUnitParams,
+        check_unit_passes,
+    )
+    from model.combine_int import CombineMode
+    from model.hwscene import HwScene
+    from model.pixel_int import PixelConfig
+    from model.setup import setup_hw_scene
+
+    name = getattr(scene, "name", "")
+    if not isinstance(scene, HwScene):
+        raise SceneError(f"scene {name!r}: not a hardware-level triangle scene")
+    if pipes not in (1, 2, 4):
+        raise SceneError(f"scene {name!r}: --pipes {pipes}: allowed 1, 2 or 4")
+    pattern = aa_pattern(scene.aa, seed)
+    weight = pattern.passes * pattern.scale**2
+    config = TopConfig(
+        accum=pattern.kind != "none",
+        accum_max_weight=4 if weight <= 4 else max(16, 1 << (weight - 1).bit_length()),
+    )
+    fmt = config.raster_format()
+    registers = register_map(config)
+    scale = pattern.scale
+    pw, ph = scene.width * scale, scene.height * scale
+    if pw > fmt.max_pixel or ph > fmt.max_pixel:
+        raise SceneError(
+            f"scene {name!r}: pass {pw}x{ph} exceeds the rasterizer's {fmt.max_pixel}-pixel frame"
+        )
+    depth_words = (pw * ph + 1) // 2
+    color_base = _align(depth_words)
+    top = color_base + pw * ph
+    accum_base = final_base = params = None
+    if pattern.kind != "none":
+        params = AccumUnitParams(24, config.accum_max_weight, max(2, scale))
+        check_unit_passes(params, pattern.passes, 1, scale)
+        wpp = 1 if config.accum_max_weight <= 4 else 2
+        accum_base = _align(top)
+        final_base = _align(accum_base + wpp * scene.width * scene.height)
+        top = final_base + scene.width * scene.height
+    words = _align(top)
+    layout = SceneLayout(
+        scene.width, scene.height, pw, ph, 0, color_base, accum_base, final_base, words, words
+    )
+    depth = scene.z is not None
+    pixel = PixelConfig.named(
+        "less" if depth else "always",
+        "rgb888",
+        depth_write=depth,
+        color_write=True,
+        depth_base=0,
+        color_base=color_base,
+        stride=pw,
+    )
+    clear_pixel = PixelConfig.named(
+        "always",
+        "rgb888",
+        depth_write=True,
+        color_write=True,
+        depth_base=0,
+        color_base=color_base,
+        stride=pw,
+    )
+    bg = np.clip(np.floor(np.asarray(scene.background, np.float64) * 255 + 0.5), 0, 255)
+    base_regs = {"top.depth_base": 0, "top.color_base": color_base, "top.stride": pw}
+    items = []
+    offsets = pattern.offsets if pattern.kind == "accum" else np.zeros((1, 2))
+    tris = 0
+    for p, off in enumerate(offsets):
+        items.append(
+            PlanItem(
+                "regs",
+                regs={
+                    **base_regs,
+                    "top.control": control_word(CombineMode.named("flat"), clear_pixel),
+                },
+                pass_index=p,
+            )
+        )
+        cmds = _clear_draw(fmt, pw, ph)
+        for c, ch in enumerate("rgb"):
+            ci = [a.name for a in fmt.attrs].index(ch)
+            cmds.attr[:, ci, 0] = int(bg[c]) << fmt.attrs[ci].fmt.frac_bits
+            cmds.attr[:, ci, 1:] = 0
+        items.append(PlanItem("draw", cmds=cmds, pass_index=p))
+        items.append(
+            PlanItem(
+                "regs",
+                regs={"top.control": control_word(CombineMode.named("gouraud"), pixel)},
+                pass_index=p,
+            )
+        )
+        tri = setup_hw_scene(scene, fmt, offset=tuple(off), scale=scale)
+        tris += len(tri)
+        items.append(PlanItem("draw", cmds=tri, pass_index=p))
+        if pattern.kind != "none":
+            aregs = AccumRegs(
+                width=scene.width,
+                height=scene.height,
+                src_base=color_base,
+                src_stride=pw,
+                scale=scale,
+                accum_base=accum_base,
+                dst_base=final_base,
+                dst_stride=scene.width,
+            )
+            items.append(
+                PlanItem(
+                    "regs",
+                    regs={f"accum.{k}": int(v) for k, v in aregs.fields().items()},
+                    pass_index=p,
+                )
+            )
+            op = OP_LOAD if p == 0 else OP_ACCUMULATE
+            items.append(PlanItem("accum", accum=AccumCommand(op, weight=1), pass_index=p))
+    if pattern.kind != "none":
+        items.append(
+            PlanItem("accum", accum=AccumCommand(OP_RESOLVE, divisor=weight), pass_index=p)
+        )
+    memory = np.zeros(words, dtype=np.uint32)
+    plan = ScenePlan(
+        name,
+        config,
+        fmt,
+        layout,
+        pattern,
+        items,
+        memory,
+        {},
+        registers,
+        params,
+        pipes,
+        1,
+        tris,
+        golden="model.aa.render_hw_scene (float, model.raster rules)",
+    )
+    if pipes > 1:
+        plan.pipe_items = split_items(plan, pipes)
+    return plan
+
+
+def plan_any(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
+    """:func:`plan_scene` for full scenes, :func:`plan_hw_scene` for triangle scenes."""
+    from model.hwscene import HwScene
+
+    if isinstance(scene, HwScene):
+        return plan_hw_scene(scene, pipes=pipes, seed=seed)
+    return plan_scene(scene, pipes=pipes, seed=seed)
