@@ -24,6 +24,7 @@ from model.accum_int import (
     AccumConfigError,
     division_table,
 )
+from model.fixed import bits_needed
 
 from .memport import MemPortSignature
 from .pipe import PipeCtrl, delay
@@ -52,6 +53,98 @@ def command_layout(config: AccumConfig) -> data.StructLayout:
     if config.ogss15:
         fields["ogss15"] = 1
     return data.StructLayout(fields)
+
+
+class Reciprocal:
+    """The registered outputs of :func:`reciprocal_rom`: ``mult`` M, ``shift`` S, ``pow2``."""
+
+    def __init__(self, mult, shift, pow2):
+        self.mult, self.shift, self.pow2 = mult, shift, pow2
+
+
+def reciprocal_rom(m: Module, max_weight: int, divisor, en) -> Reciprocal:
+    """The divisor -> ``(M, S, pow2)`` ROM (``max_weight + 1`` entries, filled from
+    :func:`model.accum_int.division_table`), read with ``divisor`` on the clock ``en`` is
+    high (a command's acceptance) and registered again after the block RAM (its
+    clock-to-out is slow: the unregistered ROM output into the shifter held the blender at
+    65 MHz). The values hold from the second clock after ``en`` until the next read."""
+    mult, shift, pow2 = division_table(max_weight)
+    mbits = bits_needed(int(mult.max()))
+    sbits = bits_needed(int(shift.max()))
+    rom_init = [
+        int(mult[d]) | (int(shift[d]) << mbits) | (int(pow2[d]) << (mbits + sbits))
+        for d in range(max_weight + 1)
+    ]
+    m.submodules.recip_rom = rom = Memory(
+        shape=mbits + sbits + 1, depth=max_weight + 1, init=rom_init
+    )
+    rom_rd = rom.read_port()
+    m.d.comb += [rom_rd.addr.eq(divisor), rom_rd.en.eq(en)]
+    out = Reciprocal(
+        Signal(mbits, name="r_mult"), Signal(sbits, name="r_shift"), Signal(name="r_pow2")
+    )
+    m.d.sync += [
+        out.mult.eq(rom_rd.data[:mbits]),
+        out.shift.eq(rom_rd.data[mbits : mbits + sbits]),
+        out.pow2.eq(rom_rd.data[mbits + sbits]),
+    ]
+    return out
+
+
+#: pipeline stages of :func:`resolve_datapath`
+RESOLVE_STAGES = 5
+
+
+def resolve_datapath(m: Module, ctl: PipeCtrl, sums, dpos, half, recip: Reciprocal, rgb565, dither):
+    """The resolve arithmetic as :data:`RESOLVE_STAGES` registers advancing on ``ctl.en``:
+    ``sums`` (three unsigned C-bit channel sums) and ``dpos`` (``x & 3 | (y & 3) << 2`` of
+    the pixel, for the dither) enter the first stage; returns the last stage's ``RGB888``
+    register: ``min(255, round(sum / D))`` (ties up) per channel, or RGB565 channels.
+
+    (1) ``t = s + D//2``; (2) ``t * M`` registered straight out of the DSP; (3) ``t`` itself
+    when D is a power of two, else the product, shifted by ``4*(S//4)``; (4) ``>> S%4`` and
+    the saturation to 8 bits (a one-stage barrel shift and clamp of the product was the
+    critical path); (5) RGB888, or RGB565 through the Voodoo formulas with the 4x4 ordered
+    dither (or :data:`NO_DITHER_TERM` when ``dither`` is off).
+    """
+    C = len(sums[0])
+    mbits = len(recip.mult)
+    pbits = C + 1 + mbits
+    t = [Signal(C + 1, name=f"t_{c}") for c in "rgb"]
+    prod = [Signal(pbits, name=f"prod_{c}") for c in "rgb"]
+    t_d = [Signal(C + 1, name=f"t_d_{c}") for c in "rgb"]
+    coarse = [Signal(pbits, name=f"coarse_{c}") for c in "rgb"]
+    q = [Signal(8, name=f"q_{c}") for c in "rgb"]
+    dpos4 = delay(m, ctl, dpos, 4, "dither_pos")
+    r_shift = recip.shift
+    with m.If(ctl.en):
+        for k in range(3):
+            m.d.sync += t[k].eq(sums[k] + half)
+            m.d.sync += [prod[k].eq(t[k] * recip.mult), t_d[k].eq(t[k])]
+            scaled = Mux(recip.pow2, t_d[k], prod[k])
+            m.d.sync += coarse[k].eq(scaled >> Cat(Const(0, 2), r_shift[2:]))
+            fine = Signal(pbits, name=f"fine_{'rgb'[k]}")
+            m.d.comb += fine.eq(coarse[k] >> r_shift[:2])
+            m.d.sync += q[k].eq(Mux(fine[8:].any(), 255, fine[:8]))
+
+    matrix = Const(sum(int(v) << (4 * i) for i, v in enumerate(DITHER_MATRIX.reshape(-1))), 64)
+    dterm = Signal(4)
+    m.d.comb += dterm.eq(Mux(dither, matrix.word_select(dpos4[:4], 4), NO_DITHER_TERM))
+    out = Signal(RGB888)
+    f565 = []
+    for k, (up, low) in enumerate(((1, 7), (2, 6), (1, 7))):
+        v = q[k]
+        s565 = Signal(10, name=f"f565_{'rgb'[k]}")
+        # (v << up) - (v >> 4) + (v >> low) + d, never negative, < 1024
+        m.d.comb += s565.eq((v << up) - (v >> 4) + (v >> low) + dterm)
+        f565.append(s565[4 : 4 + 4 + up])
+    with m.If(ctl.en):
+        m.d.sync += [
+            out.r.eq(Mux(rgb565, f565[0], q[0])),
+            out.g.eq(Mux(rgb565, f565[1], q[1])),
+            out.b.eq(Mux(rgb565, f565[2], q[2])),
+        ]
+    return out
 
 
 class AccumBlender(wiring.Component):
@@ -172,28 +265,7 @@ class AccumBlender(wiring.Component):
         in_resolve = busy & (op == OP_RESOLVE)
 
         # divisor -> (M, S, pow2) ROM, read once per command
-        mult, shift, pow2 = division_table(cfg.max_weight)
-        mbits, sbits = cfg.mult_bits, cfg.shift_bits
-        rom_init = [
-            int(mult[d]) | (int(shift[d]) << mbits) | (int(pow2[d]) << (mbits + sbits))
-            for d in range(cfg.max_weight + 1)
-        ]
-        m.submodules.recip_rom = rom = Memory(
-            shape=mbits + sbits + 1, depth=cfg.max_weight + 1, init=rom_init
-        )
-        rom_rd = rom.read_port()
-        m.d.comb += [rom_rd.addr.eq(p.divisor), rom_rd.en.eq(cmd_fire)]
-        # registered again after the block RAM (its clock-to-out is slow); the ROM is read on
-        # the command's edge, these hold from the next-but-one clock, before the first
-        # response can reach stage 2
-        r_mult = Signal(mbits)
-        r_shift = Signal(sbits)
-        r_pow2 = Signal()
-        m.d.sync += [
-            r_mult.eq(rom_rd.data[:mbits]),
-            r_shift.eq(rom_rd.data[mbits : mbits + sbits]),
-            r_pow2.eq(rom_rd.data[mbits + sbits]),
-        ]
+        recip = reciprocal_rom(m, cfg.max_weight, p.divisor, cmd_fire)
 
         f_mode = Signal()  # the running LOAD/ACCUMULATE is a 1.5 x 1.5 pass
         if cfg.ogss15:
@@ -434,51 +506,11 @@ class AccumBlender(wiring.Component):
                 m.d.sync += dx.eq(dx + 1)
         dx_low = Signal(2)  # x & 3, zero-extended: dx has a single bit when width <= 2
         m.d.comb += dx_low.eq(dx)
-        dpos = delay(m, ctl, Cat(dx_low, dy), 4, "dither_pos")
+        dpos = Cat(dx_low, dy)
 
         sd = res_in.payload.data
-        pbits = C + 1 + mbits
-        t = [Signal(C + 1, name=f"t_{c}") for c in "rgb"]
-        prod = [Signal(pbits, name=f"prod_{c}") for c in "rgb"]
-        t_d = [Signal(C + 1, name=f"t_d_{c}") for c in "rgb"]
-        coarse = [Signal(pbits, name=f"coarse_{c}") for c in "rgb"]
-        q = [Signal(8, name=f"q_{c}") for c in "rgb"]
-        with m.If(ctl.en):
-            for k in range(3):
-                # stage 1: rounding bias; stage 2: reciprocal multiply, registered straight
-                # out of the DSP (the power-of-two bypass is chosen one stage later)
-                m.d.sync += t[k].eq(sd[k * C : (k + 1) * C] + half)
-                m.d.sync += [prod[k].eq(t[k] * r_mult), t_d[k].eq(t[k])]
-                # stages 3 and 4: the shift in two steps (multiples of 4, then 0..3), the
-                # second with the saturation to 8 bits (a one-stage barrel shift and clamp
-                # of the 41-bit product was the critical path); a power of two shifts t
-                # itself, no multiply
-                scaled = Mux(r_pow2, t_d[k], prod[k])
-                m.d.sync += coarse[k].eq(scaled >> Cat(Const(0, 2), r_shift[2:]))
-                fine = Signal(pbits, name=f"fine_{'rgb'[k]}")
-                m.d.comb += fine.eq(coarse[k] >> r_shift[:2])
-                m.d.sync += q[k].eq(Mux(fine[8:].any(), 255, fine[:8]))
-
-        # stage 5: RGB888, or RGB565 through the Voodoo dither formulas
-        matrix = Const(sum(int(v) << (4 * i) for i, v in enumerate(DITHER_MATRIX.reshape(-1))), 64)
-        dterm = Signal(4)
-        m.d.comb += dterm.eq(
-            Mux(dither, matrix.word_select(Cat(dpos[:2], dpos[2:4]), 4), NO_DITHER_TERM)
-        )
-        out = Signal(RGB888)
-        f565 = []
-        for k, (up, low) in enumerate(((1, 7), (2, 6), (1, 7))):
-            v = q[k]
-            s565 = Signal(10, name=f"f565_{'rgb'[k]}")
-            # (v << up) - (v >> 4) + (v >> low) + d, never negative, < 1024
-            m.d.comb += s565.eq((v << up) - (v >> 4) + (v >> low) + dterm)
-            f565.append(s565[4 : 4 + 4 + up])
-        with m.If(ctl.en):
-            m.d.sync += [
-                out.r.eq(Mux(rgb565, f565[0], q[0])),
-                out.g.eq(Mux(rgb565, f565[1], q[1])),
-                out.b.eq(Mux(rgb565, f565[2], q[2])),
-            ]
+        sums = [sd[k * C : (k + 1) * C] for k in range(3)]
+        out = resolve_datapath(m, ctl, sums, dpos, half, recip, rgb565, dither)
         m.d.comb += self.resolved.payload.eq(out)
 
         # ---- the shared memory channels ----------------------------------------------

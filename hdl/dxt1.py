@@ -1,23 +1,24 @@
 """DXT1 (BC1) texel decoder: one block word + texel position in, one RGBA8888 texel out.
 
-Every decoder mode of :mod:`model.dxt1` is written here as three *linear forms* per
-channel width, ``((ka*p + kb*q) * km + kc) >> sh`` on either the raw 5/6-bit endpoint
-channels or their 8-bit bit-replicated expansions (``src``):
+Three datapaths, chosen by the decoder mode (all bit-exact with :mod:`model.dxt1`, no DSP):
 
-- ``endpoint``: the colour of codes 0 and 1 (``p`` only),
-- ``four``: colour 2 of a 4-colour block (colour 3 is the same form with ``p``, ``q``
-  swapped, so one datapath serves both codes),
-- ``half``: colour 2 of a 3-colour block.
-
-The constants are the documented vendor formulas rearranged, with no divider: a ``/3``
-of ``s = 2*ea + eb`` is ``(341*s + 255) >> 10`` (exact for every ``s <= 765``; found by
-searching the multipliers for the numerators that occur), and NVIDIA's green
-``(256*ea + (eb-ea)/4 + 128 + 80*(eb-ea)) / 256`` is ``(703*ea + 321*eb + 512) >> 10``
-(``floor(floor(x/4)/256) == floor(x/1024)``; truncating and flooring ``/4`` agree on all
-4096 green pairs). ``tests/test_dxt1_forms.py`` checks every form against the model's
-formulas over every input, and the RTL is checked against the model bit for bit.
-Constant multiplies are chains of two-input adders (:func:`const_mul`), so synthesis
-needs no DSP block.
+- ``ideal``, ``round4`` (:func:`_decode_thirds`): the code selects two endpoint operands
+  ``x``, ``y`` first (:func:`_select_operands`), so each channel has one interpolation
+  datapath for all four palette entries: ``floor((2*E(x) + E(y) + c) / 3)`` (the
+  endpoints are ``x = y``), a 10-bit sum and a radix-4 divide by 3 of LUT4 digit steps,
+  or the halving for the 3-colour half-way colour. One lane: 241 LUTs on an ECP5.
+- ``amd``, ``intel`` (:func:`_decode_weighted`): the same operand selection, then
+  ``E(y) + ((w*(E(x) - E(y)) + W/2) >> sh)`` with a constant weight ``w`` (shift-and-add).
+- ``exact``, ``nvidia``: three *linear forms* per channel width,
+  ``((ka*p + kb*q) * km + kc) >> sh`` on the raw 5/6-bit channels or their 8-bit
+  bit-replicated expansions (``src``): ``endpoint`` (codes 0 and 1), ``four`` (colour 2
+  of a 4-colour block; colour 3 is the same form with ``p``, ``q`` swapped), ``half``
+  (colour 2 of a 3-colour block). NVIDIA's green ``(256*ea + (eb-ea)/4 + 128 +
+  80*(eb-ea)) / 256`` is ``(703*ea + 321*eb + 512) >> 10`` (``floor(floor(x/4)/256) ==
+  floor(x/1024)``; truncating and flooring ``/4`` agree on all 4096 green pairs).
+  ``tests/test_dxt1_forms.py`` checks every form (:data:`FORMS` lists them for all six
+  modes) against the model's formulas over every input. Constant multiplies are chains
+  of two-input adders (:meth:`_Schedule.mul`).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from amaranth.hdl import Cat, Module, Mux, Signal
+from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -275,15 +276,15 @@ class DXT1Decoder(wiring.Component):
       ``a`` is 0 on the transparent code (3-colour block, code 3) unless ``alpha=False``
       (opaque black), else 255.
 
-    Latency :attr:`latency` clocks (:func:`decoder_latency`: 4 for ``ideal``, ``round4``,
-    ``nvidia``, ``amd``, ``intel``; 5 for ``exact``), throughput one request (``lanes``
-    texels) per clock, globally stalled by ``o.ready`` (:class:`hdl.pipe.PipeCtrl`).
+    Latency :attr:`latency` clocks (:func:`decoder_latency`: 6 for ``ideal``, ``round4``;
+    7 for ``amd``, ``intel``; 4 for ``nvidia``; 5 for ``exact``), throughput one request
+    (``lanes`` texels) per clock, globally stalled by ``o.ready`` (:class:`hdl.pipe.PipeCtrl`).
 
-    Stages: (1) select the texel's 2-bit code, compare ``c0 > c1`` (block mode); then the
-    endpoints are swapped for codes 1 and 3 (one datapath computes colours 0/1 and 2/3)
-    and each channel's three linear forms run as adder chains with a register after every
-    ``ADDERS_PER_STAGE`` adders; (last) the shift (wiring) and the colour select
-    (endpoint / four / half / black).
+    Stages: see :func:`_decode_thirds`, :func:`_decode_weighted` and, for ``exact`` and
+    ``nvidia``, :func:`decode_texel`'s linear forms: (1) the texel's 2-bit code and
+    ``c0 > c1`` (block mode); the endpoints swapped for codes 1 and 3; each channel's three
+    forms as adder chains with a register after every ``ADDERS_PER_STAGE`` adders; (last)
+    the shift (wiring) and the colour select (endpoint / four / half / black).
     """
 
     def __init__(self, mode: str = "ideal", lanes: int = 1, alpha: bool = True):
@@ -295,7 +296,7 @@ class DXT1Decoder(wiring.Component):
             raise DXT1Error(f"DXT1Decoder: lanes must be 1 or 4, not {lanes!r}")
         self.mode = mode
         self.lanes = lanes
-        #: clocks from request to texel: 4 for ideal, round4, nvidia, amd, intel; 5 for exact
+        #: clocks from request to texel (:func:`decoder_latency`)
         self.latency = decoder_latency(mode)
         self.alpha = alpha
         if lanes == 1:
@@ -344,14 +345,18 @@ def decode_texel(
     ``(r, g, b, a)`` 8-bit signals are valid :func:`decoder_latency` enabled clocks later
     (also stored in ``info["latency"]``). Only ``ctl.en`` is used (any object with an
     ``en`` signal works).
+
+    ``ideal`` and ``round4`` use :func:`_decode_thirds`, ``amd`` and ``intel``
+    :func:`_decode_weighted` (operands selected first, one interpolation per channel);
+    ``exact`` and ``nvidia`` the linear-form datapath (three pipelined constant-multiply
+    chains per channel).
     """
+    code_now = _texel_code(block, x, y)
+    if mode in THIRDS_MODES:
+        return _decode_thirds(m, ctl, block, code_now, mode, alpha, name, info)
+    if mode in WEIGHTED_MODES:
+        return _decode_weighted(m, ctl, block, code_now, mode, alpha, name, info)
     c0, c1 = block[0:16], block[16:32]
-    # texel (x, y)'s code: byte 4+y holds row y, x = 0 in its two low bits. Two levels of
-    # 4:1 multiplexers (a variable word_select would become a barrel shifter)
-    rows = [block[32 + 8 * k : 40 + 8 * k] for k in range(4)]
-    row = Mux(y[1], Mux(y[0], rows[3], rows[2]), Mux(y[0], rows[1], rows[0]))
-    fields = [row[2 * k : 2 * k + 2] for k in range(4)]
-    code_now = Mux(x[1], Mux(x[0], fields[3], fields[2]), Mux(x[0], fields[1], fields[0]))
 
     # stage 1: the code, the block mode, the raw endpoints
     code = Signal(2, name=f"{name}_code")
@@ -400,6 +405,213 @@ def decode_texel(
             m.d.sync += a.eq(Mux((code_s == 3) & ~four_s, 0, 255))
         else:
             m.d.sync += a.eq(255)
+    return outs[0], outs[1], outs[2], a
+
+
+def _texel_code(block, x, y):
+    """Texel (x, y)'s 2-bit code: byte 4+y holds row y, x = 0 in its two low bits. Two
+    levels of 4:1 multiplexers (a variable word_select would become a barrel shifter)."""
+    rows = [block[32 + 8 * k : 40 + 8 * k] for k in range(4)]
+    row = Mux(y[1], Mux(y[0], rows[3], rows[2]), Mux(y[0], rows[1], rows[0]))
+    fields = [row[2 * k : 2 * k + 2] for k in range(4)]
+    return Mux(x[1], Mux(x[0], fields[3], fields[2]), Mux(x[0], fields[1], fields[0]))
+
+
+#: modes whose palette is ``floor((2*ea + eb + c) / 3)`` / ``(ea + eb) >> 1`` on the
+#: bit-replicated endpoints: decoded by :func:`_decode_thirds`
+THIRDS_MODES = ("ideal", "round4")
+
+#: radix-4 digit step of a divide by 3: ``v = 4*r + d`` (r in 0..2, d in 0..3) ->
+#: ``(v // 3, v % 3)``, as 16-entry truth tables per output bit (one LUT4 each)
+_DIV3_Q = [sum(((v // 3) >> bit & 1) << v for v in range(12)) for bit in range(2)]
+_DIV3_R = [sum(((v % 3) >> bit & 1) << v for v in range(12)) for bit in range(2)]
+
+
+def div3_digits(s: int, width: int = 10) -> int:
+    """``s // 3`` by the radix-4 digit recurrence the RTL uses (for tests): the remainder
+    ripples from the top digit down, each step one 4-input function per output bit."""
+    r, q = 0, 0
+    for k in range(width // 2 - 1, -1, -1):
+        v = 4 * r + ((s >> (2 * k)) & 3)
+        q = (q << 2) | (v // 3)
+        r = v % 3
+    return q
+
+
+#: modes whose palette is ``(w*ea + (W-w)*eb + W/2) >> log2(W)``: amd (W = 64, w = 43;
+#: half-way colour w = 32) and intel (W = 256, w = 171; w = 128), decoded by
+#: :func:`_decode_weighted`
+WEIGHTED_MODES = {"amd": (6, 43), "intel": (8, 171)}
+
+
+def _times_weight(m: Module, ctl, d, weight: int, name: str):
+    """``d * weight`` (signed ``d``) for the two weights, as two registered stages of two
+    adders each (no DSP): 43 = 4*11 - 1, 11 = 8 + 3; 171 = 9*19, 19 = 16 + 3."""
+    t3 = d + (d << 1)
+    mid = Signal(signed(16), name=f"{name}_wmid")
+    with m.If(ctl.en):
+        m.d.sync += mid.eq((d << 3) + t3 if weight == 43 else (d << 4) + t3)  # 11 d / 19 d
+    d_s = delay(m, ctl, d, 1, f"{name}_wd")
+    out = Signal(signed(18), name=f"{name}_wd")
+    with m.If(ctl.en):
+        m.d.sync += out.eq((mid << 2) - d_s if weight == 43 else (mid << 3) + mid)
+    return out
+
+
+def _decode_weighted(m: Module, ctl, block, code_now, mode: str, alpha: bool, name: str, info):
+    """``amd`` / ``intel``: one weighted interpolation per channel, operands selected.
+
+    Every palette entry is ``(w*E(x) + (W-w)*E(y) + W/2) >> sh`` = ``E(y) + ((w*d + W/2)
+    >> sh)``, ``d = E(x) - E(y)``: the weights sum to ``W = 2**sh``, so the endpoints are
+    ``x = y`` (``d = 0``); 4-colour codes 2, 3 take ``w = 43`` (171); the 3-colour half-way
+    colour ``w = W/2`` (``(ea + eb + 1) >> 1``, a shift of ``d``); black is ``x = y = 0``.
+
+    Stages 1-3: :func:`_select_operands`; (4) ``d``; (5, 6) ``w*d`` (:func:`_times_weight`);
+    (7) the half-way multiplexer and one add of ``(E(y) << sh) + W/2``. Latency 7.
+    """
+    sh, weight = WEIGHTED_MODES[mode]
+    xr, yr, half, transparent = _select_operands(m, ctl, block, code_now, alpha, name)
+    half = delay(m, ctl, half, 3, f"{name}_whalf")
+    transparent = delay(m, ctl, transparent, 3, f"{name}_wtransp")
+    outs = []
+    for ch, lo, bits in (("r", 11, 5), ("g", 5, 6), ("b", 0, 5)):
+        ex = Cat(xr[lo + 2 * bits - 8 : lo + bits], xr[lo : lo + bits])  # E(v): wiring
+        ey = Cat(yr[lo + 2 * bits - 8 : lo + bits], yr[lo : lo + bits])
+        d = Signal(signed(9), name=f"{name}_d{ch}")
+        with m.If(ctl.en):
+            m.d.sync += d.eq(ex - ey)
+        wd = _times_weight(m, ctl, d, weight, f"{name}_{ch}")
+        d_3 = delay(m, ctl, d, 2, f"{name}_d{ch}")
+        ey_3 = delay(m, ctl, ey, 3, f"{name}_ey{ch}")
+        # (W/2) * d is a shift; E(y) << sh + W/2 is wiring (the low sh bits are W/2)
+        term = Mux(half, d_3 << (sh - 1), wd)
+        value = Signal(8, name=f"{name}_{ch}")
+        with m.If(ctl.en):
+            m.d.sync += value.eq((term + Cat(Const(1 << (sh - 1), sh), ey_3)) >> sh)
+        outs.append(value)
+    a = Signal(8, name=f"{name}_a")
+    with m.If(ctl.en):
+        m.d.sync += a.eq(Mux(transparent, 0, 255))
+    if info is not None:
+        info["latency"] = 7
+    return outs[0], outs[1], outs[2], a
+
+
+def _div3_step(r, d):
+    """One radix-4 digit of ``s // 3``: ``(quotient digit, remainder)`` of ``4*r + d``."""
+    v = Cat(d, r)
+    q = Cat(*(Const(_DIV3_Q[b], 16).bit_select(v, 1) for b in range(2)))
+    rn = Cat(*(Const(_DIV3_R[b], 16).bit_select(v, 1) for b in range(2)))
+    return q, rn
+
+
+def _select_operands(m: Module, ctl, block, code_now, alpha: bool, name: str):
+    """Stages 1-3 shared by the operand-selected datapaths: the two raw RGB565 operands
+    ``x``, ``y`` of the palette entry the code picks (codes 0, 1: ``x = y`` = that
+    endpoint; 2: ``c0, c1``; 3: ``c1, c0``; 3-colour code 3: both 0), the 3-colour code 2
+    flag ``half`` and the alpha-0 flag, all three stages after the request.
+
+    (1) the code and ``c0 > c1``, endpoints registered; (2) the selects, from registers
+    (computed next to the 16:1 code select, synthesis copies that select tree into each of
+    them: measured +20 LUTs); (3) the operand multiplexers, registered (else synthesis
+    merges them with the next stage's multiplexers into wide duplicated trees: measured
+    304 vs 236 LUT slots for ideal)."""
+    c0, c1 = block[0:16], block[16:32]
+    # stage 1: the texel's code, the block mode, the endpoints
+    code = Signal(2, name=f"{name}_code")
+    four = Signal(name=f"{name}_four")
+    e0 = Signal(16, name=f"{name}_c0")
+    e1 = Signal(16, name=f"{name}_c1")
+    with m.If(ctl.en):
+        m.d.sync += [code.eq(code_now), four.eq(c0 > c1), e0.eq(c0), e1.eq(c1)]
+    # stage 2: the operand selects
+    sel_x = Signal(name=f"{name}_sel_x")  # x = c1 (else c0)
+    sel_y = Signal(name=f"{name}_sel_y")  # y = c1 (else c0)
+    zero = Signal(name=f"{name}_zero")  # 3-colour code 3: black
+    half = Signal(name=f"{name}_half")  # 3-colour code 2: (E(c0) + E(c1)) >> 1
+    transparent = Signal(name=f"{name}_transp")
+    with m.If(ctl.en):
+        m.d.sync += [
+            sel_x.eq(code[0]),
+            sel_y.eq(code[0] ^ code[1]),
+            zero.eq(~four & (code == 3)),
+            half.eq(~four & (code == 2)),
+            transparent.eq(~four & (code == 3) if alpha else 0),
+        ]
+    e0 = delay(m, ctl, e0, 1, f"{name}_c0")
+    e1 = delay(m, ctl, e1, 1, f"{name}_c1")
+    # stage 3: the operands, raw 5/6-bit channels gated to 0 for black (one LUT4 per bit)
+    xr = Signal(16, name=f"{name}_xr")
+    yr = Signal(16, name=f"{name}_yr")
+    with m.If(ctl.en):
+        m.d.sync += [
+            xr.eq(Mux(zero, 0, Mux(sel_x, e1, e0))),
+            yr.eq(Mux(zero, 0, Mux(sel_y, e1, e0))),
+        ]
+    half = delay(m, ctl, half, 1, f"{name}_half")
+    transparent = delay(m, ctl, transparent, 1, f"{name}_transp")
+    return xr, yr, half, transparent
+
+
+def _decode_thirds(m: Module, ctl, block, code_now, mode: str, alpha: bool, name: str, info):
+    """``ideal`` / ``round4``: one interpolation datapath per channel, operands selected.
+
+    Every palette entry is ``floor(s / 3)`` of ``s = 2*E(x) + E(y) + c`` with the two
+    operands ``x``, ``y`` picked from the endpoints by the code (code 0: ``x = y = c0``,
+    so ``floor((3*e0 + c) / 3) = e0``; code 1: ``c1, c1``; code 2: ``c0, c1``; code 3:
+    ``c1, c0``), except the 3-colour half-way colour ``(E(c0) + E(c1)) >> 1`` (same adder,
+    ``x`` not doubled, the divider bypassed) and the 3-colour code 3 (both operands 0).
+    ``c`` = 1 for ``round4``'s 4-colour entries (a carry-in), else 0.
+
+    Stages 1-3: :func:`_select_operands`; (4) the doubling multiplexer and the 10-bit sum;
+    (5, 6) the radix-4 divide by 3, two digits per stage, or the halving. Latency 6.
+    """
+    xr, yr, half, transparent = _select_operands(m, ctl, block, code_now, alpha, name)
+    # stage 4: the sum per channel
+    sums = []
+    for ch, lo, bits in (("r", 11, 5), ("g", 5, 6), ("b", 0, 5)):
+        ex = Cat(xr[lo + 2 * bits - 8 : lo + bits], xr[lo : lo + bits])  # E(v): wiring
+        ey = Cat(yr[lo + 2 * bits - 8 : lo + bits], yr[lo : lo + bits])
+        a = Mux(half, ex, Cat(Const(0, 1), ex))  # x, or 2x
+        s = Signal(10, name=f"{name}_s{ch}")
+        with m.If(ctl.en):
+            if mode == "round4":
+                # + 1 as the carry-in of one adder: (2a+1 + 2b+1) >> 1 = a + b + 1
+                cin = ~half
+                m.d.sync += s.eq((Cat(cin, a) + Cat(cin, ey))[1:])
+            else:
+                m.d.sync += s.eq(a + ey)
+        sums.append(s)
+    half_s = Signal(name=f"{name}_half2")
+    transp_s = Signal(name=f"{name}_transp2")
+    with m.If(ctl.en):
+        m.d.sync += [half_s.eq(half), transp_s.eq(transparent)]
+    # stages 5, 6: divide by 3 (radix-4 digits, two per stage: the register between them
+    # keeps synthesis from flattening the remainder ripple into wide duplicated trees),
+    # or halve
+    half_3 = delay(m, ctl, half_s, 1, f"{name}_half3")
+    transp_3 = delay(m, ctl, transp_s, 1, f"{name}_transp3")
+    outs = []
+    for ch, s in zip("rgb", sums):
+        q3, r3 = _div3_step(s[8:10], s[6:8])  # s < 768: the top digit is the first remainder
+        q2, r2 = _div3_step(r3, s[4:6])
+        hi = Signal(4, name=f"{name}_{ch}_qhi")
+        rem = Signal(2, name=f"{name}_{ch}_rem")
+        low = Signal(5, name=f"{name}_{ch}_low")  # s[0:4] for the divider, s[1:5] halved
+        sh = Signal(4, name=f"{name}_{ch}_shi")  # s[5:9]: the halved value's high bits
+        with m.If(ctl.en):
+            m.d.sync += [hi.eq(Cat(q2, q3)), rem.eq(r2), low.eq(s[0:5]), sh.eq(s[5:9])]
+        q1, r1 = _div3_step(rem, low[2:4])
+        q0, _ = _div3_step(r1, low[0:2])
+        value = Signal(8, name=f"{name}_{ch}")
+        with m.If(ctl.en):
+            m.d.sync += value.eq(Mux(half_3, Cat(low[1:5], sh), Cat(q0, q1, hi)))
+        outs.append(value)
+    a = Signal(8, name=f"{name}_a")
+    with m.If(ctl.en):
+        m.d.sync += a.eq(Mux(transp_3, 0, 255))
+    if info is not None:
+        info["latency"] = 6
     return outs[0], outs[1], outs[2], a
 
 

@@ -6,7 +6,7 @@ stage are documented there; this file mirrors it one register at a time).
 
 from __future__ import annotations
 
-from amaranth.hdl import Const, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
@@ -104,11 +104,30 @@ class _Stages:
         return chain[stage - x.stage]
 
     def reg(self, shape, fn, *args, name: str) -> _Staged:
+        """``fn(*args)`` registered one stage after its latest operand; ``shape=None``
+        keeps the expression's own (exact) shape, for intermediate results that split a
+        long computation over several stages without changing its value."""
         stage = max((a.stage for a in args if isinstance(a, _Staged)), default=0)
-        sig = Signal(shape, name=name)
+        value = fn(*(self.at(a, stage) for a in args))
+        sig = Signal(value.shape() if shape is None else shape, name=name)
         with self.m.If(self.en):
-            self.m.d.sync += sig.eq(fn(*(self.at(a, stage) for a in args)))
+            self.m.d.sync += sig.eq(value)
         return _Staged(sig, stage + 1)
+
+    def sum(self, terms, name: str) -> _Staged:
+        """Exact sum of ``terms`` as a tree of two-input adds, one level per stage."""
+        level = 0
+        while len(terms) > 1:
+            nxt = [
+                self.reg(
+                    None, lambda a, b: a + b, terms[k], terms[k + 1], name=f"{name}_t{level}_{k}"
+                )
+                for k in range(0, len(terms) - 1, 2)
+            ]
+            if len(terms) % 2:
+                nxt.append(terms[-1])
+            terms, level = nxt, level + 1
+        return terms[0]
 
     def rom(self, name: str, init, width: int, addr: _Staged) -> _Staged:
         """A registered table read (one block RAM): data one stage after ``addr``."""
@@ -202,72 +221,92 @@ class LightingUnit(wiring.Component):
         return st.reg(shape, lambda x, y: x * y, a, b, name=name)
 
     def _renormalize(self, st: _Stages, v, name: str):
-        """:func:`model.lighting_int.renormalize`: 17 stages, 10 multipliers."""
+        """:func:`model.lighting_int.renormalize`: 9 multipliers, two tables (block RAMs)."""
         sq = [self._mul(st, unsigned(35), c, c, f"{name}_sq{i}") for i, c in enumerate(v)]
-        s = st.reg(unsigned(36), lambda a, b, c: a + b + c, *sq, name=f"{name}_s")
-
-        def prio(s_):
-            # k = the smallest j with s >= 2**(34 - 2j), capped at 17: a thermometer code
-            # summed (a shallow adder tree, not a 17-deep priority mux chain)
-            return sum((s_[34 - 2 * j :] == 0) for j in range(17))
-
-        k = st.reg(unsigned(5), prio, s, name=f"{name}_k")
-        sn = st.reg(unsigned(36), lambda s_, k_: (s_ << (k_ * 2))[:36], s, k, name=f"{name}_sn")
+        s = st.sum(sq, f"{name}_s")  # < 3 * 2**34: 36 bits
+        # k = the smallest j with s >= 2**(34 - 2j), capped at 17: a thermometer code
+        # (registered), then summed (a shallow adder tree, not a 17-deep priority chain)
+        therm = st.reg(
+            unsigned(17),
+            lambda s_: Cat(*((s_[34 - 2 * j :] == 0) for j in range(17))),
+            s,
+            name=f"{name}_therm",
+        )
+        k = st.reg(unsigned(5), lambda t: sum(t[j] for j in range(17)), therm, name=f"{name}_k")
+        # s << 2k as two registered barrel-shifter halves: 2*(k & 3), then 8*(k >> 2)
+        sn1 = st.reg(
+            unsigned(36),
+            lambda s_, k_: (s_ << Cat(Const(0, 1), k_[:2]))[:36],
+            s,
+            k,
+            name=f"{name}_sn1",
+        )
+        sn = st.reg(
+            unsigned(36),
+            lambda x, k_: (x << Cat(Const(0, 3), k_[2:]))[:36],
+            sn1,
+            k,
+            name=f"{name}_sn",
+        )
         t_hi = _Staged(sn.value[18:36], sn.stage)
         t_lo = _Staged(sn.value[1:18], sn.stage)
-        g0 = st.rom(
-            f"{name}_rsqrt",
-            li.rsqrt_table(),
-            17,
-            _Staged(sn.value[36 - li.RSQRT_INDEX_BITS : 36], sn.stage),
-        )
-        # the block RAM's clock-to-out is slow: register its data before the multiplier
+        index = _Staged(sn.value[36 - li.RSQRT_INDEX_BITS : 36], sn.stage)
+        table = li.rsqrt_table()
+        g0 = st.rom(f"{name}_rsqrt", table, 17, index)
+        # a = round(g0^2 / 2**16) is a function of the table index too: a second table
+        # (one more block RAM) instead of a multiplier and two stages
+        a = st.rom(f"{name}_rsqa", (table * table + (1 << 15)) >> 16, 18, index)
+        # the block RAM's clock-to-out is slow: register its data before the multipliers
         g0 = st.reg(unsigned(17), lambda x: x, g0, name=f"{name}_g0")
-        g0sq = self._mul(st, unsigned(34), g0, g0, f"{name}_g0sq")
-        a = st.reg(unsigned(18), lambda p: (p + (1 << 15)) >> 16, g0sq, name=f"{name}_a")
+        a = st.reg(unsigned(18), lambda x: x, a, name=f"{name}_a")
         bh = self._mul(st, unsigned(36), t_hi, a, f"{name}_bh")
         bl = self._mul(st, unsigned(35), t_lo, a, f"{name}_bl")
         b2 = st.reg(unsigned(55), lambda h, lo: (h << 18) + (lo << 1), bh, bl, name=f"{name}_b2")
+        # 3/2 - 2tb + rounding: the two constants folded into one (one subtractor)
         c = st.reg(
             unsigned(18),
-            lambda b: (Const(3 << 52, 55) - b + (1 << 35)) >> 36,
+            lambda b: (Const((3 << 52) + (1 << 35), 56) - b) >> 36,
             b2,
             name=f"{name}_c",
         )
         gc = self._mul(st, unsigned(35), g0, c, f"{name}_gc")
-        gm = st.reg(
-            unsigned(17),
-            lambda p: _clip((p - (1 << 33) + (1 << 15)) >> 16, 0, li.UNIT_MAX),
-            gc,
-            name=f"{name}_gm",
-        )
+        # g - 1/2 rounded (one subtractor), then clipped: two stages
+        gq = st.reg(None, lambda p: (p - ((1 << 33) - (1 << 15))) >> 16, gc, name=f"{name}_gq")
+        gm = st.reg(unsigned(17), lambda x: _clip(x, 0, li.UNIT_MAX), gq, name=f"{name}_gm")
         out = []
         for i, comp in enumerate(v):
             pv = self._mul(st, signed(36), comp, gm, f"{name}_pv{i}")
             p = st.reg(signed(36), lambda x, y: (x << 17) + y, comp, pv, name=f"{name}_p{i}")
-            q = st.reg(signed(53), lambda p_, k_: p_ << k_, p, k, name=f"{name}_q{i}")
+            # p << k as two registered halves (k & 3, then 4*(k >> 2)); p << 3 is exact in
+            # 39 bits, and the final truncation to 53 bits is the same as before the split
+            q1 = st.reg(signed(39), lambda p_, k_: p_ << k_[:2], p, k, name=f"{name}_q1{i}")
+            q = st.reg(
+                signed(53),
+                lambda x, k_: x << Cat(Const(0, 2), k_[2:]),
+                q1,
+                k,
+                name=f"{name}_q{i}",
+            )
+            qr = st.reg(None, lambda q_: (q_ + (1 << 17)) >> 18, q, name=f"{name}_qr{i}")
             out.append(
                 st.reg(
                     signed(18),
-                    lambda q_: _clip((q_ + (1 << 17)) >> 18, -li.UNIT_MAX, li.UNIT_MAX),
-                    q,
+                    lambda x: _clip(x, -li.UNIT_MAX, li.UNIT_MAX),
+                    qr,
                     name=f"{name}_u{i}",
                 )
             )
         return out
 
     def _dot(self, st: _Stages, a, b, name: str):
-        """:func:`model.lighting_int.dot`: 3 stages, 3 multipliers."""
+        """:func:`model.lighting_int.dot`: 5 stages (multiply, two adds, round, clip), 3
+        multipliers."""
         prods = [
             self._mul(st, signed(36), x, y, f"{name}_m{i}") for i, (x, y) in enumerate(zip(a, b))
         ]
-        total = st.reg(signed(38), lambda p, q, r: p + q + r, *prods, name=f"{name}_sum")
-        return st.reg(
-            signed(18),
-            lambda t: _clip((t + (1 << 16)) >> 17, -li.UNIT_MAX, li.UNIT_MAX),
-            total,
-            name=name,
-        )
+        total = st.sum(prods, f"{name}_sum")  # exact: 38 bits
+        rounded = st.reg(None, lambda t: (t + (1 << 16)) >> 17, total, name=f"{name}_rnd")
+        return st.reg(signed(18), lambda t: _clip(t, -li.UNIT_MAX, li.UNIT_MAX), rounded, name=name)
 
     def _power(self, st: _Stages, x, name: str):
         """:func:`model.lighting_int.power`: 16 stages, 14 multipliers."""
@@ -334,14 +373,13 @@ class LightingUnit(wiring.Component):
         if self.normal_source == "map":
             texel = [frag.normal.x, frag.normal.y, frag.normal.z]
 
-            def expand(t):
-                d = (t << 1) - 255  # signed: 2x - 255
-                return ((d << 16) + (d << 8) + d + 128) >> 8  # * 65793 / 256, rounded
-
-            raw_n = [
-                st.reg(signed(18), expand, _Staged(t, 0), name=f"nexp{i}")
-                for i, t in enumerate(texel)
-            ]
+            # (2x - 255) * 65793 / 256, rounded: one adder per stage
+            raw_n = []
+            for i, t in enumerate(texel):
+                d = st.reg(None, lambda t_: (t_ << 1) - 255, _Staged(t, 0), name=f"nexp_d{i}")
+                hi = st.reg(None, lambda d_: (d_ << 16) + (d_ << 8), d, name=f"nexp_h{i}")
+                lo = st.reg(None, lambda d_: d_ + 128, d, name=f"nexp_l{i}")
+                raw_n.append(st.reg(signed(18), lambda a, b: (a + b) >> 8, hi, lo, name=f"nexp{i}"))
         else:
             hts = frag.normal
             strength = self.regs.strength
@@ -358,21 +396,33 @@ class LightingUnit(wiring.Component):
             px = self._mul(st, signed(25), dx, strength, "hpx")
             py = self._mul(st, signed(25), dy, strength, "hpy")
 
-            def shift_m1(a, b):
-                mag = abs(a) | abs(b) | li.HEIGHT_NZ
-                # m - 1, with m = bit_length(mag) - 16 in 1..8: a thermometer code summed
-                return sum(mag[15 + j :].any() for j in range(2, 9))
+            # m - 1, with m = bit_length(|px| | |py| | NZ) - 16 in 1..8: the magnitudes,
+            # a thermometer code, its sum, one stage each
+            ax = st.reg(None, lambda a: abs(a), px, name="hax")
+            ay = st.reg(None, lambda a: abs(a), py, name="hay")
 
-            m1 = st.reg(unsigned(3), shift_m1, px, py, name="hm1")
+            def therm(a, b):
+                mag = a | b | li.HEIGHT_NZ
+                return Cat(*(mag[15 + j :].any() for j in range(2, 9)))
 
-            def rshift(c, m1_):
-                return ((c >> m1_) + 1) >> 1
+            t7 = st.reg(unsigned(7), therm, ax, ay, name="htherm")
+            m1 = st.reg(unsigned(3), lambda t: sum(t[j] for j in range(7)), t7, name="hm1")
 
+            def rshift(c, m1_, tag):
+                # round(c / 2**m) = ((c >> (m-1)) + 1) >> 1: the shift, then the add
+                sh = st.reg(None, lambda c_, m_: c_ >> m_, c, m1_, name=f"{tag}_sh")
+                return st.reg(signed(18), lambda x: (x + 1) >> 1, sh, name=tag)
+
+            nx = st.reg(None, lambda c: -c, px, name="hnegx")
+            ny = st.reg(None, lambda c: -c, py, name="hnegy")
             raw_n = [
-                st.reg(signed(18), lambda c, m1_: rshift(-c, m1_), px, m1, name="hnx"),
-                st.reg(signed(18), lambda c, m1_: rshift(-c, m1_), py, m1, name="hny"),
+                rshift(nx, m1, "hnx"),
+                rshift(ny, m1, "hny"),
                 st.reg(
-                    signed(18), lambda m1_: rshift(Const(li.HEIGHT_NZ, 18), m1_), m1, name="hnz"
+                    signed(18),
+                    lambda m1_: ((Const(li.HEIGHT_NZ, 18) >> m1_) + 1) >> 1,
+                    m1,
+                    name="hnz",
                 ),
             ]
 
@@ -398,13 +448,10 @@ class LightingUnit(wiring.Component):
             if self.specular == "phong":
                 lv = self._dot(st, L, V, f"lv{k}")
                 nlnv = self._mul(st, signed(36), nl, nv, f"nlnv{k}")
-                x = st.reg(
-                    unsigned(17),
-                    lambda p, q: _clip(((p << 1) - (q << 17) + (1 << 16)) >> 17, 0, li.UNIT_MAX),
-                    nlnv,
-                    lv,
-                    name=f"x{k}",
-                )
+                # 2(N.L)(N.V) - L.V, rounded, clipped: one stage each
+                xd = st.reg(None, lambda p, q: (p << 1) - (q << 17), nlnv, lv, name=f"xd{k}")
+                xr = st.reg(None, lambda d_: (d_ + (1 << 16)) >> 17, xd, name=f"xr{k}")
+                x = st.reg(unsigned(17), lambda v_: _clip(v_, 0, li.UNIT_MAX), xr, name=f"x{k}")
             else:
                 if self.specular == "blinn":
                     hin = [
@@ -430,27 +477,30 @@ class LightingUnit(wiring.Component):
             pd = [self._mul(st, unsigned(35), ndotl[k], kd[k][c], f"pd{k}_{ch}") for k in range(K)]
             ps = [self._mul(st, unsigned(36), spec[k], ks[k][c], f"ps{k}_{ch}") for k in range(K)]
 
-            def rsum(*ps_, base=None):
-                total = base if base is not None else Const(0, 1)
-                for p in ps_:
-                    total = total + ((p + (1 << (sh - 1))) >> sh)
-                return total
+            def rounded(p, tag):
+                return st.reg(None, lambda p_: (p_ + (1 << (sh - 1))) >> sh, p, name=tag)
 
-            acc_d = st.reg(
-                unsigned(32),
-                lambda *ps_, c=c: rsum(*ps_, base=ka[c] << (li.TERM_FRAC - li.COEF.frac_bits)),
-                *pd,
-                name=f"accd_{ch}",
-            )
-            acc_s = st.reg(unsigned(32), rsum, *ps, name=f"accs_{ch}")
+            # every term rounded in its own stage, then exact adder trees (< 2**30)
+            base = ka[c] << (li.TERM_FRAC - li.COEF.frac_bits)
+            t_d = [rounded(p, f"td{k}_{ch}") for k, p in enumerate(pd)]
+            t_s = [rounded(p, f"ts{k}_{ch}") for k, p in enumerate(ps)]
+            acc_d = st.sum([*t_d, base], f"accd_{ch}")
+            acc_s = st.sum(t_s, f"accs_{ch}")
             acc = st.reg(unsigned(33), lambda a, b: a + b, acc_d, acc_s, name=f"acc_{ch}")
 
-            def colour(a):
-                v = ((a << 8) - a + (1 << (li.TERM_FRAC - 1))) >> li.TERM_FRAC
-                return Mux(v > 255, 255, v)
+            def colour(a, tag):
+                # min(255, (255 a + 2**23) >> 24): a*255, the rounding add, the clamp
+                m255 = st.reg(None, lambda a_: (a_ << 8) - a_, a, name=f"{tag}_m")
+                v = st.reg(
+                    None,
+                    lambda x: (x + (1 << (li.TERM_FRAC - 1))) >> li.TERM_FRAC,
+                    m255,
+                    name=f"{tag}_v",
+                )
+                return st.reg(unsigned(8), lambda x: Mux(x > 255, 255, x), v, name=tag)
 
             for key, src in (("color", acc), ("diffuse", acc_d), ("specular", acc_s)):
-                colours[key].append(st.reg(unsigned(8), colour, src, name=f"{key}_{ch}"))
+                colours[key].append(colour(src, f"{key}_{ch}"))
 
         outs = [v for vals in colours.values() for v in vals]
         if self.tag_width:

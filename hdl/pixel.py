@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from amaranth.hdl import Array, Cat, Const, Module, Mux, Signal
 from amaranth.lib import data, fifo, stream, wiring
+from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
 from model.errors import ConfigError
@@ -33,6 +34,7 @@ def pixel_config_layout(addr_bits: int = 24) -> data.StructLayout:
             "color_format": 1,
             "dither": 1,
             "blend": 1,
+            "interleave": 1,  # Z16 and RGB565 of a pixel in one word (z_bits 16 only)
             "depth_base": addr_bits,
             "color_base": addr_bits,
             "stride": STRIDE_BITS,
@@ -62,6 +64,7 @@ def _flag_layout():
             "color_format": 1,
             "dither": 1,
             "blend": 1,
+            "interleave": 1,
         }
     )
 
@@ -72,6 +75,36 @@ class _Handshake:
     def __init__(self, name):
         self.valid = Signal(name=f"{name}_valid")
         self.ready = Signal(name=f"{name}_ready")
+
+
+def _pick(sel, a, b):
+    """``Mux(sel, a, b)`` that keeps a ``data.View``'s layout."""
+    if isinstance(a, data.View):
+        return a.shape()(Mux(sel, a.as_value(), b.as_value()))
+    return Mux(sel, a, b)
+
+
+class _SkidRegister:
+    """A one-entry skid register (mux form) in front of a stage that decides late.
+
+    The upstream pipeline sees ``src_ready = ~held``, a register, so its shared enable
+    (and the fan-out of its register loads) never waits for the consumer's decision. The
+    consumer sees ``cand``, the held item if there is one, else the upstream output, and
+    drives ``take`` when it consumes it. No latency is added: with nothing held, the
+    upstream output is the candidate directly, and one item per clock still passes.
+    """
+
+    def __init__(self, m: Module, name: str, src: dict, src_valid):
+        self.held = Signal(name=f"{name}_held")
+        self.take = Signal(name=f"{name}_take")
+        self.valid = Signal(name=f"{name}_cand_valid")
+        self.regs = {k: Signal(v.shape(), name=f"{name}_skid_{k}") for k, v in src.items()}
+        self.cand = {k: _pick(self.held, self.regs[k], v) for k, v in src.items()}
+        self.src_ready = ~self.held
+        m.d.comb += self.valid.eq(self.held | src_valid)
+        with m.If(~self.held):  # load while empty: a value taken at once is simply unused
+            m.d.sync += [self.regs[k].eq(v) for k, v in src.items()]
+        m.d.sync += self.held.eq(self.valid & ~self.take)
 
 
 class PixelEngine(wiring.Component):
@@ -100,21 +133,27 @@ class PixelEngine(wiring.Component):
     anywhere inside (the top waits for it before reading the buffers).
 
     Timing: E1 ``y*stride`` (registered multiply), E2 word addresses
-    ``base + y*stride + x`` (halved for 16-bit pixels), then issue (reads requested; the
-    fragment enters an in-flight queue of ``queue_depth`` entries); once its read data is
-    back (any memory latency): R1 depth compare and colour unpack, R2 blend products
-    (registered multiplies), R3/R4 exact ``/255``, R5/R6 RGB565 quantization (dither or
-    round), R7 word/mask packing, which presents the writes. At most two chained adders
-    per stage (>= 125 MHz intent on ECP5). With memory answering in ``L`` cycles:
-    ``L + 10`` clocks from a fragment's acceptance on ``i`` to its write requests.
-    Throughput one fragment per clock while each port accepts a read and a write per
-    clock and no fragment finds an older fragment of the same pixel in flight; up to
-    ``queue_depth`` reads are outstanding per port, so ``queue_depth`` >= ``L`` keeps the
-    rate. Hazard rule: a fragment that reads (depth test or blend) waits at issue while
-    any older fragment of the same (x, y) is between issue and its write requests; its
-    reads are therefore accepted on a later edge than the older writes, and the memory
-    port contract returns the new data. ``read_resp.ready`` is always high (the response
-    FIFOs have room for every outstanding read).
+    ``base + y*stride + x`` (halved for 16-bit pixels) and the hazard match vector, E3
+    (the hazard OR gets a clock of its own), then issue (reads requested; the fragment
+    enters an in-flight queue of ``queue_depth`` entries); once its read data is back (any
+    memory latency): R1 depth compare and colour unpack, R2 blend products (registered
+    multiplies), R3/R4 exact ``/255``, R5/R6 RGB565 quantization (dither or round), R7
+    word/mask packing, which presents the writes. Skid registers (no added latency) sit
+    before the issue decision and before the write requests, so neither the late issue
+    decision nor the memory's ``ready`` reaches a pipeline's shared enable; ``i.ready`` is
+    a function of registers only. With memory answering in ``L`` cycles: ``L + 11``
+    clocks from a fragment's acceptance on ``i`` to its write requests. Throughput one
+    fragment per clock while each port accepts a read and a write per clock and no
+    fragment finds an older fragment of the same pixel in flight; up to ``queue_depth``
+    reads are outstanding per port, so ``queue_depth`` >= ``L`` keeps the rate.
+
+    Hazard rule: a fragment that reads (depth test or blend) waits at issue while any
+    older fragment of the same (x, y) is between issue and its write requests' acceptance;
+    its reads are therefore accepted on a later edge than the older writes, and the memory
+    port contract returns the new data. The check compares the low ``hazard_bits`` (6) of
+    x and of y: pixels that agree there (64 apart) also wait, which costs cycles, never
+    correctness. ``read_resp.ready`` is always high (the response FIFOs have room for every
+    outstanding read).
     """
 
     RESOLVE_STAGES = 7
@@ -126,6 +165,7 @@ class PixelEngine(wiring.Component):
         z_bits: int = 24,
         addr_bits: int = 24,
         queue_depth: int = 16,
+        hazard_bits: int = 6,
     ):
         if not 2 <= queue_depth <= 64 or queue_depth & (queue_depth - 1):
             raise ConfigError(
@@ -133,10 +173,17 @@ class PixelEngine(wiring.Component):
             )
         if not 8 <= addr_bits <= 32:
             raise ConfigError(f"pixel engine: addr_bits={addr_bits} outside 8..32")
+        if not 1 <= hazard_bits <= 16:
+            raise ConfigError(f"pixel engine: hazard_bits={hazard_bits} outside 1..16")
         self.x_bits, self.y_bits, self.z_bits = x_bits, y_bits, z_bits
+        #: low bits of x and of y the hazard slots keep and compare (conservative: pixels
+        #: that agree in these bits count as the same pixel, which costs a stall, no error)
+        self.hazard_x_bits = min(hazard_bits, x_bits)
+        self.hazard_y_bits = min(hazard_bits, y_bits)
         self.addr_bits = addr_bits
         self.queue_depth = queue_depth
-        #: hazard-ring slots: the queue plus the resolve stages, rounded up to a power of 2
+        #: hazard-ring slots, at least the queue + the resolve stages + the write skid
+        #: register, rounded up to a power of 2
         self.cam_slots = 1 << (queue_depth + self.RESOLVE_STAGES - 1).bit_length()
         self.frag_layout = pixel_fragment_layout(x_bits, y_bits, z_bits)
         self.cfg_layout = pixel_config_layout(addr_bits)
@@ -160,39 +207,74 @@ class PixelEngine(wiring.Component):
 
         # ---- E1, E2: pixel index and word addresses -----------------------------------
         e_out = _Handshake("issue")
-        ectl = PipeCtrl(m, self.i, e_out, depth=2, name="entry")
+        ectl = PipeCtrl(m, self.i, e_out, depth=3, name="entry")
         e1_prod = Signal(self.y_bits + STRIDE_BITS)
         e1_flags = Signal(flags_layout)
         e1_zbase = Signal(ab)
         e1_cbase = Signal(ab)
+        e1_need_zr = Signal()
+        e1_need_cr = Signal()
+        # interleaved depth and colour exist only with 16-bit depth (the register is
+        # ignored otherwise; the model refuses the combination)
+        interleave = cfg.interleave if zb == 16 else Const(0, 1)
+        needs_test = (cfg.depth_func != 0) & (cfg.depth_func != 7)
+        needs_dst = cfg.blend & cfg.color_write & (cfg.depth_func != 0)
         with m.If(ectl.en):
             m.d.sync += [
+                # a depth read only for a test that needs one, a colour read only to blend;
+                # interleaved, the one word read carries both
+                e1_need_zr.eq(needs_test | (needs_dst & interleave)),
+                e1_need_cr.eq(needs_dst & ~interleave),
                 e1_prod.eq(frag.y * cfg.stride),  # registered multiply (DSP)
                 e1_zbase.eq(cfg.depth_base),
                 e1_cbase.eq(cfg.color_base),
             ]
             for name in flags_layout.members:
-                m.d.sync += e1_flags[name].eq(cfg[name])
+                m.d.sync += e1_flags[name].eq(interleave if name == "interleave" else cfg[name])
         e1_frag = delay(m, ectl, frag, 1, "e1_frag")
 
         # E2: index = y*stride + x, then base + index (or + index/2 for 16-bit pixels)
         idx = Signal(self.y_bits + STRIDE_BITS + 1)
         m.d.comb += idx.eq(e1_prod + e1_frag.x)
-        ei_frag = delay(m, ectl, e1_frag, 1, "e2_frag")
-        ei_flags = delay(m, ectl, e1_flags, 1, "e2_flags")
-        ei_zaddr = Signal(ab)
-        ei_zsel = Signal()
-        ei_caddr = Signal(ab)
-        ei_csel = Signal()
+        e2_frag = delay(m, ectl, e1_frag, 1, "e2_frag")
+        e2_flags = delay(m, ectl, e1_flags, 1, "e2_flags")
+        e2_zaddr = Signal(ab)
+        e2_zsel = Signal()
+        e2_caddr = Signal(ab)
+        e2_csel = Signal()
+        e2_need_zr = delay(m, ectl, e1_need_zr, 1, "e2_need_zr")
+        e2_need_cr = delay(m, ectl, e1_need_cr, 1, "e2_need_cr")
         with m.If(ectl.en):
-            if zb == 16:
-                m.d.sync += [ei_zaddr.eq(e1_zbase + (idx >> 1)), ei_zsel.eq(idx[0])]
-            else:
-                m.d.sync += [ei_zaddr.eq(e1_zbase + idx), ei_zsel.eq(0)]
-            with m.If(e1_flags.color_format == 0):
-                m.d.sync += [ei_caddr.eq(e1_cbase + (idx >> 1)), ei_csel.eq(idx[0])]
+            with m.If(e1_flags.interleave):  # one word per pixel: colour low half, Z high
+                m.d.sync += [
+                    e2_zaddr.eq(e1_zbase + idx),
+                    e2_zsel.eq(1),
+                    e2_caddr.eq(e1_zbase + idx),
+                    e2_csel.eq(0),
+                ]
             with m.Else():
-                m.d.sync += [ei_caddr.eq(e1_cbase + idx), ei_csel.eq(0)]
+                if zb == 16:
+                    m.d.sync += [e2_zaddr.eq(e1_zbase + (idx >> 1)), e2_zsel.eq(idx[0])]
+                else:
+                    m.d.sync += [e2_zaddr.eq(e1_zbase + idx), e2_zsel.eq(0)]
+                with m.If(e1_flags.color_format == 0):
+                    m.d.sync += [e2_caddr.eq(e1_cbase + (idx >> 1)), e2_csel.eq(idx[0])]
+                with m.Else():
+                    m.d.sync += [e2_caddr.eq(e1_cbase + idx), e2_csel.eq(0)]
+
+        # E3: no arithmetic; it gives the hazard OR over E2's registered match vector a clock
+        # of its own before the fragment can be the issue candidate
+        e2_fields = {
+            "frag": e2_frag,
+            "flags": e2_flags,
+            "zaddr": e2_zaddr,
+            "zsel": e2_zsel,
+            "caddr": e2_caddr,
+            "csel": e2_csel,
+            "need_zr": e2_need_zr,
+            "need_cr": e2_need_cr,
+        }
+        e3 = {k: delay(m, ectl, v, 1, f"e3_{k}") for k, v in e2_fields.items()}
 
         # ---- issue: reads, hazard check, in-flight queue ----------------------------
         entry_layout = data.StructLayout(
@@ -210,53 +292,84 @@ class PixelEngine(wiring.Component):
             }
         )
         n = self.queue_depth
-        queue = m.submodules.queue = fifo.SyncFIFO(width=entry_layout.size, depth=n)
+        # the in-flight queue: a ring whose free slot at the write pointer is written every
+        # clock, so only the pointer (not the RAM's write enable) waits for the issue decision
+        queue_ram = m.submodules.queue = Memory(shape=entry_layout.size, depth=n, init=[])
+        q_w = queue_ram.write_port()
+        q_r = queue_ram.read_port(domain="comb")
+        q_wptr = Signal(range(n))
+        q_rptr = Signal(range(n))
+        q_level = Signal(range(n + 1))
+        q_room = Signal()
+        q_any = Signal()
+        m.d.comb += [q_room.eq(q_level != n), q_any.eq(q_level != 0), q_r.addr.eq(q_rptr)]
         zresp = m.submodules.zresp = fifo.SyncFIFO(width=WORD_BITS, depth=n)
         cresp = m.submodules.cresp = fifo.SyncFIFO(width=WORD_BITS, depth=n)
 
         # Hazard tracking: every fragment from issue until its writes are accepted holds a
         # slot of a ring (allocated in issue order, freed in retire order) with its (x, y).
-        # The fragment entering the issue stage (E2) is compared with every slot while in
-        # E1 and the match vector is registered: the issue decision is an AND-OR of
-        # registers. (Registering the OR as well measured slower after place and route.)
+        # Each waiting fragment (E2, skid) carries a registered match vector against the
+        # slots: computed in E1 against every slot, and updated whenever an older fragment
+        # allocates a slot while it waits, so the issue decision is an AND-OR of registers.
         c = self.cam_slots
         cam_valid = Signal(c)
-        cam_x = Array(Signal(self.x_bits, name=f"cam_x{k}") for k in range(c))
-        cam_y = Array(Signal(self.y_bits, name=f"cam_y{k}") for k in range(c))
+        hx, hy = self.hazard_x_bits, self.hazard_y_bits
+        cam_x = Array(Signal(hx, name=f"cam_x{k}") for k in range(c))
+        cam_y = Array(Signal(hy, name=f"cam_y{k}") for k in range(c))
         cam_tail = Signal(range(c))
         cam_head = Signal(range(c))
         cam_used = Signal(range(c + 1))  # a count, not a mux of cam_valid, on the issue path
-        issue_match = Signal(c)
+        e2_match = Signal(c)
+        e3_match = Signal(c)
 
-        func2 = ei_flags.depth_func
-        need_zr = (func2 != 0) & (func2 != 7)
-        need_cr = ei_flags.blend & ei_flags.color_write & (func2 != 0)
+        # The issue decision is late (hazard, queue room, memory ready); a skid register
+        # between E2 and issue keeps it off the entry pipeline's enable.
+        skid = _SkidRegister(
+            m,
+            "issue",
+            {**e3, "match": e3_match},
+            e_out.valid,
+        )
+        m.d.comb += e_out.ready.eq(skid.src_ready)
+        cand = skid.cand
+        c_frag = cand["frag"]
+        # The candidate's control bits as registers of their own (they equal
+        # skid.valid and cand["need_*"]), loaded a clock ahead like hazard_match below
+        c_valid = Signal()
+        need_zr = Signal()
+        need_cr = Signal()
 
         # the resolve pipeline R1..R7 (defined below)
         r_in = _Handshake("resolve")
         w_out = _Handshake("write")
         rs = self.RESOLVE_STAGES
         rctl = PipeCtrl(m, r_in, w_out, depth=rs, name="resolve")
-        head_entry = data.View(entry_layout, queue.r_data)
+        head_entry = data.View(entry_layout, q_r.data)
 
+        # hazard_match: the candidate matches a live slot. A register, computed a clock
+        # ahead for whichever fragment is the candidate next (see below); conservative by
+        # one clock after the matching slot retires, never late.
+        hazard_match = Signal()
         hazard = Signal()
-        m.d.comb += hazard.eq((issue_match & cam_valid).any() & (need_zr | need_cr))
+        m.d.comb += hazard.eq(hazard_match & (need_zr | need_cr))
 
         zr_sent = Signal()
         cr_sent = Signal()
-        can_issue = ectl.valid[-1] & ~hazard & queue.w_rdy & (cam_used != c)
+        cam_room = Signal()
+        m.d.comb += cam_room.eq(cam_used != c)
+        can_issue = c_valid & ~hazard & q_room & cam_room
         zr_req = self.depth_mem.read_req
         cr_req = self.color_mem.read_req
         m.d.comb += [
             zr_req.valid.eq(can_issue & need_zr & ~zr_sent),
-            zr_req.payload.addr.eq(ei_zaddr),
+            zr_req.payload.addr.eq(cand["zaddr"]),
             cr_req.valid.eq(can_issue & need_cr & ~cr_sent),
-            cr_req.payload.addr.eq(ei_caddr),
+            cr_req.payload.addr.eq(cand["caddr"]),
         ]
         z_done = ~need_zr | zr_sent | zr_req.ready
         c_done = ~need_cr | cr_sent | cr_req.ready
         issue = Signal()
-        m.d.comb += [issue.eq(can_issue & z_done & c_done), e_out.ready.eq(issue)]
+        m.d.comb += [issue.eq(can_issue & z_done & c_done), skid.take.eq(issue)]
         with m.If(issue):
             m.d.sync += [zr_sent.eq(0), cr_sent.eq(0)]
         with m.Else():
@@ -267,18 +380,19 @@ class PixelEngine(wiring.Component):
 
         new_entry = Signal(entry_layout)
         m.d.comb += [
-            new_entry.z.eq(ei_frag.z),
-            new_entry.color.eq(ei_frag.color),
-            new_entry.flags.eq(ei_flags),
-            new_entry.zaddr.eq(ei_zaddr),
-            new_entry.zsel.eq(ei_zsel),
-            new_entry.caddr.eq(ei_caddr),
-            new_entry.csel.eq(ei_csel),
+            new_entry.z.eq(c_frag.z),
+            new_entry.color.eq(c_frag.color),
+            new_entry.flags.eq(cand["flags"]),
+            new_entry.zaddr.eq(cand["zaddr"]),
+            new_entry.zsel.eq(cand["zsel"]),
+            new_entry.caddr.eq(cand["caddr"]),
+            new_entry.csel.eq(cand["csel"]),
             new_entry.need_zr.eq(need_zr),
             new_entry.need_cr.eq(need_cr),
-            new_entry.dxy.eq(Cat(ei_frag.x[0:2], ei_frag.y[0:2])),
-            queue.w_data.eq(new_entry),
-            queue.w_en.eq(issue),
+            new_entry.dxy.eq(Cat(c_frag.x[0:2], c_frag.y[0:2])),
+            q_w.addr.eq(q_wptr),
+            q_w.data.eq(new_entry),
+            q_w.en.eq(q_room),  # the slot at the write pointer is free
         ]
 
         # read responses: always accepted (room for every outstanding read)
@@ -291,42 +405,107 @@ class PixelEngine(wiring.Component):
 
         # ---- pop: the oldest entry once its read data is back -----------------------
         h = head_entry
-        m.d.comb += r_in.valid.eq(
-            queue.r_rdy & (~h.need_zr | zresp.r_rdy) & (~h.need_cr | cresp.r_rdy)
-        )
+        m.d.comb += r_in.valid.eq(q_any & (~h.need_zr | zresp.r_rdy) & (~h.need_cr | cresp.r_rdy))
         pop = Signal()
         m.d.comb += [
             pop.eq(r_in.valid & r_in.ready),
-            queue.r_en.eq(pop),
             zresp.r_en.eq(pop & h.need_zr),
             cresp.r_en.eq(pop & h.need_cr),
         ]
+        with m.If(issue):
+            m.d.sync += q_wptr.eq(q_wptr + 1)
+        with m.If(pop):
+            m.d.sync += q_rptr.eq(q_rptr + 1)
+        with m.If(issue & ~pop):
+            m.d.sync += q_level.eq(q_level + 1)
+        with m.Elif(pop & ~issue):
+            m.d.sync += q_level.eq(q_level - 1)
 
         # ---- hazard ring: allocate at issue, free at retire (writes accepted) ----------
-        retire = w_out.valid & w_out.ready
+        retire = Signal()
         set_mask = Mux(issue, Const(1, c) << cam_tail, 0)
         clr_mask = Mux(retire, Const(1, c) << cam_head, 0)
         m.d.sync += cam_valid.eq((cam_valid | set_mask) & ~clr_mask)
+        # the tail slot is free unless the ring is full: write the candidate's (x, y) into
+        # it every clock, so the slot registers' enables do not wait for the issue decision
+        with m.If(cam_room):
+            m.d.sync += [cam_x[cam_tail].eq(c_frag.x[:hx]), cam_y[cam_tail].eq(c_frag.y[:hy])]
         with m.If(issue):
-            m.d.sync += [
-                cam_x[cam_tail].eq(ei_frag.x),
-                cam_y[cam_tail].eq(ei_frag.y),
-                cam_tail.eq(cam_tail + 1),
-            ]
+            m.d.sync += cam_tail.eq(cam_tail + 1)
         with m.If(retire):
             m.d.sync += cam_head.eq(cam_head + 1)
         with m.If(issue & ~retire):
             m.d.sync += cam_used.eq(cam_used + 1)
         with m.Elif(retire & ~issue):
             m.d.sync += cam_used.eq(cam_used - 1)
-        # E1's fragment against every slot; the slot the issuing fragment takes on this very
-        # edge holds its (x, y) from the next cycle on, so compare with it for that one
-        issuing_same = (ei_frag.x == e1_frag.x) & (ei_frag.y == e1_frag.y)
-        with m.If(ectl.en):
-            for k in range(c):
-                slot_same = (cam_x[k] == e1_frag.x) & (cam_y[k] == e1_frag.y)
-                mine = issue & (cam_tail == k)
-                m.d.sync += issue_match[k].eq(Mux(mine, issuing_same, slot_same))
+
+        # E1's fragment against every slot as it moves into E2; the slot the candidate takes
+        # on this very edge holds its (x, y) from the next cycle on, so compare with the
+        # candidate for that one. E2 waiting behind the skid register: the held fragment's
+        # new slot is compared with E2's fragment (both registers).
+        # Match vectors: E1's fragment is compared with every slot as it moves into E2; a
+        # vector moves down with its fragment (E2 -> E3 -> skid register). On an edge where
+        # the candidate allocates slot ``tail``, the vector arriving in (or staying in) a
+        # stage gets bit ``tail`` from comparing that stage's fragment with the candidate:
+        # the slot holds the candidate's (x, y) only from the next clock on.
+        def same(a, b):
+            return (a.x[:hx] == b.x[:hx]) & (a.y[:hy] == b.y[:hy])
+
+        e3_frag = e3["frag"]
+        held_frag = skid.regs["frag"]
+        # compare registers with registers, then pick: the candidate's own mux stays off
+        # these paths
+        held_same_e2 = same(held_frag, e2_frag)  # E2 holds only while the skid is full
+        held_same_e3 = same(held_frag, e3_frag)
+        cand_same_e1 = Mux(skid.held, same(held_frag, e1_frag), same(e3_frag, e1_frag))
+        cand_same_e2 = Mux(skid.held, held_same_e2, same(e3_frag, e2_frag))
+        e1_match = Signal(c)  # E1's fragment against every slot (valid or not)
+        for k in range(c):
+            m.d.comb += e1_match[k].eq((cam_x[k] == e1_frag.x[:hx]) & (cam_y[k] == e1_frag.y[:hy]))
+            alloc = issue & (cam_tail == k)
+            with m.If(ectl.en):
+                m.d.sync += [
+                    e2_match[k].eq(Mux(alloc, cand_same_e1, e1_match[k])),
+                    e3_match[k].eq(Mux(alloc, cand_same_e2, e2_match[k])),
+                ]
+            with m.Elif(alloc):  # the entry pipeline holds only while the skid is full
+                m.d.sync += [e2_match[k].eq(held_same_e2), e3_match[k].eq(held_same_e3)]
+        # hazard_match and the candidate's control bits for the next clock, both ways, the
+        # issue decision picking last. No issue: the candidate stays, or with none, E2's
+        # fragment becomes it; no slot is allocated. Issue: the next candidate is E3's
+        # fragment if the skid register was full, else E2's; the slot allocated on this
+        # edge matches when the issuing fragment has the same (x, y) (that slot is not yet
+        # valid, so it drops out of the AND). Slots retiring on this edge still count: the
+        # hazard clears one clock late, never early.
+        stay_e2 = ~skid.valid
+        e3_next = skid.held & e_out.valid
+        stay_match = Mux(stay_e2, e2_match, cand["match"])
+        next_match = Mux(e3_next, e3_match, e2_match)
+        e2_valid = ectl.valid[1]
+        for reg, stay, after_issue in (
+            (
+                hazard_match,
+                (stay_match & cam_valid).any(),
+                (next_match & cam_valid).any() | Mux(e3_next, held_same_e3, cand_same_e2),
+            ),
+            (c_valid, skid.valid | e2_valid, e3_next | e2_valid),
+            (
+                need_zr,
+                Mux(stay_e2, e2_need_zr, cand["need_zr"]),
+                Mux(e3_next, e3["need_zr"], e2_need_zr),
+            ),
+            (
+                need_cr,
+                Mux(stay_e2, e2_need_cr, cand["need_cr"]),
+                Mux(e3_next, e3["need_cr"], e2_need_cr),
+            ),
+        ):
+            # kept nets: the synthesizer must not pull the late issue decision back
+            # into the cones (it would, to share gates between the two cases)
+            stay_net = Signal(name=f"{reg.name}_if_stay", attrs={"keep": 1})
+            issue_net = Signal(name=f"{reg.name}_if_issue", attrs={"keep": 1})
+            m.d.comb += [stay_net.eq(stay), issue_net.eq(after_issue)]
+            m.d.sync += reg.eq(Mux(issue, issue_net, stay_net))
 
         # ---- R1: depth compare, destination colour unpack ---------------------------
         zword = zresp.r_data
@@ -348,7 +527,7 @@ class PixelEngine(wiring.Component):
             ):
                 with m.Case(code):
                     m.d.comb += passed.eq(expr)
-        cword = cresp.r_data
+        cword = Mux(h.flags.interleave, zword, cresp.r_data) if zb == 16 else cresp.r_data
         half = Mux(h.csel, cword[16:32], cword[0:16])
         dst_r5, dst_g6, dst_b5 = half[11:16], half[5:11], half[0:5]
         dst565 = [Cat(dst_r5[2:5], dst_r5), Cat(dst_g6[4:6], dst_g6), Cat(dst_b5[2:5], dst_b5)]
@@ -423,12 +602,15 @@ class PixelEngine(wiring.Component):
         w_zmask = Signal(4)
         w_need_z = Signal()
         w_need_c = Signal()
+        w_wrote_c = Signal()  # a colour write, on either port (for the counter)
         w_zaddr = delay(m, rctl, r6.zaddr, 1, "w_zaddr")
         w_caddr = delay(m, rctl, r6.caddr, 1, "w_caddr")
         with m.If(rctl.en):
+            fl = r6.flags
             m.d.sync += [
-                w_need_z.eq(r6_pass & r6.flags.depth_write),
-                w_need_c.eq(r6_pass & r6.flags.color_write),
+                w_wrote_c.eq(r6_pass & fl.color_write),
+                w_need_z.eq(r6_pass & (fl.depth_write | (fl.interleave & fl.color_write))),
+                w_need_c.eq(r6_pass & fl.color_write & ~fl.interleave),
             ]
             with m.If(r6.flags.color_format):
                 m.d.sync += [w_cdata.eq(r6_888), w_cmask.eq(0b0111)]
@@ -437,29 +619,58 @@ class PixelEngine(wiring.Component):
             with m.Else():
                 m.d.sync += [w_cdata.eq(r6_565), w_cmask.eq(0b0011)]
             if zb == 16:
-                m.d.sync += [
-                    w_zdata.eq(Mux(r6.zsel, r6.z << 16, r6.z)),
-                    w_zmask.eq(Mux(r6.zsel, 0b1100, 0b0011)),
-                ]
+                with m.If(fl.interleave):  # one write: colour bytes 0-1, Z bytes 2-3
+                    m.d.sync += [
+                        w_zdata.eq(Cat(r6_565, r6.z)),
+                        w_zmask.eq(Cat(fl.color_write.replicate(2), fl.depth_write.replicate(2))),
+                    ]
+                with m.Else():
+                    m.d.sync += [
+                        w_zdata.eq(Mux(r6.zsel, r6.z << 16, r6.z)),
+                        w_zmask.eq(Mux(r6.zsel, 0b1100, 0b0011)),
+                    ]
             else:
                 m.d.sync += [w_zdata.eq(r6.z), w_zmask.eq(0b0111)]
 
+        # the write requests, behind a skid register: the memory's ready reaches only the
+        # skid register and the sent flags, not the resolve pipeline's enable
+        wskid = _SkidRegister(
+            m,
+            "write",
+            {
+                "zaddr": w_zaddr,
+                "zdata": w_zdata,
+                "zmask": w_zmask,
+                "need_z": w_need_z,
+                "caddr": w_caddr,
+                "cdata": w_cdata,
+                "cmask": w_cmask,
+                "need_c": w_need_c,
+                "wrote_c": w_wrote_c,
+            },
+            w_out.valid,
+        )
+        wc = wskid.cand
         zw_req = self.depth_mem.write_req
         cw_req = self.color_mem.write_req
         zw_sent = Signal()
         cw_sent = Signal()
         m.d.comb += [
-            zw_req.valid.eq(w_out.valid & w_need_z & ~zw_sent),
-            zw_req.payload.addr.eq(w_zaddr),
-            zw_req.payload.data.eq(w_zdata),
-            zw_req.payload.mask.eq(w_zmask),
-            cw_req.valid.eq(w_out.valid & w_need_c & ~cw_sent),
-            cw_req.payload.addr.eq(w_caddr),
-            cw_req.payload.data.eq(w_cdata),
-            cw_req.payload.mask.eq(w_cmask),
-            w_out.ready.eq(
-                (~w_need_z | zw_sent | zw_req.ready) & (~w_need_c | cw_sent | cw_req.ready)
+            w_out.ready.eq(wskid.src_ready),
+            zw_req.valid.eq(wskid.valid & wc["need_z"] & ~zw_sent),
+            zw_req.payload.addr.eq(wc["zaddr"]),
+            zw_req.payload.data.eq(wc["zdata"]),
+            zw_req.payload.mask.eq(wc["zmask"]),
+            cw_req.valid.eq(wskid.valid & wc["need_c"] & ~cw_sent),
+            cw_req.payload.addr.eq(wc["caddr"]),
+            cw_req.payload.data.eq(wc["cdata"]),
+            cw_req.payload.mask.eq(wc["cmask"]),
+            retire.eq(
+                wskid.valid
+                & (~wc["need_z"] | zw_sent | zw_req.ready)
+                & (~wc["need_c"] | cw_sent | cw_req.ready)
             ),
+            wskid.take.eq(retire),
         ]
         with m.If(retire):
             m.d.sync += [zw_sent.eq(0), cw_sent.eq(0)]
@@ -471,17 +682,17 @@ class PixelEngine(wiring.Component):
 
         # ---- counters ---------------------------------------------------------------
         st = self.stats
-        busy = Cat(*ectl.valid, *rctl.valid, queue.r_rdy).any()
+        busy = Cat(*ectl.valid, skid.held, *rctl.valid, wskid.held, q_any).any()
         m.d.comb += self.idle.eq(~busy)
         with m.If(self.i.valid & self.i.ready):
             m.d.sync += st.fragments_in.eq(st.fragments_in + 1)
         with m.If(rctl.en & rctl.valid[0] & r1_pass):
             m.d.sync += st.depth_passed.eq(st.depth_passed + 1)
-        with m.If(retire & w_need_c):
+        with m.If(retire & wc["wrote_c"]):
             m.d.sync += st.written.eq(st.written + 1)
         with m.If(busy):
             m.d.sync += st.busy_cycles.eq(st.busy_cycles + 1)
-        with m.If(ectl.valid[-1] & hazard):
+        with m.If(skid.valid & hazard):
             m.d.sync += st.hazard_stall_cycles.eq(st.hazard_stall_cycles + 1)
         with m.If(self.i.valid & ~self.i.ready):
             m.d.sync += st.input_stall_cycles.eq(st.input_stall_cycles + 1)

@@ -8,9 +8,28 @@ from amaranth.lib.wiring import In, Out
 
 from model.setup import RasterFormat
 
-#: Look-ahead offsets of the edge values kept per edge: value at x + c. Candidate c tells
-#: whether pixels x .. x+c all lie left of the span, so the walker may jump by c + 1.
-LOOKAHEAD = (0, 1, 3, 7, 15)
+#: Look-ahead offsets of the decision: the edge values at x + c tell whether pixels
+#: x .. x+c all lie left of the span, so the walker may jump by c + 1 (1, 2, 4 or 8).
+LOOKAHEAD = (0, 1, 3, 7)
+#: Offsets at which the walker keeps every edge's value: the look-ahead of the current
+#: pixel and of every pixel a step can reach (x + 2**s + c), so that the decision of the
+#: next state reads sign bits of registers, never of an adder.
+OFFSETS = tuple(
+    sorted(set(LOOKAHEAD) | {c + (1 << s) for c in LOOKAHEAD for s in range(len(LOOKAHEAD))})
+)
+
+
+def _times(value, d: int):
+    """``value * d`` by shifts and adds (non-adjacent form: 15 = 16 - 1); 0 for d = 0."""
+    acc, bit = 0, 0
+    while d:
+        if d & 1:
+            digit = 2 - (d & 3)  # +1 or -1
+            acc = acc + (value << bit) if digit > 0 else acc - (value << bit)
+            d -= digit
+        d >>= 1
+        bit += 1
+    return acc
 
 
 def _layout(fields) -> data.StructLayout:
@@ -42,6 +61,9 @@ class Rasterizer(wiring.Component):
     - ``frag``: ``Out(stream.Signature(fragment_layout(fmt)))``: ``x``, ``y`` (unsigned
       12), per channel ``clamp(round(P), 0, 2**out_bits-1)`` (unsigned 8 for R, G, B, A,
       unsigned 16 for Z) or the raw iterated value (signed, the channel's format).
+    - ``idle``: ``Out(1)``: no command buffered, the walker inactive and no fragment
+      offered at ``frag`` (a function of registers only). A command offered at ``cmd``
+      is not seen: the caller adds ``~cmd.valid`` if it needs to.
     - ``busy_cycles``, ``stall_cycles``, ``idle_cycles`` (``Out(32)``, when ``counters``):
       clocks the walker worked, waited for ``frag.ready``, had no command;
       ``finish_cycle``: clocks since reset at the end of the walker's last active clock.
@@ -49,24 +71,34 @@ class Rasterizer(wiring.Component):
     Coverage: a pixel is emitted when all three edge values are >= 0 (the sign bits), the
     top-left rule having been folded into the start values by setup. Traversal: each row
     starts at ``x0``; while the pixel is left of the span (an edge that grows with x is
-    negative) the walker jumps by the largest of 1, 2, 4, 8, 16 pixels that its
-    look-ahead values prove empty; it emits covered pixels one per clock and leaves the
-    row at the span's end (an edge that falls with x is negative at the next pixel) in the
-    same clock as the last fragment. The next command is loaded in the clock the current
-    one finishes, from a one-command buffer that computes its look-ahead values meanwhile.
+    negative) the walker jumps by the largest of 1, 2, 4, 8 pixels that its look-ahead
+    values prove empty; it emits covered pixels one per clock and leaves the row at the
+    span's end (an edge that falls with x is negative at the next pixel) in the same clock
+    as the last fragment. The next command is loaded in the clock the current one
+    finishes, from a one-command buffer that computes its edge values meanwhile.
 
-    Latency: 3 clocks from command to first fragment (buffer, walker, output register).
-    Throughput: one fragment per clock inside a span; per row about ``log2`` of the empty
-    left part in skip clocks; no clock between rows or between commands, except one bubble
-    after a command that takes a single walker clock (``cmd.ready`` is the buffer's
-    registered empty bit). The cycle count is modelled exactly by
-    :func:`model.raster_int.stream_cycles`.
+    Latency: 4 clocks from command to first fragment (buffer, walker, attribute
+    iterators, output register). Throughput: one fragment per clock inside a span; per
+    row about ``log2`` of the empty left part in skip clocks; no clock between rows or
+    between commands, except one bubble after a command that takes a single walker clock
+    (``cmd.ready`` is the buffer's registered empty bit). The cycle count is modelled
+    exactly by :func:`model.raster_int.stream_cycles`.
 
-    Timing: the walker's loop is registered sign bits and flags -> a few LUT levels of
-    decision -> a select among sums that were computed in parallel for every step size ->
-    register; no adder follows the decision. Attribute iterators are modulo ``2**width``
-    (see :mod:`model.setup`). Stream rules: ``frag.valid`` is a register; everything
-    advances on ``~frag.valid | frag.ready``.
+    Timing (pipelined for >= 125 MHz on an ECP5): the walker's decision for the pixel it
+    is at (emit?, stay in the row?, which step) is itself a register, computed one clock
+    earlier for every state the walker can move to (a step by 1, 2, 4 or 8, the next row,
+    the buffered command) and selected by the move it makes. Every input of those
+    candidate decisions is a register: the walker keeps each edge's value at all
+    :data:`OFFSETS` from x (the look-ahead of x and of every pixel a step reaches), the
+    next row's start values, and the buffer's. So the decision loop is flip-flops -> one
+    LUT of one-hot move select -> fan-out -> AND-OR of candidates -> flip-flops, and the
+    candidate logic is sign bits -> a few LUTs -> the same AND-OR; adders (the edge
+    values a step cannot take from another offset) only feed registers. The attribute
+    iterators run one clock behind the walker from its registered move (one adder per
+    channel: ``P`` or ``P_row`` plus ``P_dx << s`` or ``P_dy``), so however many channels
+    a format has, the walker's decision never fans out to them. Attribute iterators are
+    modulo ``2**width`` (see :mod:`model.setup`). Stream rules: ``frag.valid`` is a
+    register; everything advances on ``~frag.valid | frag.ready``.
     """
 
     def __init__(self, fmt: RasterFormat | None = None, counters: bool = True):
@@ -75,6 +107,7 @@ class Rasterizer(wiring.Component):
         ports = {
             "cmd": In(stream.Signature(command_layout(self.fmt))),
             "frag": Out(stream.Signature(fragment_layout(self.fmt))),
+            "idle": Out(1),
         }
         if counters:
             names = ("busy_cycles", "stall_cycles", "idle_cycles", "finish_cycle")
@@ -88,32 +121,38 @@ class Rasterizer(wiring.Component):
         nk = len(LOOKAHEAD)
         cmd = self.cmd.payload
 
-        en = Signal()  # the walker and the output register advance together
+        en = Signal()  # the whole block advances together (one global stall)
         m.d.comb += en.eq(~self.frag.valid | self.frag.ready)
 
-        # ---- command buffer: the next command, its first row's look-ahead edge values
-        # (E + c*e_dx by shift-and-add, c = 2**k - 1), its box width and last-row flag.
-        # cmd.ready is the registered "empty" bit alone, so the walker's decision never
-        # reaches the buffer's load enable (timing); a one-clock bubble follows commands
-        # that take a single walker clock.
+        # ---- command buffer: the next command, its first row's edge values at every
+        # offset (E + d*e_dx by shift-and-add), which edges grow with x, its box width and
+        # the flags "width > 2**k", its last-row flag. cmd.ready is the registered "empty"
+        # bit alone, so no walker decision reaches the buffer's load enable; a one-clock
+        # bubble follows commands that take a single walker clock.
         p_valid = Signal()
         p_cmd = Signal(command_layout(fmt))
-        p_look = [[Signal(signed(ew), name=f"p_e{e}_{c}") for c in LOOKAHEAD] for e in range(3)]
+        p_look = [{d: Signal(signed(ew), name=f"p_e{e}_at{d}") for d in OFFSETS} for e in range(3)]
+        p_grows = [Signal(name=f"p_e{e}_grows") for e in range(3)]
         p_width = Signal(pb + 1)
+        p_fits = [Signal(name=f"p_fits{1 << k}") for k in range(nk)]
         p_last_row = Signal()
         take = Signal()
         m.d.comb += self.cmd.ready.eq(~p_valid)
         with m.If(self.cmd.ready):
+            width = Signal(pb + 1)
+            m.d.comb += width.eq(cmd.x1 - cmd.x0)
             m.d.sync += [
                 p_valid.eq(self.cmd.valid),
                 p_cmd.eq(cmd),
-                p_width.eq(cmd.x1 - cmd.x0),
+                p_width.eq(width),
                 p_last_row.eq(cmd.y0 + 1 == cmd.y1),
             ]
+            m.d.sync += [p_fits[k].eq(width > (1 << k)) for k in range(nk)]
             for e in range(3):
                 start, step_x = cmd[f"e{e}"], cmd[f"e{e}_dx"]
-                for k, c in enumerate(LOOKAHEAD):
-                    m.d.sync += p_look[e][k].eq(start + (step_x << k) - step_x if c else start)
+                m.d.sync += p_grows[e].eq(step_x > 0)
+                for d in OFFSETS:
+                    m.d.sync += p_look[e][d].eq(start + _times(step_x, d))
         with m.Elif(take):
             m.d.sync += p_valid.eq(0)
 
@@ -124,124 +163,183 @@ class Rasterizer(wiring.Component):
         x0 = Signal(pb)
         y1 = Signal(pb)
         width = Signal(pb + 1)  # x1 - x0
+        wfits = [Signal(name=f"width_fits{1 << k}") for k in range(nk)]  # width > 2**k
         remain = Signal(pb + 1)  # x1 - x: pixels of the box row from x on
         last_row = Signal()  # y + 1 == y1
         ea = [Signal(signed(sw), name=f"e{e}_dx") for e in range(3)]
         eb = [Signal(signed(sw), name=f"e{e}_dy") for e in range(3)]
         grows = [Signal(name=f"e{e}_grows") for e in range(3)]  # e_dx > 0: a left edge
-        val = [[Signal(signed(ew), name=f"e{e}_at{c}") for c in LOOKAHEAD] for e in range(3)]
-        row = [[Signal(signed(ew), name=f"e{e}_row{c}") for c in LOOKAHEAD] for e in range(3)]
-        chans = []
-        for a in fmt.attrs:
-            w = a.fmt.width
-            chans.append(
-                (
-                    a,
-                    Signal(signed(w), name=f"{a.name}_p"),
-                    Signal(signed(w), name=f"{a.name}_row"),
-                    Signal(signed(w), name=f"{a.name}_dx"),
-                    Signal(signed(w), name=f"{a.name}_dy"),
-                )
-            )
+        # edge values at x + d, and at x0 + d of the next row
+        val = [{d: Signal(signed(ew), name=f"e{e}_at{d}") for d in OFFSETS} for e in range(3)]
+        nrow = [{d: Signal(signed(ew), name=f"e{e}_nrow{d}") for d in OFFSETS} for e in range(3)]
+        # the decision for the current pixel, registered: computed in the previous clock
+        # for every state the walker could move to, then selected by the move it made
+        d_inside = Signal()  # the pixel at x is covered: emit it
+        d_stay = Signal()  # the next pixel visited is in this row
+        d_step = [Signal(name=f"d_step{1 << k}") for k in range(nk)]  # one-hot: x += 2**k
 
-        # ---- decision, from registered bits only (sign bits, flags, remain vs constants)
-        left = [Signal(name=f"left{c}") for c in LOOKAHEAD]  # some growing edge < 0 at x+c
-        right = [Signal(name=f"right{c}") for c in LOOKAHEAD]  # some other edge < 0 at x+c
-        for k in range(nk):
-            neg = [val[e][k][-1] for e in range(3)]
-            m.d.comb += left[k].eq((neg[0] & grows[0]) | (neg[1] & grows[1]) | (neg[2] & grows[2]))
-            m.d.comb += right[k].eq(
-                (neg[0] & ~grows[0]) | (neg[1] & ~grows[1]) | (neg[2] & ~grows[2])
-            )
-        fits = [Signal(name=f"fits{1 << k}") for k in range(nk)]  # x + 2**k < x1
-        for k in range(nk):
-            m.d.comb += fits[k].eq(remain > (1 << k))
-        inside = Signal()
-        m.d.comb += inside.eq(~left[0] & ~right[0])
-        # left of the span: jump by 2**jump, the farthest look-ahead still left of it
-        jump = Signal(range(nk))
-        right_at_jump = Signal()
-        fits_at_jump = Signal()
-        m.d.comb += [jump.eq(0), right_at_jump.eq(right[0]), fits_at_jump.eq(fits[0])]
-        for k in range(1, nk):
-            with m.If(left[k]):
-                m.d.comb += [jump.eq(k), right_at_jump.eq(right[k]), fits_at_jump.eq(fits[k])]
-        step = Signal(range(nk))
-        m.d.comb += step.eq(Mux(inside, 0, jump))
-        stay = Signal()  # the next pixel visited is in this row
-        m.d.comb += stay.eq(
-            Mux(inside, ~right[1] & fits[0], ~right[0] & ~right_at_jump & fits_at_jump)
-        )
-        done = Signal()
-        m.d.comb += done.eq(active & ~stay & last_row)
-        m.d.comb += take.eq(p_valid & en & (~active | done))
-
-        def stepped(value, inc, name):
-            # all five step sizes added in parallel; the decision only selects (timing)
-            sums = []
+        def decide(neg, grow, fits):
+            """(inside, stay, one-hot step) of a walker state from its edges' sign bits at
+            x + c (``neg[e][k]``), the grows-with-x flags and the flags x + 2**k < x1."""
+            left, right = [], []  # per look-ahead: a growing edge < 0, another edge < 0
             for k in range(nk):
-                s_k = Signal(value.shape(), name=f"{name}_plus{1 << k}")
-                m.d.comb += s_k.eq(value + (inc << k))
-                sums.append(s_k)
-            out = Signal(value.shape(), name=f"{name}_next")
-            with m.Switch(step):
-                for k in range(nk):
-                    with m.Case(k):
-                        m.d.comb += out.eq(sums[k])
-            return out
+                n = [neg[e][k] for e in range(3)]
+                left.append((n[0] & grow[0]) | (n[1] & grow[1]) | (n[2] & grow[2]))
+                right.append((n[0] & ~grow[0]) | (n[1] & ~grow[1]) | (n[2] & ~grow[2]))
+            # growing edges only grow: left[k] implies left[j] for j < k (a thermometer),
+            # so the farthest jump proven empty is the last set left flag; falling edges
+            # only fall: right[j] implies right[k], so "right at the last skipped pixel"
+            # covers every skipped pixel
+            step = [~left[1]] + [left[k] & ~left[k + 1] for k in range(1, nk - 1)]
+            step.append(left[nk - 1])
+            jump_ok = 0
+            for k in range(nk):
+                jump_ok = jump_ok | (step[k] & ~right[k] & fits[k])
+            inside = ~left[0] & ~right[0]
+            stay = Mux(inside, ~right[1] & fits[0], left[0] & jump_ok)
+            return inside, stay, step
 
-        nxt_val = [
-            [stepped(val[e][k], ea[e], f"e{e}_at{c}") for k, c in enumerate(LOOKAHEAD)]
-            for e in range(3)
+        # candidate decisions: after a step by 2**s (the look-ahead of x + 2**s is kept),
+        # after a move to the next row, and for the buffered command
+        cand_step = []
+        for s in range(nk):
+            neg = [[val[e][(1 << s) + c][-1] for c in LOOKAHEAD] for e in range(3)]
+            fits = [remain > (1 << k) + (1 << s) for k in range(nk)]
+            cand_step.append(decide(neg, grows, fits))
+        cand_row = decide([[nrow[e][c][-1] for c in LOOKAHEAD] for e in range(3)], grows, wfits)
+        neg = [[p_look[e][c][-1] for c in LOOKAHEAD] for e in range(3)]
+        cand_load = decide(neg, p_grows, p_fits)
+
+        # ---- the walker's move this clock, from registered bits only. The selects are
+        # one-hot without the enable (which goes to the flip-flops' clock enable), and each
+        # next value is an AND-OR of its candidates: two LUT levels, not a priority chain.
+        sel_step = [Signal(name=f"sel_step{1 << k}") for k in range(nk)]
+        sel_row = Signal()
+        sel_load = Signal()  # inactive, or the command's last clock: load the next one
+        m.d.comb += [sel_step[k].eq(active & d_stay & d_step[k]) for k in range(nk)]
+        m.d.comb += [
+            sel_row.eq(active & ~d_stay & ~last_row),
+            sel_load.eq(~active | (~d_stay & last_row)),
         ]
-        nxt_p = [stepped(p, dx, a.name) for a, p, _prow, dx, _dy in chans]
-        with m.If(en & active):
-            with m.If(stay):
-                m.d.sync += [x.eq(x + (1 << step)), remain.eq(remain - (1 << step))]
-                for e in range(3):
-                    for k in range(nk):
-                        m.d.sync += val[e][k].eq(nxt_val[e][k])
-                for (_a, p, _prow, _dx, _dy), nxt in zip(chans, nxt_p):
-                    m.d.sync += p.eq(nxt)
-            with m.Elif(~last_row):
-                m.d.sync += [
-                    y.eq(y + 1),
-                    x.eq(x0),
-                    remain.eq(width),
-                    last_row.eq(y + 2 == y1),
-                ]
-                for e in range(3):
-                    for k in range(nk):
-                        m.d.sync += [
-                            val[e][k].eq(row[e][k] + eb[e]),
-                            row[e][k].eq(row[e][k] + eb[e]),
-                        ]
-                for _a, p, prow, _dx, dy in chans:
-                    m.d.sync += [p.eq(prow + dy), prow.eq(prow + dy)]
-            with m.Else():
-                m.d.sync += active.eq(0)
+        go = Signal()  # step along the row
+        next_row = Signal()
+        move = Signal()  # the walker's position registers load
+        m.d.comb += [
+            go.eq(en & active & d_stay),
+            next_row.eq(en & sel_row),
+            take.eq(p_valid & en & sel_load),
+            move.eq(go | next_row | take),
+        ]
+
+        def pick(terms):
+            """One-hot select: OR of the candidates whose select is set."""
+            acc = 0
+            for sel, value in terms:
+                v = value.as_value() if hasattr(value, "as_value") else value
+                # Mux(sel, v, 0) is an AND gate per bit for Yosys, and cheap for pysim
+                acc = acc | Mux(sel, v.as_unsigned(), 0)
+            return acc
+
+        steps = list(zip(sel_step, range(nk)))
+        with m.If(move):
+            m.d.sync += [
+                x.eq(
+                    pick(
+                        [(sl, x + (1 << s)) for sl, s in steps]
+                        + [(sel_row, x0), (sel_load, p_cmd.x0)]
+                    )
+                ),
+                remain.eq(
+                    pick(
+                        [(sl, remain - (1 << s)) for sl, s in steps]
+                        + [(sel_row, width), (sel_load, p_width)]
+                    )
+                ),
+            ]
+            for e in range(3):
+                for d in OFFSETS:
+                    cands = []
+                    for sl, s in steps:
+                        # a step by 2**s: the value at x + 2**s + d is kept, or one add
+                        there = d + (1 << s)
+                        nxt = val[e][there] if there in val[e] else val[e][d] + (ea[e] << s)
+                        cands.append((sl, nxt))
+                    cands += [(sel_row, nrow[e][d]), (sel_load, p_look[e][d])]
+                    m.d.sync += val[e][d].eq(pick(cands))
+            dec = [(sl, cand_step[s]) for sl, s in steps]
+            dec += [(sel_row, cand_row), (sel_load, cand_load)]
+            m.d.sync += [
+                d_inside.eq(pick([(sl, c[0]) for sl, c in dec])),
+                d_stay.eq(pick([(sl, c[1]) for sl, c in dec])),
+            ]
+            m.d.sync += [d_step[k].eq(pick([(sl, c[2][k]) for sl, c in dec])) for k in range(nk)]
+        with m.If(next_row | take):
+            # sel_load here means take (a row move needs ~last_row or ~active otherwise)
+            m.d.sync += [
+                y.eq(Mux(sel_load, p_cmd.y0, y + 1)),
+                last_row.eq(Mux(sel_load, p_last_row, y + 2 == y1)),
+            ]
+            for e in range(3):
+                step_y = Mux(sel_load, p_cmd[f"e{e}_dy"], eb[e])
+                for d in OFFSETS:
+                    m.d.sync += nrow[e][d].eq(Mux(sel_load, p_look[e][d], nrow[e][d]) + step_y)
+        with m.If(en & active & ~d_stay & last_row):
+            m.d.sync += active.eq(0)
         with m.If(take):
             m.d.sync += [
                 active.eq(1),
-                x.eq(p_cmd.x0),
-                y.eq(p_cmd.y0),
                 x0.eq(p_cmd.x0),
                 y1.eq(p_cmd.y1),
                 width.eq(p_width),
-                remain.eq(p_width),
-                last_row.eq(p_last_row),
             ]
+            m.d.sync += [wfits[k].eq(p_fits[k]) for k in range(nk)]
             for e in range(3):
                 m.d.sync += [
                     ea[e].eq(p_cmd[f"e{e}_dx"]),
                     eb[e].eq(p_cmd[f"e{e}_dy"]),
-                    grows[e].eq(p_cmd[f"e{e}_dx"] > 0),
+                    grows[e].eq(p_grows[e]),
                 ]
-                for k in range(nk):
-                    m.d.sync += [val[e][k].eq(p_look[e][k]), row[e][k].eq(p_look[e][k])]
-            for a, p, prow, dx, dy in chans:
+
+        # ---- attribute iterators, one clock behind the walker: they apply the move the
+        # walker made in the previous clock (registered), so the wide attribute datapath
+        # never sees the walker's decision logic. P holds the value at the pixel the walker
+        # was at one clock ago, i.e. the pixel of the fragment in the emit register.
+        op_step = [Signal(name=f"op_step{1 << k}") for k in range(nk)]
+        op_row = Signal()
+        op_load = Signal()
+        op_any = Signal()  # one of them
+        e_valid = Signal()  # emit register: the walker's pixel of one clock ago
+        e_x = Signal(pb)
+        e_y = Signal(pb)
+        with m.If(en):
+            m.d.sync += [op_step[k].eq(go & d_step[k]) for k in range(nk)]
+            m.d.sync += [op_row.eq(next_row), op_load.eq(take), op_any.eq(move)]
+            m.d.sync += [e_valid.eq(active & d_inside), e_x.eq(x), e_y.eq(y)]
+        chans = []
+        for a in fmt.attrs:
+            w = a.fmt.width
+            p = Signal(signed(w), name=f"{a.name}_p")
+            prow = Signal(signed(w), name=f"{a.name}_row")
+            dx = Signal(signed(w), name=f"{a.name}_dx")
+            dy = Signal(signed(w), name=f"{a.name}_dy")
+            chans.append((a, p))
+            # one adder per channel: base + increment, both chosen by registered bits
+            inc = Signal(signed(w), name=f"{a.name}_inc")
+            m.d.comb += inc.eq(
+                pick([(op_step[k], (dx << k)[:w]) for k in range(nk)] + [(op_row, dy)])
+            )
+            total = Signal(signed(w), name=f"{a.name}_sum")
+            m.d.comb += total.eq(Mux(op_row | op_load, prow, p) + inc)
+            with m.If(en & op_any):
+                m.d.sync += p.eq(total)
+            with m.If(en):
+                with m.If(op_row):
+                    m.d.sync += prow.eq(total)
+            # a command's start values go straight from the buffer to the row and step
+            # registers when the walker takes it (before the iterator's first move, the
+            # load, one clock later); this wins over the previous command's last row move
+            with m.If(take):
                 m.d.sync += [
-                    p.eq(p_cmd[a.name]),
                     prow.eq(p_cmd[a.name]),
                     dx.eq(p_cmd[f"{a.name}_dx"]),
                     dy.eq(p_cmd[f"{a.name}_dy"]),
@@ -250,9 +348,9 @@ class Rasterizer(wiring.Component):
         # ---- output register: round and clamp the iterated values of the emitted pixel
         out = self.frag.payload
         with m.If(en):
-            m.d.sync += self.frag.valid.eq(active & inside)
-            m.d.sync += [out.x.eq(x), out.y.eq(y)]
-            for a, p, _prow, _dx, _dy in chans:
+            m.d.sync += self.frag.valid.eq(e_valid)
+            m.d.sync += [out.x.eq(e_x), out.y.eq(e_y)]
+            for a, p in chans:
                 if a.out_bits is None:
                     m.d.sync += out[a.name].eq(p)
                     continue
@@ -263,6 +361,9 @@ class Rasterizer(wiring.Component):
                 m.d.sync += out[a.name].eq(
                     Mux(rounded < 0, 0, Mux(rounded > top, top, rounded[: a.out_bits]))
                 )
+
+        # idle: nothing buffered, walked or offered (registers only)
+        m.d.comb += self.idle.eq(~p_valid & ~active & ~e_valid & ~self.frag.valid)
 
         if self.counters:
             with m.If(active & en):

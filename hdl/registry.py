@@ -140,6 +140,12 @@ BLOCKS: dict[str, Block] = {
             {"width": 320, "height": 240},
         ),
         Block(
+            "accum_unit",
+            "hdl.accum_unit",
+            "AccumUnit",
+            "accumulation unit of the top: AA passes through memory (max_weight 16, 2 words/px)",
+        ),
+        Block(
             "combine",
             "hdl.combine",
             "ColourCombine",
@@ -158,6 +164,18 @@ BLOCKS: dict[str, Block] = {
             "texture sampler: 64x64 DXT1 texture in block RAM, bilinear, 4 decoder lanes",
             {"width": 64, "height": 64},
             _sampler_texture,
+        ),
+        Block(
+            "tmu",
+            "hdl.tmu",
+            "TextureUnit",
+            "texture unit: memory-port texel fetch, 64-line cache, DXT1, bilinear/trilinear",
+        ),
+        Block(
+            "texcoord",
+            "hdl.texcoord",
+            "TexCoordUnit",
+            "texture-coordinate unit: perspective divide and per-pixel mip LOD (2 TMUs)",
         ),
         Block(
             "top4",

@@ -371,3 +371,402 @@ def check_sequence(cfg: AccumConfig, passes: int, weight: int = 1, scale: int = 
             f"{passes} passes of weight {weight} at scale {scale} need total weight {total}; "
             f"the accumulator holds 1..{cfg.max_weight} ({cfg.channel_bits}-bit channels)"
         )
+
+
+# ======================================================================================
+# The accumulation unit of the accelerator top (hdl/accum_unit.py): passes through memory
+# ======================================================================================
+#
+# The unit reads each pass from the colour buffer the pixel engine wrote (RGB888, one word
+# per pixel, 0x00RRGGBB at src_base + y*src_stride + x), adds it into the accumulation
+# buffer (dense, raster order, at accum_base), and resolves into a colour buffer at
+# dst_base (RGB888 words 0x00RRGGBB written with byte mask 0b0111, or RGB565 two pixels
+# per word, pixel i = y*dst_stride + x in half i & 1 of word dst_base + (i >> 1)), all in
+# one memory of 32-bit words. The functions below perform each command on a memory image
+# (a 1-D np.uint32 array) exactly as the RTL does: the same final image, bit for bit.
+
+#: largest max_weight of an AccumUnit: 21-bit channels, two 32-bit words a pixel
+UNIT_MAX_WEIGHT = ((1 << 21) - 1) // 255  # 8224
+#: the unit's runtime limits (register widths in hdl.accum_unit.unit_config_layout)
+UNIT_MAX_SIZE = 2048
+UNIT_SRC_STRIDE_BITS = 14
+UNIT_DST_STRIDE_BITS = 12
+UNIT_SCALE_BITS = 3
+UNIT_WORD_BITS = 32
+
+
+@dataclass(frozen=True)
+class AccumUnitParams:
+    """Elaboration parameters of an :class:`hdl.accum_unit.AccumUnit`.
+
+    ``addr_bits``: word address width of the memory port (32-bit words);
+    ``max_weight``: largest total weight (sum of ``weight * scale**2`` since the last
+    CLEAR/LOAD), 1..8224; the channel sums are ``C = bits(255*max_weight)`` bits, one 32-bit
+    word per pixel when ``3*C <= 32`` (max_weight <= 4), else two (low word first);
+    ``max_scale``: largest downsample factor k, 1..4; ``outstanding``: reads in flight, a
+    power of two 2..64.
+    """
+
+    addr_bits: int = 24
+    max_weight: int = 16
+    max_scale: int = 2
+    outstanding: int = 16
+
+    def __post_init__(self):
+        if not isinstance(self.addr_bits, int | np.integer) or not 4 <= self.addr_bits <= 32:
+            raise AccumConfigError(f"accum unit addr_bits {self.addr_bits!r}: allowed 4..32")
+        if not isinstance(self.max_weight, int | np.integer) or not (
+            1 <= self.max_weight <= UNIT_MAX_WEIGHT
+        ):
+            raise AccumConfigError(
+                f"accum unit max_weight {self.max_weight!r}: allowed 1..{UNIT_MAX_WEIGHT} "
+                "(21-bit channel sums in two 32-bit words)"
+            )
+        if not isinstance(self.max_scale, int | np.integer) or not (
+            1 <= self.max_scale <= MAX_SCALE_LIMIT
+        ):
+            raise AccumConfigError(
+                f"accum unit max_scale {self.max_scale!r}: allowed 1..{MAX_SCALE_LIMIT}"
+            )
+        if self.outstanding not in (2, 4, 8, 16, 32, 64):
+            raise AccumConfigError(
+                f"accum unit outstanding {self.outstanding!r}: allowed 2, 4, 8, 16, 32 or 64"
+            )
+
+    @property
+    def channel_bits(self) -> int:
+        return bits_needed(255 * self.max_weight)
+
+    @property
+    def words_per_pixel(self) -> int:
+        """1 when the three channel sums fit one 32-bit word, else 2."""
+        return 1 if 3 * self.channel_bits <= UNIT_WORD_BITS else 2
+
+    @property
+    def divisor_bits(self) -> int:
+        return bits_needed(self.max_weight)
+
+    @property
+    def max_pass_weight(self) -> int:
+        return min(MAX_PASS_WEIGHT, self.max_weight)
+
+    @property
+    def weight_bits(self) -> int:
+        return bits_needed(self.max_pass_weight)
+
+    @property
+    def box_bits(self) -> int:
+        """Bits of one channel's k x k box sum."""
+        return bits_needed(255 * self.max_scale * self.max_scale)
+
+    @property
+    def mult_bits(self) -> int:
+        return bits_needed(int(division_table(self.max_weight)[0].max()))
+
+    @property
+    def shift_bits(self) -> int:
+        return bits_needed(int(division_table(self.max_weight)[1].max()))
+
+
+@dataclass(frozen=True)
+class AccumRegs:
+    """The unit's runtime registers (its ``cfg`` port), sampled when a command is accepted.
+
+    ``src_base``/``src_stride``: the pass's colour buffer (RGB888 words; ``scale*width`` x
+    ``scale*height`` pixels, ``src_stride`` pixels a row); ``scale``: k x k box downsample,
+    1..max_scale; ``accum_base``: the accumulation buffer (``words_per_pixel * width *
+    height`` words, raster order); ``dst_base``/``dst_stride``: the resolved colour buffer;
+    ``width`` x ``height``: output pixels, 1..2048 each.
+    """
+
+    width: int
+    height: int
+    src_base: int = 0
+    src_stride: int = 0  #: 0: scale * width
+    scale: int = 1
+    accum_base: int = 0
+    dst_base: int = 0
+    dst_stride: int = 0  #: 0: width
+
+    def __post_init__(self):
+        if not self.src_stride:
+            object.__setattr__(self, "src_stride", int(self.scale) * int(self.width))
+        if not self.dst_stride:
+            object.__setattr__(self, "dst_stride", int(self.width))
+
+    def fields(self) -> dict[str, int]:
+        return {
+            "src_base": int(self.src_base),
+            "src_stride": int(self.src_stride),
+            "scale": int(self.scale),
+            "accum_base": int(self.accum_base),
+            "dst_base": int(self.dst_base),
+            "dst_stride": int(self.dst_stride),
+            "width": int(self.width),
+            "height": int(self.height),
+        }
+
+    # address ranges [lo, hi) of the three buffers
+    def src_range(self) -> tuple[int, int]:
+        k = int(self.scale)
+        last_row = (k * self.height - 1) * self.src_stride
+        return self.src_base, self.src_base + last_row + k * self.width
+
+    def accum_range(self, params: AccumUnitParams) -> tuple[int, int]:
+        return self.accum_base, self.accum_base + params.words_per_pixel * self.width * self.height
+
+    def dst_range(self, rgb565: bool) -> tuple[int, int]:
+        last = (self.height - 1) * self.dst_stride + self.width  # pixels up to the last + 1
+        if rgb565:
+            return self.dst_base, self.dst_base + (last + 1) // 2
+        return self.dst_base, self.dst_base + last
+
+
+def check_unit_regs(params: AccumUnitParams, regs: AccumRegs, memory_words: int | None = None):
+    """Refuse registers the unit cannot run with, naming the field, value and allowed range.
+
+    Checks every field's range, that each buffer lies inside the address space (and
+    ``memory_words`` when given), and that the accumulation buffer overlaps neither the
+    source nor the destination buffer (the unit would read its own writes). The
+    destination buffer may overlap the source (resolving into a pass's colour buffer).
+    """
+    limit = 1 << params.addr_bits
+    addr_max = limit - 1
+    ranges = {
+        "width": (1, UNIT_MAX_SIZE),
+        "height": (1, UNIT_MAX_SIZE),
+        "scale": (1, params.max_scale),
+        "src_base": (0, addr_max),
+        "accum_base": (0, addr_max),
+        "dst_base": (0, addr_max),
+        "src_stride": (int(regs.scale) * int(regs.width), (1 << UNIT_SRC_STRIDE_BITS) - 1),
+        "dst_stride": (int(regs.width), (1 << UNIT_DST_STRIDE_BITS) - 1),
+    }
+    for name, (lo, hi) in ranges.items():
+        v = getattr(regs, name)
+        if not isinstance(v, int | np.integer) or not lo <= v <= hi:
+            extra = ""
+            if name in ("src_stride", "dst_stride"):
+                extra = " (at least the row's pixels, scale*width for the source)"
+            raise AccumConfigError(f"accum unit register {name}={v!r}: allowed {lo}..{hi}{extra}")
+    end = min(limit, memory_words) if memory_words is not None else limit
+    bufs = {
+        "source": regs.src_range(),
+        "accumulation": regs.accum_range(params),
+        "destination (RGB888)": regs.dst_range(False),
+    }
+    for what, (lo, hi) in bufs.items():
+        if hi > end:
+            raise AccumConfigError(
+                f"accum unit: the {what} buffer spans words {lo}..{hi - 1}; the memory holds "
+                f"words 0..{end - 1}"
+            )
+    a_lo, a_hi = bufs["accumulation"]
+    for what in ("source", "destination (RGB888)"):
+        lo, hi = bufs[what]
+        if lo < a_hi and a_lo < hi:
+            raise AccumConfigError(
+                f"accum unit: the accumulation buffer (words {a_lo}..{a_hi - 1}) overlaps the "
+                f"{what} buffer (words {lo}..{hi - 1})"
+            )
+    return regs
+
+
+@dataclass(frozen=True)
+class AccumCommand:
+    """One command of the unit's ``cmd`` stream (:func:`hdl.accum_unit.unit_command_layout`)."""
+
+    op: int
+    weight: int = 1  #: LOAD/ACCUMULATE: 1..min(255, max_weight)
+    divisor: int = 1  #: RESOLVE: 1..max_weight
+    rgb565: bool = False  #: RESOLVE: RGB565 output (else RGB888)
+    dither: bool = False  #: RESOLVE, RGB565: Voodoo 4x4 ordered dither
+
+    def fields(self) -> dict[str, int]:
+        return {
+            "op": int(self.op),
+            "weight": int(self.weight),
+            "divisor": int(self.divisor),
+            "rgb565": int(bool(self.rgb565)),
+            "dither": int(bool(self.dither)),
+        }
+
+
+def check_unit_commands(
+    params: AccumUnitParams, regs: AccumRegs, commands, weight_so_far: int = 0
+) -> int:
+    """Walk ``commands`` as the driver will emit them and refuse any the unit cannot run:
+    a weight outside 1..min(255, max_weight), a pass that brings the total weight since the
+    last CLEAR/LOAD above max_weight (the channels would overflow), a divisor outside
+    1..max_weight, an unknown op. Returns the total weight after the last command."""
+    total = int(weight_so_far)
+    k2 = int(regs.scale) ** 2
+    for n, c in enumerate(commands):
+        where = f"command {n} ({OP_NAMES.get(c.op, c.op)})"
+        if c.op == OP_CLEAR:
+            total = 0
+        elif c.op in (OP_LOAD, OP_ACCUMULATE):
+            if not isinstance(c.weight, int | np.integer) or not (
+                1 <= c.weight <= params.max_pass_weight
+            ):
+                raise AccumConfigError(
+                    f"accum unit {where}: weight {c.weight!r}: allowed 1..{params.max_pass_weight}"
+                )
+            total = (0 if c.op == OP_LOAD else total) + int(c.weight) * k2
+            if total > params.max_weight:
+                raise AccumConfigError(
+                    f"accum unit {where}: the total weight reaches {total} (weight {c.weight} x "
+                    f"scale {regs.scale}^2 per pass); allowed 1..{params.max_weight} "
+                    f"(max_weight: {params.channel_bits}-bit channel sums)"
+                )
+        elif c.op == OP_RESOLVE:
+            if not isinstance(c.divisor, int | np.integer) or not (
+                1 <= c.divisor <= params.max_weight
+            ):
+                raise AccumConfigError(
+                    f"accum unit {where}: divisor {c.divisor!r}: allowed 1..{params.max_weight}"
+                )
+        else:
+            raise AccumConfigError(f"accum unit {where}: op {c.op!r}: allowed 0..3")
+    return total
+
+
+def check_unit_passes(params: AccumUnitParams, passes: int, weight: int = 1, scale: int = 1):
+    """Refuse ``passes`` passes of ``weight`` at ``scale`` before any command is emitted:
+    the pass count (and weight) must keep the total ``passes * weight * scale**2`` within
+    1..max_weight; names the values and the allowed range."""
+    if not 1 <= int(scale) <= params.max_scale:
+        raise AccumConfigError(f"accum unit scale {scale}: allowed 1..{params.max_scale}")
+    if not 1 <= int(weight) <= params.max_pass_weight:
+        raise AccumConfigError(f"accum unit weight {weight}: allowed 1..{params.max_pass_weight}")
+    per = int(weight) * int(scale) ** 2
+    most = params.max_weight // per
+    if not 1 <= int(passes) <= most:
+        raise AccumConfigError(
+            f"accum unit: {passes} passes of weight {weight} at scale {scale}: allowed 1..{most} "
+            f"(max_weight {params.max_weight}; {params.channel_bits}-bit channel sums)"
+        )
+
+
+OP_NAMES = {OP_CLEAR: "CLEAR", OP_LOAD: "LOAD", OP_ACCUMULATE: "ACCUMULATE", OP_RESOLVE: "RESOLVE"}
+
+
+def _unit_memory(memory) -> np.ndarray:
+    if not isinstance(memory, np.ndarray) or memory.dtype != np.uint32 or memory.ndim != 1:
+        raise AccumConfigError("accum unit memory image must be a 1-D numpy uint32 array")
+    return memory
+
+
+def _accum_index(params: AccumUnitParams, regs: AccumRegs) -> np.ndarray:
+    """Word index of each pixel's (first) accumulation word, (H, W)."""
+    n = regs.width * regs.height
+    return (regs.accum_base + params.words_per_pixel * np.arange(n)).reshape(
+        regs.height, regs.width
+    )
+
+
+def unit_read_sums(memory, params: AccumUnitParams, regs: AccumRegs) -> np.ndarray:
+    """The accumulation buffer's channel sums, (H, W, 3) int64 (unused high bits ignored)."""
+    mem = _unit_memory(memory)
+    c = params.channel_bits
+    idx = _accum_index(params, regs)
+    v = mem[idx].astype(np.uint64)
+    if params.words_per_pixel == 2:
+        v = v | (mem[idx + 1].astype(np.uint64) << np.uint64(32))
+    mask = np.uint64((1 << c) - 1)
+    return np.stack([(v >> np.uint64(k * c)) & mask for k in range(3)], axis=-1).astype(np.int64)
+
+
+def unit_write_sums(memory, params: AccumUnitParams, regs: AccumRegs, sums) -> None:
+    """Write (H, W, 3) channel sums (wrapped to C bits, as the RTL's registers) in place."""
+    mem = _unit_memory(memory)
+    c = params.channel_bits
+    s = np.asarray(sums, dtype=np.int64) & ((1 << c) - 1)
+    s = s.astype(np.uint64)
+    v = s[..., 0] | (s[..., 1] << np.uint64(c)) | (s[..., 2] << np.uint64(2 * c))
+    idx = _accum_index(params, regs)
+    mem[idx] = (v & np.uint64(0xFFFFFFFF)).astype(np.uint32)
+    if params.words_per_pixel == 2:
+        mem[idx + 1] = (v >> np.uint64(32)).astype(np.uint32)
+
+
+def unit_read_source(memory, regs: AccumRegs) -> np.ndarray:
+    """The pass's colour buffer as (k*H, k*W, 3) uint8 RGB (words 0x00RRGGBB)."""
+    mem = _unit_memory(memory)
+    k = int(regs.scale)
+    idx = regs.src_base + (
+        np.arange(k * regs.height)[:, None] * regs.src_stride + np.arange(k * regs.width)[None, :]
+    )
+    w = mem[idx].astype(np.int64)
+    return np.stack([(w >> 16) & 255, (w >> 8) & 255, w & 255], axis=-1).astype(np.uint8)
+
+
+def unit_clear(memory, params: AccumUnitParams, regs: AccumRegs) -> None:
+    """CLEAR: every accumulation word := 0."""
+    mem = _unit_memory(memory)
+    lo, hi = regs.accum_range(params)
+    mem[lo:hi] = 0
+
+
+def unit_load(memory, params: AccumUnitParams, regs: AccumRegs, weight: int) -> None:
+    """LOAD: sums := weight * box_sum(source) (no read of the old sums)."""
+    box = box_sum(unit_read_source(memory, regs), int(regs.scale))
+    unit_write_sums(memory, params, regs, box * int(weight))
+
+
+def unit_accumulate(memory, params: AccumUnitParams, regs: AccumRegs, weight: int) -> None:
+    """ACCUMULATE: sums += weight * box_sum(source), wrapping at C bits like the RTL (the
+    driver's :func:`check_unit_commands` keeps real sequences from getting there)."""
+    box = box_sum(unit_read_source(memory, regs), int(regs.scale))
+    old = unit_read_sums(memory, params, regs)
+    unit_write_sums(memory, params, regs, old + box * int(weight))
+
+
+def unit_resolve_pixels(
+    memory, params: AccumUnitParams, regs: AccumRegs, divisor: int, rgb565: bool, dither: bool
+) -> np.ndarray:
+    """The resolved pixels, (H, W, 3) uint8: RGB888, or RGB565 channels (R, B 0..31, G
+    0..63), the AccumBlender arithmetic (:func:`divide_round`, :func:`rgb565_from_rgb888`)."""
+    q = divide_round(unit_read_sums(memory, params, regs), int(divisor)).astype(np.uint8)
+    return rgb565_from_rgb888(q, dither) if rgb565 else q
+
+
+def unit_resolve(
+    memory,
+    params: AccumUnitParams,
+    regs: AccumRegs,
+    divisor: int,
+    rgb565: bool = False,
+    dither: bool = False,
+) -> None:
+    """RESOLVE into the destination colour buffer: RGB888 words ``0x00RRGGBB`` written with
+    byte mask 0b0111 (byte 3 kept), or RGB565 ``R<<11 | G<<5 | B`` in half ``i & 1`` of
+    word ``dst_base + (i >> 1)``, ``i = y*dst_stride + x`` (the other half kept)."""
+    mem = _unit_memory(memory)
+    px = unit_resolve_pixels(mem, params, regs, divisor, rgb565, dither).astype(np.uint32)
+    i = np.arange(regs.height)[:, None] * regs.dst_stride + np.arange(regs.width)[None, :]
+    if rgb565:
+        v = (px[..., 0] << 11) | (px[..., 1] << 5) | px[..., 2]
+        half = mem.view(np.uint16)  # little-endian: half 0 is a word's low 16 bits
+        half[2 * regs.dst_base + i] = v.astype(np.uint16)
+    else:
+        v = (px[..., 0] << 16) | (px[..., 1] << 8) | px[..., 2]
+        idx = regs.dst_base + i
+        mem[idx] = (mem[idx] & np.uint32(0xFF000000)) | v
+
+
+def unit_run(memory, params: AccumUnitParams, regs: AccumRegs, commands) -> np.ndarray:
+    """Perform ``commands`` (:class:`AccumCommand`) in order on ``memory`` in place; returns it."""
+    mem = _unit_memory(memory)
+    for c in commands:
+        if c.op == OP_CLEAR:
+            unit_clear(mem, params, regs)
+        elif c.op == OP_LOAD:
+            unit_load(mem, params, regs, c.weight)
+        elif c.op == OP_ACCUMULATE:
+            unit_accumulate(mem, params, regs, c.weight)
+        elif c.op == OP_RESOLVE:
+            unit_resolve(mem, params, regs, c.divisor, c.rgb565, c.dither)
+        else:
+            raise AccumConfigError(f"accum unit: op {c.op!r}: allowed 0..3")
+    return mem

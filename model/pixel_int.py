@@ -23,6 +23,10 @@ the memory is a NumPy ``uint32`` array here):
   G ``((v << 2) - (v >> 4) + (v >> 6) + d) >> 4``) or rounded to nearest
   (``div255(v * 31)``, ``div255(v * 63)``). Read back (for blending) expanded by bit
   replication ``(r5 << 3) | (r5 >> 2)``, ``(g6 << 2) | (g6 >> 4)``.
+- ``interleave`` (Z16 with RGB565 only): depth and colour of a pixel share one word,
+  ``depth_base + i``: colour in bits 0..15, Z in bits 16..31 (``color_base`` unused), so
+  one read fetches both and one write (byte mask ``0b0011`` colour, ``0b1100`` Z) stores
+  both: half the memory transactions of separate buffers.
 - pixel index ``i = y * stride + x``.
 
 Fragments are processed in order; the only sequential dependency is between fragments of
@@ -61,6 +65,7 @@ class PixelConfig:
     depth_base: int = 0  #: word address of the depth buffer
     color_base: int = 0  #: word address of the colour buffer
     stride: int = 64  #: pixels per row (1..4095)
+    interleave: bool = False  #: Z16 + RGB565 in one word per pixel at depth_base
 
     @classmethod
     def named(cls, depth_func="less", color_format="rgb888", **kw):
@@ -86,6 +91,10 @@ class PixelConfig:
             v = int(getattr(self, name))
             if not lo <= v <= hi:
                 raise PixelError(f"pixel config: {name}={v} outside {lo}..{hi}")
+        if self.interleave and self.color_format != 0:
+            raise PixelError(
+                f"pixel config: interleave needs color_format 0 (rgb565), not {self.color_format}"
+            )
         return self
 
     def fields(self) -> dict[str, int]:
@@ -97,6 +106,7 @@ class PixelConfig:
             "color_format": int(self.color_format),
             "dither": int(bool(self.dither)),
             "blend": int(bool(self.blend)),
+            "interleave": int(bool(self.interleave)),
             "depth_base": int(self.depth_base),
             "color_base": int(self.color_base),
             "stride": int(self.stride),
@@ -172,6 +182,10 @@ def _check_memory(memory) -> np.ndarray:
 def _views(memory: np.ndarray, cfg: PixelConfig, z_bits: int):
     """Per-pixel element views of the buffers and the element index of pixel 0."""
     half = memory.view(np.uint16)  # little-endian: half 0 of a word is its low 16 bits
+    if cfg.interleave:
+        if z_bits != 16:
+            raise PixelError(f"pixel config: interleave needs z_bits 16, not {z_bits}")
+        return half[1::2], cfg.depth_base, half[0::2], cfg.depth_base
     if z_bits == 16:
         zview, zbase = half, 2 * cfg.depth_base
     else:
@@ -265,7 +279,7 @@ def process_fragments(
 
 def read_color(memory: np.ndarray, cfg: PixelConfig, width: int, height: int) -> np.ndarray:
     """The colour buffer as (height, width, 3) uint8 (565 expanded by bit replication)."""
-    _, _, cview, cbase = _views(_check_memory(memory), cfg, 24)
+    _, _, cview, cbase = _views(_check_memory(memory), cfg, 16 if cfg.interleave else 24)
     idx = (np.arange(height)[:, None] * cfg.stride + np.arange(width)[None, :]).reshape(-1)
     words = cview[cbase + idx]
     rgb = unpack565(words) if cfg.color_format == 0 else unpack888(words)

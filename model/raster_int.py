@@ -10,8 +10,8 @@ adds the steps does not change an integer sum). Vectorized over all pixels of al
 boxes of a batch.
 
 :func:`walk_cycles` gives the RTL walker's clock count per command (its ``busy_cycles``
-without backpressure), in closed form per row: the left-of-span jumps (16 while at least
-16 empty pixels remain, then the binary digits of the rest), one clock per covered pixel,
+without backpressure), in closed form per row: the left-of-span jumps (8 while at least
+8 empty pixels remain, then the binary digits of the rest), one clock per covered pixel,
 the early exits. :func:`stream_cycles` adds the pipeline latency: the clocks of a whole
 command stream offered at full rate with the consumer always ready.
 """
@@ -106,9 +106,13 @@ def rasterize_commands(cmds: RasterCommands) -> RasterFragments:
 
 
 #: Clocks from a command offered to its first fragment taken: command buffer, walker,
-#: output register.
-LATENCY = 3
+#: attribute iterators (one clock behind the walker), output register.
+LATENCY = 4
+#: Clocks from the walker's clock that emits a fragment to that fragment taken at ``frag``.
+_EMIT_TO_OUT = LATENCY - 2
 _INF = np.int64(1) << np.int64(62)
+#: The walker's largest jump (pixels) while left of a row's span (``hdl.raster.LOOKAHEAD``).
+MAX_JUMP = 8
 
 
 def _row_cycles(cmds: RasterCommands):
@@ -132,19 +136,21 @@ def _row_cycles(cmds: RasterCommands):
         rs = np.minimum(rs, np.where(grow, _INF, fall_at))
     # the left phase visits q_t = last pixel skipped by jump t; it stops at the first jump
     # with q_t >= m (past the box or reaching a pixel right of the span)
+    big = MAX_JUMP
     m = np.minimum(rs, w - 1)
-    n16 = s // 16
+    nbig = s // big
     stop_left = s > m  # the row ends during the left phase
     cycles = np.zeros(cmd.size, dtype=np.int64)
-    # stopped among the 16-pixel jumps: q_t = 16 t + 15
-    in16 = stop_left & (m < 16 * n16)
-    cycles[in16] = m[in16] // 16 + 1
-    # stopped among the jumps of the remainder (8, 4, 2, 1 as its bits say)
-    t = n16.copy()
-    pos = 16 * n16
+    # stopped among the largest jumps: q_t = big t + big - 1
+    inbig = stop_left & (m < big * nbig)
+    cycles[inbig] = m[inbig] // big + 1
+    # stopped among the jumps of the remainder (big/2, ..., 2, 1 as its bits say)
+    t = nbig.copy()
+    pos = big * nbig
     rest = s - pos
-    open_ = stop_left & ~in16
-    for k in (8, 4, 2, 1):
+    open_ = stop_left & ~inbig
+    k = big >> 1
+    while k:
         take = open_ & (rest >= k)
         hit = take & (pos + k - 1 >= m)
         cycles[hit] = t[hit] + 1
@@ -152,9 +158,10 @@ def _row_cycles(cmds: RasterCommands):
         t = t + take
         pos = pos + np.where(take, k, 0)
         rest = rest - np.where(take, k, 0)
+        k >>= 1
     # reached pixel s: right of the span (1 clock) or the span itself (1 clock per pixel)
     reached = ~stop_left
-    jumps = n16 + np.array([bin(int(v)).count("1") for v in range(16)])[s % 16]
+    jumps = nbig + np.array([bin(v).count("1") for v in range(big)])[s % big]
     span = np.minimum(rs, w) - s
     cycles[reached] = jumps[reached] + np.where(span[reached] > 0, span[reached], 1)
     return cmd, cycles, reached & (span > 0)
@@ -171,15 +178,20 @@ def stream_cycles(cmds: RasterCommands) -> int:
     walker is idle, for a command stream offered at full rate and a consumer that is always
     ready (0 for no command). The walker loads the next command in the clock the current
     one ends, except after a command of a single clock (the buffer refills one clock after
-    it is emptied); plus the pipeline fill, plus the output register's clock when the very
-    last walker clock emits."""
+    it is emptied); plus the pipeline fill, plus the clocks the last fragment still needs
+    to reach the output when fewer than two walker clocks follow the one that emitted it."""
     if not len(cmds):
         return 0
     cmd, cycles, emits = _row_cycles(cmds)
     per_cmd = np.bincount(cmd, weights=cycles, minlength=len(cmds)).astype(np.int64)
-    bubbles = int(np.count_nonzero(per_cmd[:-1] == 1))
-    last_emits = False
+    single = per_cmd[:-1] == 1
+    bubbles = int(np.count_nonzero(single))
+    tail = 0
     if emits.any():
-        # rows after the last emitting row still cost clocks (empty rows of a box)
-        last_emits = cycles[np.nonzero(emits)[0][-1] + 1 :].sum() == 0
-    return int(per_cmd.sum()) + bubbles + LATENCY - 1 + int(last_emits)
+        # walker clocks after the last emitting one (it is the last clock of its row): the
+        # rows after it (empty rows, commands without fragments) and the bubbles after
+        # commands from its own on
+        last = np.nonzero(emits)[0][-1]
+        after = int(cycles[last + 1 :].sum()) + int(np.count_nonzero(single[cmd[last] :]))
+        tail = max(0, _EMIT_TO_OUT - after)
+    return int(per_cmd.sum()) + bubbles + LATENCY - 2 + tail

@@ -42,9 +42,16 @@ def _one(block: str, target: str) -> dict:
             "target": target,
             "error": f"{type(exc).__name__}: {exc}",
             "seconds_total": round(time.perf_counter() - t0, 1),
+            "measured_utc": _utc(),
         }
     rep["seconds_total"] = round(time.perf_counter() - t0, 1)
+    rep["measured_utc"] = _utc()
     return rep
+
+
+def _utc(t: float | None = None) -> str:
+    """``YYYY-MM-DD HH:MM`` UTC: when a row was measured (blocks change during the day)."""
+    return time.strftime("%Y-%m-%d %H:%M", time.gmtime(time.time() if t is None else t))
 
 
 def run(blocks: list[str], targets: list[str], jobs: int) -> dict:
@@ -94,6 +101,7 @@ def collect_results() -> dict:
         if not rep_file.exists():
             continue
         rep = json.loads(rep_file.read_text())
+        rep.setdefault("measured_utc", _utc(rep_file.stat().st_mtime))
         pnr = folder / "report_nextpnr.json"
         if pnr.exists():  # today's rule for picking the path: clock to clock
             rep["critical_path"] = _critical_path(json.loads(pnr.read_text()))
@@ -137,9 +145,12 @@ def write_page(results: dict, missing: dict[str, str]) -> str:
         "column, subtract it for the block alone); FFs include the port registers. "
         "DSPs: `MULT18X18D` / `SB_MAC16`; BRAMs: `DP16KD` / `SB_RAM40_4K`.",
         "",
+        "`measured`: when the row was synthesized (UTC); blocks under work that day can "
+        "differ from their row.",
+        "",
         "| block | target | fmax MHz | LUTs | wrapper LUTs | FFs | DSPs | BRAMs | "
-        "critical path (start -> end) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "critical path (start -> end) | measured |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     checks = []
     for name in BLOCKS:
@@ -148,7 +159,10 @@ def write_page(results: dict, missing: dict[str, str]) -> str:
             if rep is None:
                 continue
             if "error" in rep:
-                lines.append(f"| {name} | {tname} | failed | | | | | | {rep['error'][:120]} |")
+                lines.append(
+                    f"| {name} | {tname} | failed | | | | | | {rep['error'][:120]} | "
+                    f"{rep.get('measured_utc', '')} |"
+                )
                 if tname in FMAX_TARGET_MHZ or (name == "top" and tname == "ecp5-85k"):
                     checks.append(f"- {name} on {tname}: **MISSED**: {rep['error'][:160]}")
                 continue
@@ -156,7 +170,7 @@ def write_page(results: dict, missing: dict[str, str]) -> str:
             lines.append(
                 f"| {name} | {tname} | {rep['fmax_mhz']} | {rep['luts']} | "
                 f"{w.get('overhead_luts', 0)} | {rep['ffs']} | {rep['dsps']} | {rep['brams']}"
-                f" | {_fmt_path(rep.get('critical_path'))} |"
+                f" | {_fmt_path(rep.get('critical_path'))} | {rep.get('measured_utc', '')} |"
             )
             limit = FMAX_TARGET_MHZ.get(tname)
             if name == "top":  # the top: >= 100 MHz with pipes=1, fitting an LFE5U-85F

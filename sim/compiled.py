@@ -17,6 +17,14 @@ drawn from the same Mersenne Twister sequences as ``run_streams`` (NumPy's
 seed both engines see the same stimulus cycle for cycle and report the same outputs,
 transfer cycles and cycle counts. Payloads of any width work (Verilator ``VlWide``).
 
+Waveforms: ``run(..., vcd=path, vcd_window=(start, end))`` runs a second cached build
+with Verilator's VCD tracing (plain runs never pay for it) whose harness dumps only the
+cycles of the window, on the time axis and with the values of pysim's dump of the same
+window (:mod:`sim.vcd`). Build cost: a cached build is found by a quick key (the
+component's class, parameters and the package's source) without generating RTLIL, which
+takes seconds for the top; modules that differ only in their names (the copies of a
+``pipes`` top) are compiled once (:func:`merge_identical_modules`).
+
 Non-stream input ports are configuration: ``config={"name": value}`` holds them constant
 for the whole run (default: the port's init value). Non-stream output ports are sampled
 at the end of the run into :attr:`CompiledRun.signals`.
@@ -52,9 +60,12 @@ from amaranth.lib import stream, wiring
 from model.errors import AkcelError
 
 from .streams import StreamRun, StreamTimeout
+from .vcd import CLOCK_PERIOD_FS, VcdError, check_window
 
 #: bump when the harness or the file format changes, so cached builds are rebuilt
-HARNESS_VERSION = 4
+HARNESS_VERSION = 5
+#: bump when only the tracing build's harness changes (rebuilds the tracing builds only)
+_TRACE_VERSION = 2
 _MAGIC_IN = 0x414B43454C494E31  # "AKCELIN1"
 _MAGIC_OUT = 0x414B43454C4F5531  # "AKCELOU1"
 _SHELL_TOP = "akcel_sim_top"
@@ -315,7 +326,60 @@ def _plan(component, verilog_text: str, module: str) -> _Layout:
     return _Layout(module, ports, streams, config, observed, clk, rst, memories)
 
 
-def _harness_cpp(lay: _Layout) -> str:
+def _trace_cpp(lay: _Layout, idx: dict[str, int], trace: bool) -> dict[str, str]:
+    """The harness's waveform pieces. A tracing build keeps the clock high after the
+    rising edge and lowers it after the inputs of the next cycle are driven, so that its
+    VCD has Amaranth's time axis (sim.vcd: edge k at (k - 1/2) periods, the testbench's
+    writes at the edge's time stamp) and the same values at every time stamp."""
+    if not trace:
+        return {
+            "TRACE_INCLUDE": "",
+            "TRACE_CONTEXT": (
+                '    if (argc != 3) { fprintf(stderr, "akcel harness: this build has no '
+                'waveform tracing\\n"); return 2; }'
+            ),
+            "TRACE_OPEN": "",
+            "TRACE_DUMP": "",
+            "TRACE_CLOSE": "",
+        }
+    period = CLOCK_PERIOD_FS
+    in_window = "tfp && cycle >= tr_start && cycle < tr_end"
+    edge_time = f"cycle ? cycle * {period}ull - {period // 2}ull : 0"
+    dump = [f"        if ({in_window}) tfp->dump((uint64_t)({edge_time}));"]
+    if lay.clk:
+        dump += [
+            "        if (cycle) {",
+            f"            top->p{idx[lay.clk]} = 0; top->eval();",
+            f"            if ({in_window}) tfp->dump((uint64_t)(cycle * {period}ull));",
+            "        }",
+        ]
+    return {
+        "TRACE_INCLUDE": '#include "verilated_vcd_c.h"',
+        "TRACE_CONTEXT": (
+            "    const bool tracing = argc == 6;\n    if (tracing) ctx.traceEverOn(true);"
+        ),
+        "TRACE_OPEN": "\n".join(
+            [
+                "    const uint64_t tr_start = tracing ? strtoull(argv[4], nullptr, 10) : 0;",
+                "    const uint64_t tr_end = tracing ? strtoull(argv[5], nullptr, 10) : 0;",
+                "    VerilatedVcdC *tfp = nullptr;",
+                "    if (tracing) {",
+                "        tfp = new VerilatedVcdC; top->trace(tfp, 99); tfp->open(argv[3]);",
+                "        if (!tfp->isOpen()) { perror(argv[3]); return 2; }",
+                "    }",
+            ]
+        ),
+        "TRACE_DUMP": "\n".join(dump),
+        # a window after the run's end shows the final state, as sim.vcd.cut_vcd does
+        "TRACE_CLOSE": (
+            "    if (tfp && cycle <= tr_start) "
+            f"tfp->dump((uint64_t)(tr_start ? tr_start * {period}ull - {period // 2}ull : 0));\n"
+            "    if (tfp) { tfp->close(); delete tfp; }"
+        ),
+    }
+
+
+def _harness_cpp(lay: _Layout, trace: bool = False) -> str:
     idx = {name: k for k, name in enumerate(lay.ports)}
 
     def sig(p: VerilogPort) -> str:
@@ -390,10 +454,9 @@ def _harness_cpp(lay: _Layout) -> str:
         sample.append("        " + _cpp_get(sig(wp), wp.width, f"m{j}_wp"))
         mem_end.append(f"        me[{j}].end_cycle(m{j}_rv, m{j}_ra, m{j}_wv, m{j}_wp, m{j}_rsr);")
     if lay.clk:
-        edge = [
-            f"        top->p{idx[lay.clk]} = 1; top->eval();",
-            f"        top->p{idx[lay.clk]} = 0; top->eval();",
-        ]
+        edge = [f"        top->p{idx[lay.clk]} = 1; top->eval();"]
+        if not trace:  # a tracing build lowers the clock in TRACE_DUMP
+            edge.append(f"        top->p{idx[lay.clk]} = 0; top->eval();")
     else:
         edge = []
     edge += mem_end
@@ -425,6 +488,7 @@ def _harness_cpp(lay: _Layout) -> str:
         "SAMPLE": "\n".join(sample),
         "EDGE": "\n".join(edge),
         "OBSERVE": "\n".join(observe),
+        **_trace_cpp(lay, idx, trace),
     }.items():
         text = text.replace(f"@{key}@", val)
     return text
@@ -489,13 +553,53 @@ class CompiledRun(StreamRun):
 class CompiledModel:
     """A Verilated build of one component; :meth:`run` drives it like ``run_streams``."""
 
-    def __init__(self, name: str, exe: Path, layout: _Layout, build_dir: Path, built: bool):
+    def __init__(
+        self,
+        name: str,
+        exe: Path,
+        layout: _Layout,
+        build_dir: Path,
+        built: bool,
+        component=None,
+        opt: str = "-O2",
+        trace: bool = False,
+        merge: bool = True,
+    ):
         self.name = name
         self.exe = exe
         self.layout = layout
         self.build_dir = build_dir
         #: True when this call built it, False when it came from the cache
         self.built = built
+        #: True for a build with VCD tracing
+        self.trace = trace
+        self._component = component
+        self._opt = opt
+        self._merge = merge
+        self._traced: CompiledModel | None = self if trace else None
+
+    def traced(self, progress: bool = False) -> CompiledModel:
+        """The variant of this model built with VCD tracing (built once, cached)."""
+        if self._traced is None:
+            if self._component is None:
+                raise AkcelError(f"{self.name}: no component to build a tracing variant of")
+            self._traced = compile_component(
+                self._component,
+                self.name,
+                progress=progress,
+                opt=self._opt,
+                trace=True,
+                merge=self._merge,
+            )
+        return self._traced
+
+    @property
+    def build_seconds(self) -> float | None:
+        """Wall-clock seconds the build took when it was made (None if unknown)."""
+        try:
+            return float((self.build_dir / "build_seconds.txt").read_text())
+        except (OSError, ValueError):
+            return None
 
     @property
     def inputs(self) -> list[str]:
@@ -536,6 +640,8 @@ class CompiledModel:
         drain: int = 16,
         memories: Mapping[str, MemoryImage] | None = None,
         wait_for: Mapping[str, int] | None = None,
+        vcd: str | os.PathLike | None = None,
+        vcd_window: tuple[int, int] | str | None = None,
     ) -> CompiledRun:
         """Stream ``inputs`` (port -> payload ints) through, collect ``outputs`` (port ->
         count). Same arguments and result as :func:`sim.streams.run_streams`.
@@ -546,7 +652,62 @@ class CompiledModel:
         :attr:`CompiledRun.memories`. ``wait_for``: non-stream output -> value; once every
         stream is done the run goes on until all of them hold their value (e.g.
         ``{"idle": 1}`` for a block whose work ends in memory writes).
+
+        ``vcd``: write a waveform (VCD) of the run there, limited to the cycles
+        ``vcd_window = (start, end)`` (``start <= cycle < end``; a ``"START:END"`` string
+        works too; default: the whole run), with the time axis and values of
+        :func:`sim.streams.run_streams`' dump of the same window (see :mod:`sim.vcd`).
+        It runs the tracing build (:meth:`traced`, built on first use); runs without
+        ``vcd`` never pay for tracing.
         """
+        if vcd is not None:
+            window = check_window(vcd_window)
+            if not str(vcd).endswith(".vcd"):
+                raise VcdError(f"vcd={str(vcd)!r}: the compiled engine writes VCD files (.vcd)")
+            model = self if self.trace else self.traced(progress=True)
+            return model._run(
+                inputs,
+                outputs,
+                seed,
+                valid_prob,
+                ready_prob,
+                max_cycles,
+                config,
+                drain,
+                memories,
+                wait_for,
+                (str(vcd), window),
+            )
+        if vcd_window is not None:
+            check_window(vcd_window)
+        return self._run(
+            inputs,
+            outputs,
+            seed,
+            valid_prob,
+            ready_prob,
+            max_cycles,
+            config,
+            drain,
+            memories,
+            wait_for,
+            None,
+        )
+
+    def _run(
+        self,
+        inputs,
+        outputs,
+        seed,
+        valid_prob,
+        ready_prob,
+        max_cycles,
+        config,
+        drain,
+        memories,
+        wait_for,
+        wave,
+    ) -> CompiledRun:
         lay = self.layout
         ins = [s for s in lay.streams if s.direction == "in"]
         outs = [s for s in lay.streams if s.direction == "out"]
@@ -613,10 +774,14 @@ class CompiledModel:
             fin, fout = Path(tmp) / "in.bin", Path(tmp) / "out.bin"
             fin.write_bytes(bytes(buf))
             t0 = time.perf_counter()
-            proc = subprocess.run(
-                [str(self.exe), str(fin), str(fout)], capture_output=True, text=True
-            )
+            argv = [str(self.exe), str(fin), str(fout)]
+            if wave is not None:
+                path, (w0, w1) = wave
+                argv += [path, str(w0), str(min(w1, (1 << 63) - 1))]
+            proc = subprocess.run(argv, capture_output=True, text=True)
             seconds = time.perf_counter() - t0
+            if wave is not None and Path(wave[0]).exists():
+                _close_wave(fout, wave)
             if proc.returncode == 4 and "MemoryAccessError" in proc.stderr:
                 from .memory import MemoryAccessError
 
@@ -692,6 +857,20 @@ class CompiledModel:
                 f"(deadline {max_cycles}; waiting for {dict(wait_for or {})})"
             )
         return run
+
+
+def _close_wave(result: Path, wave) -> None:
+    """End the dump with the window's closing time stamp, as :func:`sim.vcd.cut_vcd`
+    does, when the run lasted past the window."""
+    from .vcd import window_times
+
+    path, (start, end) = wave
+    if not result.exists():
+        return
+    (cycles,) = struct.unpack_from("<Q", result.read_bytes()[:16], 8)
+    if cycles >= end:
+        with open(path, "a") as fh:
+            fh.write(f"#{window_times(start, end)[1]}\n")
 
 
 #: sim.memory.MemoryModel.counters, in the harness's order
@@ -823,6 +1002,85 @@ def _verilog_from_rtlil(il_text: str) -> str:
     return verilog._convert_rtlil_text(il_text)
 
 
+_MODULE_RE = re.compile(r"^module\s+(\\\S+\s|[A-Za-z_][A-Za-z0-9_$]*)", re.M)
+_AUTO_RE = re.compile(r"(dump_module\$)(\d+)")
+
+
+def _module_blocks(text: str) -> list[tuple[str, int, int, int]]:
+    """(name, start, name_end, end) of every ``module ... endmodule`` (start includes the
+    ``(* ... *)`` attribute lines above it)."""
+    blocks = []
+    for m in _MODULE_RE.finditer(text):
+        start = m.start()
+        while start > 0:
+            prev = text.rfind("\n", 0, start - 1)
+            line = text[prev + 1 : start - 1]
+            if not (line.startswith("(*") and line.rstrip().endswith("*)")):
+                break
+            start = prev + 1
+        end = text.index("\nendmodule", m.end()) + len("\nendmodule")
+        blocks.append((m.group(1).strip(), start, m.end(), end))
+    return blocks
+
+
+def _shared_modules(text: str, min_chars: int = 20000) -> list[str]:
+    """Modules instantiated more than once (after merging)."""
+    names = re.findall(r"^\s+(\\\S+|[A-Za-z_]\w*)\s+[\\\w$.]+\s*\($", text, re.M)
+    # only big ones: Verilator's inlining of small modules costs little code
+    defined = {b[0] for b in _module_blocks(text) if b[3] - b[1] > min_chars}
+    counts: dict[str, int] = {}
+    for n in names:
+        if n in defined:
+            counts[n] = counts.get(n, 0) + 1
+    return sorted(n for n, c in counts.items() if c > 1)
+
+
+def merge_identical_modules(text: str, top: str) -> tuple[str, int]:
+    """Yosys-written Verilog with modules that differ only in their names merged into one
+    (-> ``(text, modules removed)``).
+
+    Amaranth writes one module per instance: the ``pipes`` copies of the fragment path are
+    N identical modules, which Verilator compiles N times. Merged, Verilator compiles the
+    pipe once and instantiates it N times; the instance names, hence the hierarchy and the
+    waveform scopes, stay the same. Yosys numbers its own ``dump_module$N`` registers
+    across the file: they are renumbered per module first (they are module-local)."""
+    out, pos = [], 0
+    for _name, _start, name_end, end in _module_blocks(text):
+        seen: dict[str, str] = {}
+
+        def local(m, seen=seen):
+            return m.group(1) + seen.setdefault(m.group(2), str(len(seen) + 1))
+
+        out += [text[pos:name_end], _AUTO_RE.sub(local, text[name_end:end])]
+        pos = end
+    text = "".join(out) + text[pos:]
+    removed = 0
+    while True:
+        first: dict[str, str] = {}
+        alias: dict[str, str] = {}
+        blocks = _module_blocks(text)
+        for name, _start, name_end, end in blocks:
+            if name.lstrip("\\") == top:
+                continue
+            alias_of = first.setdefault(text[name_end:end], name)
+            if alias_of != name:
+                alias[name] = alias_of
+        if not alias:
+            return text, removed
+        removed += len(alias)
+        out, pos = [], 0
+        for name, start, _name_end, end in blocks:
+            if name in alias:
+                out.append(text[pos:start])
+                pos = end
+        text = "".join(out) + text[pos:]
+        for old, new in alias.items():
+            if old.startswith("\\"):  # an escaped identifier ends at a blank
+                text = text.replace(old + " ", new + " ")
+            else:
+                text = re.sub(rf"(?<![\w$\\]){re.escape(old)}(?![\w$])", new, text)
+
+
 _DEFINES = [
     "-DVERILATOR=1",
     "-DVM_COVERAGE=0",
@@ -833,7 +1091,14 @@ _DEFINES = [
     "-DVM_TRACE_VCD=0",
     "-DVM_TRACE_SAIF=0",
 ]
+#: the defines of a build with VCD tracing (a separate cached build: tracing code in the
+#: model costs time on every cycle even when nothing is dumped)
+_DEFINES_TRACE = [
+    d.replace("VM_TRACE=0", "VM_TRACE=1").replace("VM_TRACE_VCD=0", "VM_TRACE_VCD=1")
+    for d in _DEFINES
+]
 _RUNTIME_SOURCES = ("verilated.cpp", "verilated_threads.cpp")
+_RUNTIME_SOURCES_TRACE = (*_RUNTIME_SOURCES, "verilated_vcd_c.cpp")
 
 
 def _cxx() -> str:
@@ -851,12 +1116,17 @@ def _include_dirs(argv: list[str], env: dict) -> list[str]:
     return [f"-I{inc}", f"-I{inc / 'vltstd'}"]
 
 
-def _runtime_objects(root: Path, includes: list[str], version: str) -> list[Path]:
+def _runtime_objects(
+    root: Path, includes: list[str], version: str, trace: bool = False
+) -> list[Path]:
     """Verilator's runtime (verilated.cpp ...) compiled once per machine and reused by
-    every build: it is most of a build's compile time (about 6 s of 9)."""
-    key = hashlib.sha256("|".join([version, _cxx(), *includes, *_DEFINES]).encode())
+    every build: it is most of a build's compile time (about 6 s of 9). A tracing build
+    has its own runtime (other defines, plus the VCD writer)."""
+    defines = _DEFINES_TRACE if trace else _DEFINES
+    sources = _RUNTIME_SOURCES_TRACE if trace else _RUNTIME_SOURCES
+    key = hashlib.sha256("|".join([version, _cxx(), *includes, *defines]).encode())
     folder = root / f"_runtime-{key.hexdigest()[:16]}"
-    objs = [folder / (Path(src).stem + ".o") for src in _RUNTIME_SOURCES]
+    objs = [folder / (Path(src).stem + ".o") for src in sources]
     root.mkdir(parents=True, exist_ok=True)
     with open(root / f"{folder.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -870,7 +1140,7 @@ def _runtime_objects(root: Path, includes: list[str], version: str) -> list[Path
                     _cxx(),
                     "-O2",
                     *includes,
-                    *_DEFINES,
+                    *defines,
                     "-c",
                     "-o",
                     str(tmp / o.name),
@@ -879,7 +1149,7 @@ def _runtime_objects(root: Path, includes: list[str], version: str) -> list[Path
                 stderr=subprocess.PIPE,
                 text=True,
             )
-            for src, o in zip(_RUNTIME_SOURCES, objs)
+            for src, o in zip(sources, objs)
         ]
         for p in procs:
             err = p.communicate()[1]
@@ -891,8 +1161,215 @@ def _runtime_objects(root: Path, includes: list[str], version: str) -> list[Path
         return objs
 
 
+# ---------------------------------------------------------------------------------------
+# The quick cache key: the RTLIL that keys a build costs seconds to generate for the top
+# (7 s now, more as it grows), on every run. A build is also found by a cheap fingerprint
+# of what the RTL is made from: the component's class, signature and parameters
+# (its plain attributes) plus the source of every loaded module of this repository and
+# the Amaranth version. A parameter it cannot fingerprint (an arbitrary object) or
+# AKCEL_QUICK_KEY=0 falls back to the RTLIL key; a changed source file only misses.
+
+
+class _Unkeyable(Exception):
+    pass
+
+
+def _fingerprint(value, depth: int = 0):
+    import dataclasses
+    import enum
+
+    from amaranth.hdl import Value
+    from amaranth.lib import data as _data
+
+    if depth > 6:
+        raise _Unkeyable
+    if value is None or isinstance(value, (bool, int, float, str, enum.Enum)):
+        return repr(value)
+    if isinstance(value, bytes):
+        return "b:" + hashlib.sha256(value).hexdigest()
+    if isinstance(value, np.ndarray):
+        if value.dtype == object:
+            return ["nd", [_fingerprint(v, depth + 1) for v in value.ravel().tolist()]]
+        digest = hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()
+        return f"nd:{value.dtype}:{value.shape}:{digest}"
+    if isinstance(value, (list, tuple)):
+        return [type(value).__name__, [_fingerprint(v, depth + 1) for v in value]]
+    if isinstance(value, dict):
+        items = sorted((repr(k), _fingerprint(v, depth + 1)) for k, v in value.items())
+        return ["dict", items]
+    if isinstance(value, (_data.Layout, Shape)):
+        return repr(value)
+    if isinstance(value, Value):  # a signal made in __init__: its name, shape and init
+        return ["sig", repr(value), repr(value.shape()), repr(getattr(value, "init", None))]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        fields = [
+            (f.name, _fingerprint(getattr(value, f.name), depth + 1))
+            for f in dataclasses.fields(value)
+        ]
+        return [type(value).__qualname__, fields]
+    if isinstance(value, wiring.Component):  # a sub-block made in __init__
+        _SEEN_CLASSES.add(type(value))
+        members = set(value.signature.members)
+        attrs = _attributes(value, depth + 1, members)
+        return [type(value).__qualname__, repr(value.signature), attrs]
+    if hasattr(value, "__dict__") and _own_class(type(value)):
+        _SEEN_CLASSES.add(type(value))
+        return [type(value).__qualname__, _attributes(value, depth + 1)]
+    raise _Unkeyable
+
+
+#: the repository's classes met while fingerprinting one component (their files are keyed)
+_SEEN_CLASSES: set = set()
+
+
+_REPO = Path(__file__).resolve().parents[1]
+#: attributes of Amaranth's own bookkeeping (not parameters of the design)
+_AMARANTH_ATTRS = ("_MustUse__", "_Component__signature")
+
+
+def _own_class(cls) -> bool:
+    """True for classes defined in this repository (their source is in the key)."""
+    import sys
+
+    f = getattr(sys.modules.get(cls.__module__), "__file__", None)
+    if not f:
+        return False
+    path = Path(f).resolve()
+    return _REPO in path.parents and ".venv" not in path.parts
+
+
+def _attributes(obj, depth: int, skip=()) -> list:
+    return [
+        (k, _fingerprint(v, depth))
+        for k, v in sorted(vars(obj).items())
+        if not k.startswith(_AMARANTH_ATTRS) and k not in skip
+    ]
+
+
+def _sources_digest(classes) -> str:
+    """A hash of the package's source (hdl/, model/, sim/) and of the files that define
+    ``classes`` (e.g. a test's toy block). A fixed set of files, not "what is imported",
+    so that a key made before elaboration equals one made after it."""
+    import sys
+
+    h = hashlib.sha256()
+    files = {p.resolve() for d in ("hdl", "model", "sim") for p in (_REPO / d).rglob("*.py")}
+    for cls in classes:
+        f = getattr(sys.modules.get(cls.__module__), "__file__", None)
+        if f:
+            files.add(Path(f).resolve())
+    for path in sorted(files):
+        h.update(str(path.relative_to(_REPO)).encode() + b"\0")
+        try:
+            h.update(path.read_bytes())
+        except OSError:
+            h.update(b"?")
+    return h.hexdigest()
+
+
+def _quick_key(component, name: str, opt: str, trace: bool) -> str | None:
+    if os.environ.get("AKCEL_QUICK_KEY", "1") == "0":
+        return None
+    import amaranth
+
+    try:
+        if not _own_class(type(component)):
+            return None
+        _SEEN_CLASSES.clear()
+        _SEEN_CLASSES.add(type(component))
+        members = set(component.signature.members)
+        parts = [
+            type(component).__module__,
+            type(component).__qualname__,
+            repr(component.signature),
+            repr(_attributes(component, 0, skip=members)),
+        ]
+    except _Unkeyable:
+        return None
+    try:
+        from importlib.metadata import version as _pkg_version
+
+        vl = _pkg_version("verilator")
+    except Exception:
+        vl = "?"
+    key = hashlib.sha256()
+    for part in (
+        *parts,
+        name,
+        opt,
+        f"{trace}{_TRACE_VERSION}",
+        str(HARNESS_VERSION),
+        _HARNESS_TEMPLATE,
+        amaranth.__version__,
+        vl,
+        os.environ.get("AKCEL_VERILATOR", ""),
+        _sources_digest(_SEEN_CLASSES),
+    ):
+        key.update(part.encode() + b"\0")
+    return key.hexdigest()[:24]
+
+
+def _quick_file(quick: str) -> Path:
+    return build_root() / "_quick" / quick
+
+
+def _quick_lookup(component, name, quick, opt, trace, merge) -> CompiledModel | None:
+    if quick is None:
+        return None
+    try:
+        folder = build_root() / _quick_file(quick).read_text().strip()
+        verilog_text = (folder / f"{name}.v").read_text()
+    except OSError:
+        return None
+    exe = folder / "sim"
+    if not exe.exists():
+        return None
+    try:
+        lay = _plan(component, verilog_text, name)
+    except AkcelError:
+        return None
+    _mark_elaborated(component)
+    return CompiledModel(name, exe, lay, folder, False, component, opt, trace, merge)
+
+
+def _mark_elaborated(obj, depth: int = 0) -> None:
+    """A quick-key hit never elaborates the component: tell Amaranth it was used, so it
+    does not warn 'created but never used' (for sub-blocks made in __init__ too)."""
+    from amaranth.hdl import Elaboratable
+
+    if depth > 6:
+        return
+    if isinstance(obj, Elaboratable):
+        obj._MustUse__silence = True
+    if isinstance(obj, (list, tuple)):
+        for v in obj:
+            _mark_elaborated(v, depth + 1)
+    elif isinstance(obj, dict):
+        for v in obj.values():
+            _mark_elaborated(v, depth + 1)
+    elif hasattr(obj, "__dict__") and _own_class(type(obj)):
+        for v in vars(obj).values():
+            _mark_elaborated(v, depth + 1)
+
+
+def _quick_store(quick: str | None, final: Path) -> None:
+    if quick is None:
+        return
+    path = _quick_file(quick)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_text(final.name + "\n")
+    tmp.replace(path)
+
+
 def compile_component(
-    component, name: str = "dut", *, progress: bool = False, opt: str = "-O2"
+    component,
+    name: str = "dut",
+    *,
+    progress: bool = False,
+    opt: str = "-O2",
+    trace: bool = False,
+    merge: bool = True,
 ) -> CompiledModel:
     """Verilate ``component`` (a ``wiring.Component`` with stream ports) once; cached.
 
@@ -900,15 +1377,27 @@ def compile_component(
     or the C++ toolchain is not installed and :class:`CompileError` when a build fails.
     A build is Verilator (C++ generation, well under a second) plus one C++ compile of
     the model and harness (1-3 s for a block); Verilator's runtime is compiled once.
+    ``trace=True`` builds (and caches separately) a variant with VCD tracing, which
+    :meth:`CompiledModel.run` uses when given ``vcd=``; it builds it on demand itself.
+    ``merge``: compile modules that differ only in name once (:func:`merge_identical_modules`:
+    the copies of a ``pipes`` top), which divides their build time by the copies.
     """
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name) or name == _SHELL_TOP:
         raise AkcelError(f"compile_component: {name!r} is not a usable Verilog module name")
+    quick = _quick_key(component, name, opt + ("" if merge else "|nomerge"), trace)
+    hit = _quick_lookup(component, name, quick, opt, trace, merge)
+    if hit is not None:
+        return hit
     il_text = _rtlil(component, name)
     argv, env = verilator_env()
     version = verilator_version()
     key = hashlib.sha256()
     for part in (il_text, str(HARNESS_VERSION), _HARNESS_TEMPLATE, version, opt):
         key.update(part.encode())
+    if trace:
+        key.update(f"|trace-vcd{_TRACE_VERSION}".encode())
+    if not merge:
+        key.update(b"|no-merge")
     digest = key.hexdigest()[:20]
     root = build_root()
     final = root / f"{name}-{digest}"
@@ -918,21 +1407,31 @@ def compile_component(
         fcntl.flock(lock, fcntl.LOCK_EX)  # parallel test workers build each design once
         if exe.exists():
             verilog_text = (final / f"{name}.v").read_text()
-            return CompiledModel(name, exe, _plan(component, verilog_text, name), final, False)
+            lay = _plan(component, verilog_text, name)
+            _quick_store(quick, final)
+            return CompiledModel(name, exe, lay, final, False, component, opt, trace, merge)
         _check_build_tools()
         t0 = time.perf_counter()
         if progress:
             print(f"akcel: building the compiled model of {name} (Verilator)...", flush=True)
         verilog_text = _verilog_from_rtlil(il_text)
+        if merge:
+            verilog_text, _merged = merge_identical_modules(verilog_text, name)
         lay = _plan(component, verilog_text, name)
         includes = _include_dirs(argv, env)
-        runtime = _runtime_objects(root, includes, version)
+        runtime = _runtime_objects(root, includes, version, trace)
         tmp = Path(tempfile.mkdtemp(prefix=f"{name}-", dir=root))
         log = tmp / "build.log"
         try:
             (tmp / f"{name}.v").write_text(verilog_text)
             (tmp / "shell.v").write_text(_shell_verilog(name, lay.ports))
-            (tmp / "harness.cc").write_text(_harness_cpp(lay))
+            (tmp / "harness.cc").write_text(_harness_cpp(lay, trace))
+            vlt = []
+            shared = _shared_modules(verilog_text) if os.environ.get("AKCEL_NO_INLINE") else []
+            if shared:
+                lines = "".join(f'no_inline -module "{m.lstrip(chr(92))}"\n' for m in shared)
+                (tmp / "shared.vlt").write_text("`verilator_config\n" + lines)
+                vlt = ["shared.vlt"]
             verilate = [
                 *argv,
                 "--cc",
@@ -945,10 +1444,12 @@ def compile_component(
                 "-Wno-lint",
                 "-Wno-style",
                 "--no-timing",
+                *(["--trace", "--timescale", "1ns/1fs"] if trace else []),
                 "--top-module",
                 _SHELL_TOP,
                 "--Mdir",
                 "obj",
+                *vlt,
                 "shell.v",
                 f"{name}.v",
             ]
@@ -968,7 +1469,7 @@ def compile_component(
                 opt,
                 "-Iobj",
                 *includes,
-                *_DEFINES,
+                *(_DEFINES_TRACE if trace else _DEFINES),
                 "obj/model_all.cpp",
                 *map(str, runtime),
                 "-o",
@@ -988,11 +1489,12 @@ def compile_component(
             if final.exists():
                 shutil.rmtree(final)
             tmp.rename(final)
+            _quick_store(quick, final)
         except BaseException:
             if tmp.exists() and not log.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
             raise
-        return CompiledModel(name, exe, lay, final, True)
+        return CompiledModel(name, exe, lay, final, True, component, opt, trace, merge)
 
 
 def _errors(text: str) -> str:
@@ -1032,7 +1534,8 @@ def run_engine(
     ``store`` and ``counters`` are updated in place afterwards, as pysim does.
     ``wait_for``: status output -> value that ends the run once the streams are done
     (pysim: a ``finish`` testbench that waits for it). Other keywords go to both engines
-    (``seed``, ``valid_prob``, ``ready_prob``, ``max_cycles``, ``drain``).
+    (``seed``, ``valid_prob``, ``ready_prob``, ``max_cycles``, ``drain``, ``vcd``,
+    ``vcd_window``).
     """
     if engine == "pysim":
         from .streams import run_streams
@@ -1074,7 +1577,8 @@ def run_engine(
         )
     if engine != "compiled":
         raise AkcelError(f"engine {engine!r}: allowed 'pysim' or 'compiled'")
-    model = compile_component(dut, name or type(dut).__name__.lower())
+    # a waveform run needs only the tracing build: do not build the plain one too
+    model = compile_component(dut, name or type(dut).__name__.lower(), trace=bool(kw.get("vcd")))
     images = {
         _memory_port_name(dut, m): (m, MemoryImage(m.words, m.config, m.store.copy()))
         for m in memories

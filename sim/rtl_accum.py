@@ -378,3 +378,151 @@ def render(
             "max_weight": cfg.max_weight,
         },
     )
+
+
+# ======================================================================================
+# The accumulation unit of the accelerator top (hdl.accum_unit.AccumUnit): passes in memory
+# ======================================================================================
+
+
+@dataclass
+class UnitRun:
+    """What :func:`run_unit` observed."""
+
+    memory: np.ndarray  #: the whole memory image after the run (uint32)
+    cycles: int
+    cmd_cycles: list[int]  #: cycle at which each command was accepted
+    counters: dict = field(default_factory=dict)  #: the unit's counters at the end (pysim)
+    memory_counters: dict = field(default_factory=dict)
+
+
+def unit_command(op: int, weight: int = 1, divisor: int = 1, rgb565=False, dither=False):
+    from model.accum_int import AccumCommand
+
+    return AccumCommand(op, weight, divisor, rgb565, dither)
+
+
+def run_unit(
+    dut,
+    regs,
+    commands,
+    memory_init,
+    *,
+    memory: MemoryConfig | None = None,
+    seed: int = 0,
+    valid_prob: float = 1.0,
+    engine: str = "pysim",
+    max_cycles: int | None = None,
+    check: bool = True,
+) -> UnitRun:
+    """Run ``commands`` (:class:`model.accum_int.AccumCommand`) on an
+    :class:`hdl.accum_unit.AccumUnit` with registers ``regs``
+    (:class:`model.accum_int.AccumRegs`) over a memory whose initial image is
+    ``memory_init`` (np.uint32 words), played by :class:`sim.memory.MemoryModel`
+    (``memory``: its timing). ``regs`` may also be a list, one per command (pysim only):
+    the next command's registers are set on the clock after each command is accepted,
+    while it runs (the unit samples ``cfg`` on acceptance). ``valid_prob``: command valid
+    gaps. ``check``: refuse bad registers and commands first
+    (:func:`model.accum_int.check_unit_regs`, :func:`~model.accum_int.check_unit_commands`).
+    The run ends when every command has been accepted and the unit is idle again.
+    """
+    from model.accum_int import check_unit_commands, check_unit_regs
+
+    from .streams import StreamTimeout
+
+    init = np.asarray(memory_init)
+    per_cmd = list(regs) if isinstance(regs, list | tuple) else [regs] * len(commands)
+    if init.dtype != np.uint32 or init.ndim != 1 or len(per_cmd) != len(commands):
+        dut._MustUse__silence = True
+        raise AccumConfigError(
+            "run_unit: memory_init must be a 1-D np.uint32 array, and regs one AccumRegs or "
+            "one per command"
+        )
+    if check:
+        try:
+            total = 0
+            for c, r in zip(commands, per_cmd):
+                check_unit_regs(dut.params, r, len(init))
+                total = check_unit_commands(dut.params, r, [c], total)
+        except AccumConfigError:
+            dut._MustUse__silence = True
+            raise
+    regs = per_cmd[0]
+    mem = MemoryModel(dut.mem, len(init), memory or MemoryConfig(seed=seed))
+    mem.store[:] = init.astype(np.uint64)
+    names = ("op", "weight", "divisor", "rgb565", "dither")
+    cmd_words = pack(dut.cmd_layout, {k: [c.fields()[k] for c in commands] for k in names})
+    cfg_values = [pack(dut.cfg_layout, {k: [v] for k, v in r.fields().items()})[0] for r in per_cmd]
+    cfg_value = cfg_values[0]
+    if max_cycles is None:
+        # a generous deadline: every request at a quarter of the memory's rate, plus latency
+        p = dut.params
+        px = max(r.width * r.height * (2 * r.scale**2 + 3 * p.words_per_pixel) for r in per_cmd)
+        reqs = px * max(1, len(commands))
+        lo, hi = mem.config.latency_range
+        slow = 1.0 / max(0.05, min(mem.config.words_per_clock / 2, 1 - mem.config.stall_prob))
+        max_cycles = int(4 * slow * reqs + (hi + 40) * (len(commands) + 1) + 2000)
+
+    if engine != "pysim":
+        from .compiled import run_engine
+
+        if len(set(cfg_values)) > 1:
+            dut._MustUse__silence = True
+            raise AkcelError("run_unit: registers per command need the pysim engine")
+        run = run_engine(
+            engine,
+            dut,
+            {"cmd": cmd_words},
+            {},
+            name="akcel_accum_unit",
+            config={"cfg": cfg_value},
+            memories=[mem],
+            wait_for={"idle": 1},
+            seed=seed,
+            valid_prob=valid_prob,
+            max_cycles=max_cycles,
+        )
+        counters = {}
+    else:
+        counters = {}
+        state = {"taken": 0}
+
+        async def setup(ctx):
+            ctx.set(dut.cfg.as_value(), cfg_value)
+
+        async def finish(ctx):
+            n = len(commands)
+            cycle = 0
+            while True:
+                *_, v, r, idle = await ctx.tick().sample(dut.cmd.valid, dut.cmd.ready, dut.idle)
+                cycle += 1
+                state["taken"] += int(v and r)
+                if v and r and state["taken"] < n:  # the next command's registers, at once
+                    ctx.set(dut.cfg.as_value(), cfg_values[state["taken"]])
+                if state["taken"] == n and idle:
+                    break
+                if cycle > max_cycles:
+                    raise StreamTimeout(
+                        f"AccumUnit: {state['taken']} of {n} commands accepted and not idle "
+                        f"after {cycle} cycles (deadline {max_cycles})"
+                    )
+            for name in ("busy_cycles", "stall_cycles", "idle_cycles", "reads", "writes"):
+                counters[name] = int(ctx.get(getattr(dut, name)))
+
+        run = run_streams(
+            dut,
+            {"cmd": cmd_words},
+            {},
+            seed=seed,
+            valid_prob=valid_prob,
+            setup=setup,
+            finish=finish,
+            extra_processes=[mem.process],
+        )
+    return UnitRun(
+        memory=mem.store.astype(np.uint32),
+        cycles=run.cycles,
+        cmd_cycles=list(run.in_cycles["cmd"]),
+        counters=counters,
+        memory_counters=dict(mem.counters),
+    )

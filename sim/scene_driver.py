@@ -159,9 +159,17 @@ def vertex_channels(scene, prep, pj, lights: int, scale: int = 1) -> VertexChann
     if lights:
         flat_pos = pos.reshape(-1, 3)
         frame = (tan.reshape(-1, 3), bit.reshape(-1, 3), nrm.reshape(-1, 3))
-        lv = world_to_tangent(light_vectors(scene, flat_pos), *frame).reshape(t, 3, -1, 3)
+        nl = len(scene.lights)
+        if nl:
+            lv = world_to_tangent(light_vectors(scene, flat_pos), *frame).reshape(t, 3, nl, 3)
+        else:
+            lv = np.zeros((t, 3, 0, 3))
         vv = world_to_tangent(scene.camera.eye - flat_pos, *frame).reshape(t, 3, 3)
         for k in range(lights):
+            if k >= lv.shape[2]:  # a light slot the scene does not use: dark
+                for c in "xyz":
+                    vals[f"l{k}{c}"] = np.zeros((t, 3))
+                continue
             v = _scale_vectors(lv[:, :, k] * q[..., None], f"light {k} vector")
             for i, c in enumerate("xyz"):
                 vals[f"l{k}{c}"] = v[..., i]
@@ -390,16 +398,26 @@ class ScenePlan:
         return sum(len(rasterize_commands(it.cmds)) for it in self.items if it.kind == "draw")
 
 
+def accum_weight(pattern) -> int:
+    """The accumulation unit a pattern needs: 16 (two-word sums: rgss, grid, ogss2 and up
+    to 16 jittered passes) or the next power of two above the pass count. Every scene of
+    one kind shares one build of the top (a compiled model is cached per build)."""
+    weight = pattern.passes * pattern.scale**2
+    return max(16, 1 << (weight - 1).bit_length())
+
+
 def scene_config(scene, pattern):
+    """The full top a scene runs on: two texture units, the lighting unit with the
+    scene's specular model for two lights (scenes with fewer lights leave the rest dark;
+    more take a bigger build), the accumulation unit."""
     from hdl.top import TopConfig
 
-    weight = pattern.passes * pattern.scale**2 if pattern.kind != "none" else 1
     return TopConfig(
         tmus=2,
-        lights=len(scene.lights),
+        lights=max(2, len(scene.lights)),
         specular=scene.specular_model,
-        accum=pattern.kind != "none",
-        accum_max_weight=4 if weight <= 4 else max(16, 1 << (weight - 1).bit_length()),
+        accum=True,
+        accum_max_weight=accum_weight(pattern),
         subpixel_bits=scene.subpixel_bits,
     )
 
@@ -439,6 +457,43 @@ def _lighting_regs(cfg) -> dict:
     return out
 
 
+def lighting_registers(scene, mat, lights: int):
+    """The lighting unit's registers for one material (light slots beyond the scene's
+    lights get colour 0); errors name the scene field."""
+    from model import lighting_int as li
+
+    where = f"scene {scene.name!r}: "
+    for k, light in enumerate(scene.lights):
+        if light.attenuation is not None:
+            raise SceneError(
+                f"{where}lights[{k}].attenuation: the lighting unit takes one colour per "
+                "light per draw; distance attenuation is not supported"
+            )
+    rgb = np.zeros((lights, 3))
+    for k, light in enumerate(scene.lights):
+        rgb[k] = light.color
+    if mat.shininess != round(mat.shininess) or not 1 <= mat.shininess <= 255:
+        raise SceneError(
+            f"{where}materials.{mat.name}.shininess: {mat.shininess:g}; the lighting unit "
+            "takes integer exponents 1..255"
+        )
+    try:
+        return li.LightingConfig.from_float(
+            ambient=scene.ambient,
+            light_rgb=rgb,
+            mat_ambient=mat.ambient,
+            mat_diffuse=mat.diffuse,
+            mat_specular=mat.specular,
+            shininess=int(round(mat.shininess)),
+        )
+    except li.LightingConfigError as exc:
+        raise SceneError(
+            f"{where}materials.{mat.name} / lights: {exc} (reflectances in "
+            f"[0, {li.MATERIAL.max_value:.4f}], light colours and ambient in "
+            f"[0, {li.LIGHT.max_value:.4f}])"
+        ) from None
+
+
 def _clear_draw(fmt: RasterFormat, width: int, height: int) -> RasterCommands:
     """Two triangles covering the pass: background colour (given by the CONTROL /
     register values of the clear) and Z = far; every other channel 0."""
@@ -471,8 +526,6 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     from model.pixel_int import PixelConfig
     from model.scenes import Scene
 
-    from .rtl_bump import scene_config as lighting_config
-
     name = getattr(scene, "name", "")
     if not isinstance(scene, Scene):
         raise SceneError(f"scene {name!r}: the full top's driver takes full scenes")
@@ -492,7 +545,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     accum_base = final_base = None
     params = None
     if pattern.kind != "none":
-        params = AccumUnitParams(24, config.accum_max_weight, max(2, scale))
+        params = AccumUnitParams(24, config.accum_max_weight, 2)
         wpp = 1 if config.accum_max_weight <= 4 else 2
         accum_base = _align(top)
         final_base = _align(accum_base + wpp * scene.width * scene.height)
@@ -548,10 +601,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         stride=pw,
     )
     bg = np.clip(np.floor(np.asarray(scene.background, np.float64) * 255 + 0.5), 0, 255)
-    light_cfgs = [
-        lighting_config(scene, mat, f"scene {name!r}: ") if scene.lights else None
-        for mat in scene.materials
-    ]
+    light_cfgs = [lighting_registers(scene, mat, config.lights) for mat in scene.materials]
     base_regs = {"top.depth_base": 0, "top.color_base": color_base, "top.stride": pw}
     prep = prepare(scene)
     items: list[PlanItem] = []
@@ -561,7 +611,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     draws = tris = 0
     fmt = config.raster_format()
     for p, off in enumerate(offsets):
-        fmt_p, groups = scene_draws(scene, tuple(off), scale, prep)
+        fmt_p, groups = scene_draws(scene, tuple(off), scale, prep, lights=config.lights)
         assert fmt_p == fmt
         # the clear: a flat background quad, depth always, Z far
         clear = {
@@ -572,7 +622,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
             **_texcoord_regs(0, slots["__white"]),
             **_texcoord_regs(1, slots["__flat"]),
         }
-        if light_cfgs and light_cfgs[0] is not None:
+        if light_cfgs:
             clear.update(_lighting_regs(light_cfgs[0]))
         items.append(PlanItem("regs", regs=clear, pass_index=p))
         cmds = _clear_draw(fmt, pw, ph)
@@ -599,8 +649,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
                 **_texcoord_regs(0, t0),
                 **_texcoord_regs(1, t1),
             }
-            if light_cfgs[g.material] is not None:
-                regs.update(_lighting_regs(light_cfgs[g.material]))
+            regs.update(_lighting_regs(light_cfgs[g.material]))
             items.append(PlanItem("regs", regs=regs, pass_index=p))
             items.append(PlanItem("draw", cmds=g.cmds, group=g, pass_index=p))
             draws += 1
@@ -634,10 +683,12 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         slots,
         registers,
         params,
-        1,
+        pipes,
         draws,
         tris,
     )
+    if pipes > 1:
+        plan.pipe_items = split_items(plan, pipes)
     return plan
 
 
@@ -687,9 +738,20 @@ def _reg_block(regs: dict, prefix: str) -> dict:
 
 
 def run_fixed_scene(plan: ScenePlan):
-    """The full top's bit-exact integer model on every item of ``plan``: the blocks'
-    models chained exactly as the RTL joins them. Returns (frame (H, W, 3) uint8, final
-    memory, counters)."""
+    """The top's bit-exact integer model on ``plan``: the blocks' models chained exactly
+    as the RTL joins them, every item in order (with pipes > 1: each pipe's items on its
+    own memory, the frame taken band by band as from the RTL's channels). Returns (frame
+    (H, W, 3) uint8, final memory (the first pipe's), counters (summed))."""
+    if plan.pipes == 1:
+        return _run_fixed_items(plan, plan.items)
+    from .rtl_pipeline import read_frame
+
+    runs = [_run_fixed_items(plan, items) for items in plan.pipe_items]
+    counters = {k: sum(r[2][k] for r in runs) for k in runs[0][2]}
+    return read_frame(plan, [r[1] for r in runs]), runs[0][1], counters
+
+
+def _run_fixed_items(plan: ScenePlan, items):
     from hdl.top import CONTROL_FIELDS
     from model import lighting_int as li
     from model.accum_int import unit_run
@@ -703,7 +765,7 @@ def run_fixed_scene(plan: ScenePlan):
     regs: dict = {}
     lights = plan.config.lights
     counters = {"fragments": 0, "depth_passed": 0, "written": 0, "draws": 0}
-    for it in plan.items:
+    for it in items:
         if it.kind == "regs":
             regs.update(it.regs)
             continue
@@ -904,10 +966,7 @@ def plan_hw_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         raise SceneError(f"scene {name!r}: --pipes {pipes}: allowed 1, 2 or 4")
     pattern = aa_pattern(scene.aa, seed)
     weight = pattern.passes * pattern.scale**2
-    config = TopConfig(
-        accum=pattern.kind != "none",
-        accum_max_weight=4 if weight <= 4 else max(16, 1 << (weight - 1).bit_length()),
-    )
+    config = TopConfig(accum=True, accum_max_weight=accum_weight(pattern))
     fmt = config.raster_format()
     registers = register_map(config)
     scale = pattern.scale
@@ -921,7 +980,7 @@ def plan_hw_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     top = color_base + pw * ph
     accum_base = final_base = params = None
     if pattern.kind != "none":
-        params = AccumUnitParams(24, config.accum_max_weight, max(2, scale))
+        params = AccumUnitParams(24, config.accum_max_weight, 2)
         check_unit_passes(params, pattern.passes, 1, scale)
         wpp = 1 if config.accum_max_weight <= 4 else 2
         accum_base = _align(top)

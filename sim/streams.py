@@ -116,6 +116,7 @@ def run_streams(
     progress: Callable[[int, int], None] | None = None,
     extra_processes: Sequence[Callable] = (),
     finish: Callable | None = None,
+    vcd_window: tuple[int, int] | str | None = None,
 ) -> StreamRun:
     """Simulate ``dut`` with streams ``inputs`` (port name -> payload ints) and collect
     ``outputs`` (port name -> expected item count).
@@ -131,7 +132,15 @@ def run_streams(
     ``finish(ctx)``: optional async testbench run as a *foreground* testbench: the run
     lasts until it returns too (e.g. to wait until a block without output streams, such
     as the pixel engine, has gone idle after its last input).
+    ``vcd``: write a waveform (VCD) of the run there; ``vcd_window=(start, end)`` (or
+    ``"START:END"``) keeps only the cycles ``start <= c < end`` (:mod:`sim.vcd`: Amaranth
+    dumps the whole run to a temporary file beside ``vcd``, then it is cut).
     """
+    window = None
+    if vcd_window is not None:
+        from .vcd import check_window
+
+        window = check_window(vcd_window)  # before anything runs: a bad window costs nothing
     rng = random.Random(seed)
     total_in = sum(len(v) for v in inputs.values())
     total_out = sum(outputs.values())
@@ -233,7 +242,23 @@ def run_streams(
     if finish is not None:
         sim.add_testbench(finish)
 
-    if vcd:
+    if vcd and window is not None:
+        import os
+        import tempfile
+
+        from .vcd import cut_vcd
+
+        fd, whole = tempfile.mkstemp(
+            suffix=".vcd", prefix=".whole-", dir=os.path.dirname(os.path.abspath(vcd))
+        )
+        os.close(fd)
+        try:
+            with sim.write_vcd(whole):
+                sim.run()
+            cut_vcd(whole, vcd, *window)
+        finally:
+            os.unlink(whole)
+    elif vcd:
         with sim.write_vcd(vcd):
             sim.run()
     else:

@@ -1,4 +1,4 @@
-"""akcel render of AA hardware-level scenes through the accumulation RTL (sim.rtl_accum)."""
+"""AA hardware-level scenes through the accumulation blender RTL (sim.rtl_accum.render)."""
 
 import json
 
@@ -8,7 +8,6 @@ import pytest
 from model.accum_int import AccumConfigError
 from model.errors import AkcelError
 from model.hwscene import HwScene
-from sim.cli import main
 from sim.compare import compare_images, load_rgb
 
 pytestmark = pytest.mark.timeout(300)  # a stuck simulation fails instead of hanging
@@ -20,22 +19,19 @@ def _scene(aa, w=16, h=12):
     return HwScene(w, h, np.array([0.0, 0.0, 0.1]), xy, rgb, None, aa=aa, name=f"two_{aa}")
 
 
-def test_cli_rgss4_end_to_end(tmp_path):
+def _blender_render(out, size=None):
+    """``akcel render aa_lines --backend rtl`` as the blender path writes it (the render
+    dispatcher now sends AA scenes to the full top, sim.rtl_pipeline)."""
+    from model.scenes import load_scene
+    from sim.report import write_render
+    from sim.rtl_accum import render
+
+    write_render(render(load_scene("aa_lines", size=size), progress=False), out)
+
+
+def test_blender_rgss4_end_to_end(tmp_path):
     out = tmp_path / "aa"
-    rc = main(
-        [
-            "render",
-            "aa_lines",
-            "--backend",
-            "rtl",
-            "--size",
-            "32x24",
-            "--out",
-            str(out),
-            "--no-progress",
-        ]
-    )
-    assert rc == 0
+    _blender_render(out, (32, 24))
     rep = json.loads((out / "report.json").read_text())
     for name in ("frame.png", "golden.png", "diff.png"):
         assert (out / name).exists()
@@ -83,9 +79,9 @@ def test_refusals_before_simulating():
 
 
 @pytest.mark.slow
-def test_cli_full_aa_lines(tmp_path):
+def test_blender_full_aa_lines(tmp_path):
     out = tmp_path / "full"
-    assert main(["render", "aa_lines", "--backend", "rtl", "--out", str(out), "--no-progress"]) == 0
+    _blender_render(out)
     rep = json.loads((out / "report.json").read_text())
     assert rep["width"] == 96 and rep["psnr_db"] >= 40 and rep["bit_exact_vs_integer_model"]
 

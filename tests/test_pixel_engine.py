@@ -42,10 +42,11 @@ def run_pixel_rtl(
     valid_prob=1.0,
     seed=0,
     queue_depth=16,
+    engine_kw=None,
 ):
     """Feed ``draws`` (list of (fragments dict, PixelConfig)) back to back, switching the
     configuration registers right after each draw's last fragment is accepted."""
-    dut = PixelEngine(z_bits=z_bits, queue_depth=queue_depth)
+    dut = PixelEngine(z_bits=z_bits, queue_depth=queue_depth, **(engine_kw or {}))
     words = len(mem_init)
     dm = MemoryModel(dut.depth_mem, words, depth_mem or MemoryConfig(seed=seed), init=mem_init)
     cm = MemoryModel(dut.color_mem, words, color_mem or MemoryConfig(seed=seed + 1), init=mem_init)
@@ -268,7 +269,7 @@ def test_one_fragment_per_clock_when_memory_keeps_up(latency):
     )
     got, _ = check_against_model([(frags, cfg)], **mem)
     assert got.in_cycles[-1] - got.in_cycles[0] == n - 1
-    assert got.first_write_delay == latency + 10
+    assert got.first_write_delay == latency + 11  # documented: L + 11
     assert got.stats["hazard_stall_cycles"] == 0
 
 
@@ -344,6 +345,112 @@ def test_overlapping_rectangles_depth_ordering():
     assert tuple(img[0, 0]) == (255, 0, 0)
 
 
+@pytest.mark.parametrize("hazard_bits", [6, 7])
+def test_hazard_compare_on_low_bits_is_conservative(hazard_bits):
+    """The hazard slots compare the low ``hazard_bits`` of x and y: pixels 64 apart alias
+    with 6 bits (a stall, never a wrong result) and are told apart with 7."""
+    w, h = 130, 2
+    n = 60
+    rng = np.random.default_rng(13)
+    frags = {
+        # 0, 64, 1, 65, ...: every pixel once, neighbours 64 apart (the same low 6 bits)
+        "x": (np.arange(n) // 2) + 64 * (np.arange(n) % 2),
+        "y": np.zeros(n, int),
+        "z": rng.integers(0, 1 << 24, n),
+        **{c: rng.integers(0, 256, n) for c in "rgba"},
+    }
+    cfg = PixelConfig(depth_base=0, color_base=w * h, stride=w, color_format=1, blend=True)
+    mem = np.zeros(2 * w * h, np.uint32)
+    clear_buffers(mem, cfg, w, h, depth=(1 << 24) - 1, color=(10, 20, 30))
+    init = mem.copy()
+    process_fragments(frags, cfg, mem)
+    memory = dict(
+        depth_mem=MemoryConfig(latency=5, words_per_clock=2.0, seed=1),
+        color_mem=MemoryConfig(latency=5, words_per_clock=2.0, seed=2),
+    )
+    got = run_pixel_rtl([(frags, cfg)], init, engine_kw={"hazard_bits": hazard_bits}, **memory)
+    assert np.array_equal(got.depth_store[: w * h], mem[: w * h])
+    assert np.array_equal(got.color_store[w * h :], mem[w * h :])
+    if hazard_bits == 6:
+        assert got.stats["hazard_stall_cycles"] > 5 * n  # every fragment waits
+    else:
+        assert got.stats["hazard_stall_cycles"] == 0
+        assert got.in_cycles[-1] - got.in_cycles[0] == n - 1
+
+
+INTERLEAVED_CASES = [
+    # (depth_func, blend, dither, depth_write, color_write)
+    (1, False, False, True, True),
+    (3, True, True, True, True),
+    (7, True, False, False, True),
+    (5, False, True, True, False),
+]
+
+
+@pytest.mark.parametrize("case", INTERLEAVED_CASES, ids=str)
+def test_interleaved_depth_and_colour_one_word(case):
+    """Z16 + RGB565 in one word per pixel: bit-exact with the model, every transaction on
+    the depth port, one read and one write per fragment that needs them."""
+    func, blend, dither, dw, cw = case
+    rng = np.random.default_rng(20 + func)
+    base = 3
+    cfg = PixelConfig(
+        depth_func=func,
+        blend=blend,
+        dither=dither,
+        depth_write=dw,
+        color_write=cw,
+        color_format=0,
+        interleave=True,
+        depth_base=base,
+        color_base=0,
+        stride=W,
+    )
+    frags = random_fragments(rng, 200, z_bits=16, z_levels=[0, 100, 200, 300, 65535])
+    mem = np.zeros(base + W * H + 2, np.uint32)
+    clear_buffers(mem, cfg, W, H, z_bits=16, depth=200, color=(30, 60, 90))
+    init = mem.copy()
+    counters = process_fragments(frags, cfg, mem, z_bits=16)
+    got = run_pixel_rtl([(frags, cfg)], init, z_bits=16, valid_prob=0.8, seed=func, **SLOW_MEMORY)
+    assert np.array_equal(got.depth_store, mem)
+    assert np.array_equal(got.color_store, init)
+    assert got.color_counters["reads"] == got.color_counters["writes"] == 0
+    reads = 200 if func not in (0, 7) or (blend and cw and func != 0) else 0
+    assert got.depth_counters["reads"] == reads
+    assert got.depth_counters["writes"] == (counters.depth_passed if dw or cw else 0)
+    assert got.stats["written"] == counters.written
+    assert got.stats["depth_passed"] == counters.depth_passed
+
+
+def test_interleaved_one_fragment_per_clock_on_one_port():
+    """Depth test, depth write and colour write through one port at one read and one
+    write per clock: one fragment per clock (separate buffers need two writes)."""
+    rng = np.random.default_rng(21)
+    n = W * H
+    order = rng.permutation(n)
+    frags = {
+        "x": order % W,
+        "y": order // W,
+        "z": rng.integers(0, 1 << 16, n),
+        **{c: rng.integers(0, 256, n) for c in "rgba"},
+    }
+    cfg = PixelConfig(depth_func=3, color_format=0, interleave=True, depth_base=0, stride=W)
+    mem = np.zeros(W * H, np.uint32)
+    clear_buffers(mem, cfg, W, H, z_bits=16, depth=65535, color=(0, 0, 0))
+    init = mem.copy()
+    process_fragments(frags, cfg, mem, z_bits=16)
+    got = run_pixel_rtl(
+        [(frags, cfg)],
+        init,
+        z_bits=16,
+        depth_mem=MemoryConfig(latency=6, words_per_clock=2.0, seed=1),
+        color_mem=MemoryConfig(latency=6, words_per_clock=2.0, seed=2),
+    )
+    assert np.array_equal(got.depth_store, mem)
+    assert got.depth_counters["writes"] == n and got.color_counters["writes"] == 0
+    assert got.in_cycles[-1] - got.in_cycles[0] == n - 1
+
+
 def test_engine_rejects_bad_parameters():
     with warnings.catch_warnings():  # the half-built component warns when collected
         warnings.simplefilter("ignore", UnusedElaboratable)
@@ -351,6 +458,7 @@ def test_engine_rejects_bad_parameters():
             ({"queue_depth": 12}, "queue_depth=12"),
             ({"addr_bits": 40}, "addr_bits=40"),
             ({"z_bits": 20}, "z_bits=20"),
+            ({"hazard_bits": 0}, "hazard_bits=0"),
         ):
             with pytest.raises(ConfigError, match=msg):
                 PixelEngine(**kw)

@@ -1,6 +1,7 @@
 """Pixel engine integer model: against a plain per-fragment reference, formats, errors."""
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -201,3 +202,65 @@ def test_model_rejects_bad_input():
         )
     with pytest.raises(PixelError, match="uint32"):
         process_fragments(frag, PixelConfig(stride=8), np.zeros(64, np.int64))
+
+
+INTERLEAVED = [
+    dict(depth_func=f, blend=blend, dither=dither, depth_write=dw, color_write=cw)
+    for f, blend, dither, dw, cw in itertools.product(
+        range(8), (False, True), (False, True), (True, False), (True, False)
+    )
+    if f in (0, 1, 3, 5, 7) or (blend and cw)
+]
+
+
+@pytest.mark.parametrize(
+    "kw", INTERLEAVED, ids=lambda kw: "-".join(f"{k}{int(v)}" for k, v in kw.items())
+)
+def test_interleaved_buffers_match_per_fragment_reference(kw):
+    """Z16 + RGB565 in one word per pixel: the same results as the specification."""
+    rng = np.random.default_rng(hash(tuple(kw.values())) % 1000)
+    stride = W + 3
+    cfg = PixelConfig(
+        depth_base=5, color_base=0, stride=stride, color_format=0, interleave=True, **kw
+    )
+    frags = random_fragments(rng, 250, z_bits=16, z_levels=[0, 5, 7, 9, 65535])
+    mem = np.zeros(5 + stride * H + 3, np.uint32)
+    clear_buffers(mem, cfg, stride, H, z_bits=16, depth=7, color=(40, 80, 120))
+    start_color = read_color(mem, cfg, stride, H)
+    counters = process_fragments(frags, cfg, mem, z_bits=16)
+    zbuf = {p: 7 for p in range(H * stride)}
+    cbuf = {
+        y * stride + x: [int(v) for v in start_color[y, x]] for y in range(H) for x in range(stride)
+    }
+    passed, written = reference(frags, cfg, zbuf, cbuf, 16)
+    assert (counters.depth_passed, counters.written) == (passed, written)
+    got_z = read_depth(mem, cfg, stride, H, 16)
+    got_c = read_color(mem, cfg, stride, H)
+    for y in range(H):
+        for x in range(stride):
+            p = y * stride + x
+            assert got_z[y, x] == zbuf[p] and list(got_c[y, x]) == cbuf[p], (x, y)
+    assert mem[:5].sum() == 0 and mem[5 + stride * H :].sum() == 0  # nothing outside
+
+
+def test_interleaved_word_layout():
+    """Pixel i's word is ``depth_base + i``: RGB565 in bits 0..15, Z in bits 16..31."""
+    cfg = PixelConfig.named("always", "rgb565", depth_base=3, stride=4, interleave=True)
+    mem = np.zeros(3 + 8, np.uint32)
+    frag = {"x": [2], "y": [1], "z": [0xBEEF], "r": [255], "g": [0], "b": [255], "a": [255]}
+    process_fragments(frag, cfg, mem, z_bits=16)
+    assert mem[3 + 1 * 4 + 2] == (0xBEEF << 16) | 0b11111_000000_11111
+    assert np.count_nonzero(mem) == 1
+    # colour write off: the Z half changes, the colour half stays
+    mem[:] = 0x0000_1234
+    process_fragments(frag, replace(cfg, color_write=False), mem, z_bits=16)
+    assert mem[3 + 6] == (0xBEEF << 16) | 0x1234 and mem[3] == 0x1234
+
+
+def test_interleave_needs_z16_and_rgb565():
+    mem = np.zeros(64, np.uint32)
+    frag = {"x": [1], "y": [0], "z": [0], "r": [0], "g": [0], "b": [0], "a": [0]}
+    with pytest.raises(PixelError, match="interleave needs color_format 0"):
+        PixelConfig(stride=4, color_format=1, interleave=True).check()
+    with pytest.raises(PixelError, match="interleave needs z_bits 16, not 24"):
+        process_fragments(frag, PixelConfig(stride=4, color_format=0, interleave=True), mem)

@@ -242,3 +242,14 @@ def test_subpixel_sweep_rtl_slow():
     xy = _subpixel_sweep()
     cmds = _commands(xy, np.random.default_rng(51), (0, 0, 8, 8))
     _assert_bit_exact(cmds, 52, 0.8, 0.7, 15_000)
+
+
+def test_cycle_model_jump_is_the_rtl_lookahead():
+    from hdl.raster import LOOKAHEAD, OFFSETS
+    from model.raster_int import MAX_JUMP
+
+    # look-ahead offsets 2**k - 1; the largest jump of the model is the RTL's
+    assert LOOKAHEAD == tuple((1 << k) - 1 for k in range(len(LOOKAHEAD)))
+    assert LOOKAHEAD[-1] + 1 == MAX_JUMP
+    # every look-ahead of every pixel a step reaches is kept (no adder before a decision)
+    assert all((1 << s) + c in OFFSETS for s in range(len(LOOKAHEAD)) for c in LOOKAHEAD)

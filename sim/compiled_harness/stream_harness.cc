@@ -14,6 +14,7 @@
 #include <vector>
 #include "V@TOP@.h"
 #include "verilated.h"
+@TRACE_INCLUDE@
 
 static FILE *fin, *fout;
 static void rd(void *p, size_t n) {
@@ -224,12 +225,15 @@ struct Memory {
 };
 
 int main(int argc, char **argv) {
-    if (argc != 3) { fprintf(stderr, "usage: %s IN OUT\n", argv[0]); return 2; }
+    // a tracing build also takes: WAVE START END (dump cycles START <= c < END to WAVE)
+    if (argc != 3 && argc != 6) { fprintf(stderr, "usage: %s IN OUT [WAVE START END]\n", argv[0]); return 2; }
     fin = fopen(argv[1], "rb"); if (!fin) { perror(argv[1]); return 2; }
     if (rd64() != @MAGIC_IN@ull) { fprintf(stderr, "akcel harness: bad input file\n"); return 2; }
     const uint64_t max_cycles = rd64(), drain = rd64(), hard_stop = rd64();
     VerilatedContext ctx;
+@TRACE_CONTEXT@
     V@TOP@ *top = new V@TOP@(&ctx);
+@TRACE_OPEN@
     uint32_t cfg[@CFG_WORDS@ + 1];
     Feeder fe[@N_IN@ + 1]; Collector co[@N_OUT@ + 1]; Memory me[@N_MEM@ + 1];
 @LOAD@
@@ -263,6 +267,7 @@ int main(int argc, char **argv) {
         for (int j = 0; j < @N_MEM@; j++) me[j].begin_cycle();
 @DRIVE@
         top->eval();
+@TRACE_DUMP@
         bool in_fire[@N_IN@ + 1]; bool out_fire[@N_OUT@ + 1];
 @SAMPLE@
 @EDGE@
@@ -285,6 +290,7 @@ int main(int argc, char **argv) {
             if (cycle > max_cycles) c.done = true;
         }
     }
+@TRACE_CLOSE@
     fout = fopen(argv[2], "wb"); if (!fout) { perror(argv[2]); return 2; }
     uint64_t hdr[3] = {@MAGIC_OUT@ull, cycle, timed_out ? 1ull : 0ull};
     wr(hdr, sizeof hdr);

@@ -1,0 +1,217 @@
+"""The two simulation engines on the accelerator top: speed, build time, waveform cost.
+
+Prints, for the Gouraud top (hdl/top.py through sim.rtl_pipeline.run_top):
+- cycles per second of Amaranth's pysim and of the compiled engine (Verilator) on the
+  same small frame (gouraud_fan 24x18 by default), their ratio, and a check that both
+  give the same frame and cycle count;
+- cycles per second of the compiled engine on bigger frames (320x240 and 640x480);
+- the compiled engine's build time: cold (empty cache: Verilator's runtime plus the
+  model), after an RTL change (runtime cached, model rebuilt) and cached (hash lookup),
+  for the plain build and, with ``--trace``, for the tracing build ``--vcd`` uses;
+- with ``--trace``: the cost of a windowed waveform on both engines.
+
+Run: .venv/bin/python bench/bench_engines.py [--small WxH] [--no-build] [--trace] [--pipes N]
+Cold builds go to a temporary AKCEL_BUILD_DIR, never touching build/compiled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from model.scenes import load_scene  # noqa: E402
+from sim import rtl_pipeline as rp  # noqa: E402
+from sim.board_memory import BoardMemoryConfig  # noqa: E402
+from sim.driver import plan_pass  # noqa: E402
+
+# row misses are not modelled by the compiled harness: both engines run the same timing
+MEMORY = BoardMemoryConfig(row_miss_cycles=0)
+
+
+def _size(text: str) -> tuple[int, int]:
+    w, h = text.lower().split("x")
+    return int(w), int(h)
+
+
+def run_frame(size, engine, pipes=1, vcd=None):
+    plan = plan_pass(load_scene("gouraud_fan", size=size), pipes=pipes)
+    t0 = time.perf_counter()
+    run = rp.run_top(plan, engine=engine, memory=MEMORY, vcd=vcd)
+    wall = time.perf_counter() - t0
+    return run, wall
+
+
+def speed(args):
+    print(f"== engine speed, Gouraud top (gouraud_fan), pipes={args.pipes}")
+    # warm the compiled build first, so its time is not in the run figures
+    run_frame((8, 6), "compiled", args.pipes)
+    size = _size(args.small)
+    runs = {}
+    for engine in ("pysim", "compiled"):
+        run, wall = run_frame(size, engine, args.pipes)
+        cyc = run.counters["active_cycles"]
+        runs[engine] = run
+        print(
+            f"{engine:>9} {size[0]}x{size[1]}: {cyc} cycles in {run.seconds:.3f} s "
+            f"(call {wall:.2f} s) = {cyc / run.seconds:,.0f} cycles/s"
+        )
+    p, c = runs["pysim"], runs["compiled"]
+    same = np.array_equal(p.frame, c.frame)
+    ratio = (c.counters["active_cycles"] / c.seconds) / (p.counters["active_cycles"] / p.seconds)
+    print(
+        f"  compiled/pysim speed ratio {ratio:,.0f}x; same frame: {same}; cycles "
+        f"{p.counters['active_cycles']} vs {c.counters['active_cycles']}"
+    )
+    for big in args.big:
+        size = _size(big)
+        run, wall = run_frame(size, "compiled", args.pipes)
+        cyc = run.counters["active_cycles"]
+        print(
+            f" compiled {size[0]}x{size[1]}: {cyc} cycles in {run.seconds:.2f} s "
+            f"(call {wall:.2f} s, with driver and readback) = {cyc / run.seconds:,.0f} cycles/s"
+        )
+
+
+def build_times(args, trace: bool):
+    from hdl.top import AcceleratorTop, MultiPipeTop
+    from sim.compiled import compile_component
+
+    kind = "tracing" if trace else "plain"
+    name = f"akcel_top{args.pipes}"
+
+    def dut():
+        return AcceleratorTop() if args.pipes == 1 else MultiPipeTop(pipes=args.pipes)
+
+    old = os.environ.get("AKCEL_BUILD_DIR")
+    tmp = tempfile.mkdtemp(prefix="akcel_bench_build_")
+    os.environ["AKCEL_BUILD_DIR"] = tmp
+    try:
+        t0 = time.perf_counter()
+        model = compile_component(dut(), name, trace=trace)
+        cold = time.perf_counter() - t0
+        shutil.rmtree(model.build_dir)  # an RTL change: the runtime stays, the model goes
+        t0 = time.perf_counter()
+        model = compile_component(dut(), name, trace=trace)
+        rebuild = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        compile_component(dut(), name, trace=trace)
+        cached = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is None:
+            os.environ.pop("AKCEL_BUILD_DIR", None)
+        else:
+            os.environ["AKCEL_BUILD_DIR"] = old
+    print(
+        f"== {kind} build of {name}: cold {cold:.1f} s, after an RTL change {rebuild:.1f} s, "
+        f"cached {cached:.2f} s (cached = elaboration + RTLIL + hash)"
+    )
+
+
+def waveform_cost(args):
+    size = _size(args.small)
+    print(f"== windowed waveform cost, {size[0]}x{size[1]}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for engine in ("pysim", "compiled"):
+            _run, wall_plain = run_frame(size, engine, args.pipes)
+            path = Path(tmp) / f"{engine}.vcd"
+            plan = plan_pass(load_scene("gouraud_fan", size=size), pipes=args.pipes)
+            if engine == "compiled":
+                from hdl.top import AcceleratorTop
+                from sim.compiled import MemoryImage, compile_component
+
+                model = compile_component(AcceleratorTop(plan.fmt), "akcel_top1", trace=True)
+                img = MemoryImage(plan.layout.words, MEMORY.memory_config(4), plan.memory_init)
+                t0 = time.perf_counter()
+                run = model.run(
+                    {"cmd": plan.pipe_words[0]},
+                    {},
+                    memories={"ext": img},
+                    wait_for={"idle": 1},
+                    max_cycles=10**7,
+                    vcd=str(path),
+                    vcd_window=(100, 600),
+                )
+                wall = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                model.run(
+                    {"cmd": plan.pipe_words[0]},
+                    {},
+                    memories={"ext": img},
+                    wait_for={"idle": 1},
+                    max_cycles=10**7,
+                )
+                no_dump = time.perf_counter() - t0
+                print(
+                    f" compiled: tracing build {no_dump:.3f} s without a dump, "
+                    f"{wall:.3f} s with cycles 100:600 ({path.stat().st_size / 1e6:.2f} MB); "
+                    f"plain build {wall_plain:.3f} s (call)"
+                )
+            else:
+                from hdl.top import AcceleratorTop
+                from sim.board_memory import BoardMemory
+                from sim.streams import run_streams
+
+                dut = AcceleratorTop(plan.fmt)
+                mem = BoardMemory(
+                    dut.ext, plan.layout.words, MEMORY, init=plan.memory_init.astype(np.uint64)
+                )
+
+                async def finish(ctx, dut=dut, n=len(plan.pipe_words[0])):
+                    taken = 0
+                    while True:
+                        v, r, idle = (
+                            await ctx.tick().sample(dut.cmd.valid, dut.cmd.ready, dut.idle)
+                        )[-3:]
+                        taken += int(v and r)
+                        if taken == n and idle:
+                            return
+
+                t0 = time.perf_counter()
+                run_streams(
+                    dut,
+                    {"cmd": plan.pipe_words[0]},
+                    {},
+                    extra_processes=[mem.process],
+                    finish=finish,
+                    vcd=str(path),
+                    vcd_window=(100, 600),
+                )
+                wall = time.perf_counter() - t0
+                print(
+                    f"    pysim: {wall:.2f} s with cycles 100:600 "
+                    f"({path.stat().st_size / 1e6:.2f} MB), {wall_plain:.2f} s without"
+                )
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--small", default="24x18", help="the frame both engines run (WxH)")
+    ap.add_argument(
+        "--big", nargs="*", default=["320x240", "640x480"], help="compiled-only frames"
+    )
+    ap.add_argument("--pipes", type=int, default=1, choices=(1, 2, 4))
+    ap.add_argument("--no-build", action="store_true", help="skip the build-time figures")
+    ap.add_argument("--trace", action="store_true", help="also the tracing build and dumps")
+    args = ap.parse_args(argv)
+    speed(args)
+    if not args.no_build:
+        build_times(args, trace=False)
+        if args.trace:
+            build_times(args, trace=True)
+    if args.trace:
+        waveform_cost(args)
+
+
+if __name__ == "__main__":
+    main()

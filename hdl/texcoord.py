@@ -1,0 +1,452 @@
+"""The texture-coordinate unit: perspective divide and per-pixel mip level of detail.
+
+Bit-exact integer model: :mod:`model.texcoord_int` (formats, tables and the arithmetic of
+every stage are documented there; this file mirrors it one register at a time).
+"""
+
+from __future__ import annotations
+
+from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
+from amaranth.lib import data, stream, wiring
+from amaranth.lib.memory import Memory
+from amaranth.lib.wiring import In, Out
+
+from model import texcoord_int as ti
+
+from .pipe import PipeCtrl, delay
+
+#: one TMU's per-draw LOD registers (see :class:`model.texcoord_int.TmuLodConfig`)
+TmuCfgLayout = data.StructLayout({"lw": 4, "lh": 4, "max_level": 4, "mip": 1})
+#: a level of detail: ``level`` + ``frac``/256
+LodLayout = data.StructLayout({"level": 4, "frac": 8})
+
+
+def cfg_layout(n_tmus: int = 2) -> data.ArrayLayout:
+    """The cfg port: ``n_tmus`` x :data:`TmuCfgLayout` (TMU 0 at the LSBs; the raw value
+    is :func:`model.texcoord_int.pack_cfg`)."""
+    return data.ArrayLayout(TmuCfgLayout, ti.check_n_tmus(n_tmus))
+
+
+def input_layout(tag_width: int = 0) -> data.StructLayout:
+    """``q`` signed 2.38, ``uq``, ``vq`` signed 8.32, ``nux``, ``nvx``, ``nuy``, ``nvy``
+    signed 4.44, optional ``tag``."""
+    fields = {
+        "q": signed(ti.Q_FMT.width),
+        "uq": signed(ti.UQ_FMT.width),
+        "vq": signed(ti.UQ_FMT.width),
+        "nux": signed(ti.DERIV_FMT.width),
+        "nvx": signed(ti.DERIV_FMT.width),
+        "nuy": signed(ti.DERIV_FMT.width),
+        "nvy": signed(ti.DERIV_FMT.width),
+    }
+    if tag_width:
+        fields["tag"] = unsigned(tag_width)
+    return data.StructLayout(fields)
+
+
+def output_layout(n_tmus: int = 2, tag_width: int = 0) -> data.StructLayout:
+    """``u``, ``v`` signed 8.24 (shared by the TMUs), ``lod``: ``n_tmus`` x
+    :data:`LodLayout`, optional ``tag``."""
+    fields = {
+        "u": signed(ti.UV_FMT.width),
+        "v": signed(ti.UV_FMT.width),
+        "lod": data.ArrayLayout(LodLayout, ti.check_n_tmus(n_tmus)),
+    }
+    if tag_width:
+        fields["tag"] = unsigned(tag_width)
+    return data.StructLayout(fields)
+
+
+def _leading_zeros(m: Module, bits, name: str):
+    """Leading-zero count of ``bits`` (MSB = the last bit) as a log-depth mux tree; the
+    count of an all-zero value is its width. Every node is a signal, so the simulator and
+    the netlist share the sub-trees."""
+    n = len(bits)
+    if n == 1:
+        return ~bits[0], ~bits[0]
+    half = 1 << ((n - 1).bit_length() - 1)  # the upper part is a power of two >= n/2
+    lo, hi = bits[: n - half], bits[n - half :]
+    z_hi, c_hi = _leading_zeros(m, hi, name + "h")
+    z_lo, c_lo = _leading_zeros(m, lo, name + "l")
+    zero, count = Signal(name=f"{name}_z"), Signal(n.bit_length(), name=f"{name}_n")
+    # half + c_lo without an adder: c_lo < half unless the lower part is all zero
+    lower = Mux(z_lo, n, Const(half, n.bit_length()) | c_lo)
+    m.d.comb += [zero.eq(z_hi & z_lo), count.eq(Mux(z_hi, lower, c_hi))]
+    return zero, count
+
+
+class TexCoordUnit(wiring.Component):
+    """Perspective divide ``u = uq/q``, ``v = vq/q`` and, per TMU, the mip LOD
+    ``log2(rho) = 0.5*log2(max(rho_x**2, rho_y**2)) - 2*log2(q)``.
+
+    Ports
+    -----
+    ``i``: ``In(stream.Signature(input_layout(tag_width)))``: ``q`` signed 2.38 (> 0;
+    q <= 0 gives u = v = 0, lod 0), ``uq``, ``vq`` signed 8.32, ``nux``, ``nvx``, ``nuy``,
+    ``nvy`` signed 4.44 (du/dx * q**2, ...), ``tag`` passed through.
+
+    ``o``: ``Out(stream.Signature(output_layout(n_tmus, tag_width)))``: ``u``, ``v``
+    signed 8.24 (saturated to the format when uq/q leaves it), ``lod[k]``: ``level``
+    unsigned 4, ``frac`` unsigned 8 (clamped to ``[0, max_level]``; 0 when ``mip`` is 0
+    or all derivatives are zero), ``tag``.
+
+    ``cfg``: ``In(cfg_layout(n_tmus))``, per TMU ``lw``, ``lh`` (log2 of the level-0
+    width / height, 0..10), ``max_level`` (0..max(lw, lh)), ``mip`` (1: compute the LOD).
+    Held constant while fragments flow (changed only between draws when the unit is
+    empty); the values are checked by :func:`model.texcoord_int.check_cfg`.
+
+    ``busy_cycles``, ``stall_cycles``, ``idle_cycles`` (``Out(32)``): clocks with items
+    inside and moving, with ``o.valid`` high and ``o.ready`` low, with no item inside.
+
+    Latency 9 clocks, throughput one fragment per clock (:class:`hdl.pipe.PipeCtrl`,
+    globally stalled). Stages: 1 leading-zero counts (q, the redundant sign bits of uq /
+    vq, the four derivative magnitudes); 2 normalizing shifts (q's mantissa, the
+    ``(uq << s) >> 8`` windows, 12-bit derivative mantissas) and the coefficient ROM
+    (512 x 77 bits) and log2(m) ROM (1024 x 12) reads; 3 the ROM outputs registered
+    (a block RAM's clock-to-output delay leaves no time for logic), ``d**2``, the four
+    mantissa squares, per-TMU exponents; 4 the reciprocal's four products, the q LOD
+    term, per-pair alignment shifts; 5 reciprocal partial sums, per-pair sums and
+    normalization; 6 the reciprocal (one copy per coordinate), per-TMU max of the pairs
+    and its log2 ROM (256 x 12) read; 7 the four partial products of ``U*r`` per
+    coordinate, the log2 ROM output registered; 8 the middle products summed, the LOD
+    sum; 9 the final add with rounding and saturation, the LOD rounding and clamp.
+    17 multipliers, each with operands of at most 18 bits and a register behind it (one
+    ECP5 MULT18X18D each).
+    """
+
+    LATENCY = 9
+
+    def __init__(self, n_tmus: int = 2, tag_width: int = 0):
+        try:
+            ti.check_n_tmus(n_tmus)
+            if not isinstance(tag_width, int) or isinstance(tag_width, bool) or tag_width < 0:
+                raise ti.TexCoordConfigError(f"TexCoordUnit: tag_width={tag_width!r} must be >= 0")
+        except ti.TexCoordConfigError:
+            self._MustUse__silence = True  # a rejected block is not an unused one
+            raise
+        self.n_tmus = n_tmus
+        self.tag_width = tag_width
+        super().__init__(
+            {
+                "cfg": In(cfg_layout(n_tmus)),
+                "i": In(stream.Signature(input_layout(tag_width))),
+                "o": Out(stream.Signature(output_layout(n_tmus, tag_width))),
+                "busy_cycles": Out(32),
+                "stall_cycles": Out(32),
+                "idle_cycles": Out(32),
+            }
+        )
+
+    def elaborate(self, platform):
+        m = Module()
+        ctl = PipeCtrl(m, self.i, self.o, depth=self.LATENCY, name="texcoord")
+        p = self.i.payload
+
+        class _Load:
+            """``load += stmts``: registers that advance with the pipeline enable."""
+
+            def __iadd__(self, stmts):
+                with m.If(ctl.en):
+                    m.d.sync += stmts
+                return self
+
+        load = _Load()
+        names = ("nux", "nvx", "nuy", "nvy")
+
+        def reg(shape, name):
+            return Signal(shape, name=name)
+
+        # ---- ROMs (synchronous reads that advance with the pipeline)
+        c0_t, a1_t, c2_t = ti.recip_tables()
+        recip_words = [
+            int(c0) | int(a1) << 34 | int(c2) << 60 for c0, a1, c2 in zip(c0_t, a1_t, c2_t)
+        ]
+        m.submodules.recip_rom = recip_rom = Memory(
+            shape=unsigned(77), depth=len(recip_words), init=recip_words
+        )
+        m.submodules.log_q_rom = log_q_rom = Memory(
+            shape=unsigned(ti.LOG_FRAC), depth=1 << ti.LOG_Q_BITS, init=ti.log_q_table().tolist()
+        )
+        recip_rd = recip_rom.read_port(domain="sync")
+        log_q_rd = log_q_rom.read_port(domain="sync")
+        m.d.comb += [recip_rd.en.eq(ctl.en), log_q_rd.en.eq(ctl.en)]
+
+        # ---- stage 1: leading-zero counts
+        s1_q = reg(39, "s1_q")
+        s1_s = reg(6, "s1_s")
+        s1_ok = reg(1, "s1_ok")
+        s1_c = {c: reg(signed(40), f"s1_{c}q") for c in "uv"}
+        s1_rs = {c: reg(6, f"s1_rs_{c}") for c in "uv"}
+        s1_a = {n: reg(47, f"s1_a_{n}") for n in names}
+        s1_z = {n: reg(6, f"s1_z_{n}") for n in names}
+        load += [
+            s1_q.eq(p.q[:39]),
+            s1_s.eq(_leading_zeros(m, p.q[:39], "lz_q")[1]),
+            s1_ok.eq(~p.q[39] & (p.q[:39] != 0)),
+        ]
+        for c in "uv":
+            x = p[f"{c}q"]
+            # leading copies of the sign bit become leading zeros
+            unsigned_x = Signal(39, name=f"{c}q_nosign")
+            m.d.comb += unsigned_x.eq(x[:39] ^ x[39].replicate(39))
+            load += [
+                s1_c[c].eq(x),
+                s1_rs[c].eq(_leading_zeros(m, unsigned_x, f"lz_{c}q")[1]),
+            ]
+        for n in names:
+            mag = Signal(47, name=f"{n}_mag")  # ones' complement magnitude
+            m.d.comb += mag.eq(p[n][:47] ^ p[n][47].replicate(47))
+            load += [s1_a[n].eq(mag), s1_z[n].eq(_leading_zeros(m, mag, f"lz_{n}")[1])]
+
+        # ---- stage 2: normalizing shifts
+        s2_mfrac = reg(38, "s2_mfrac")
+        s2_s = reg(6, "s2_s")
+        s2_ut = {c: reg(signed(33), f"s2_{c}t") for c in "uv"}
+        s2_ovf = {c: reg(1, f"s2_ovf_{c}") for c in "uv"}
+        s2_neg = {c: reg(1, f"s2_neg_{c}") for c in "uv"}
+        s2_mant = {n: reg(ti.MANT_BITS, f"s2_mant_{n}") for n in names}
+        s2_p = {n: reg(6, f"s2_p_{n}") for n in names}
+        s2_zero = {n: reg(1, f"s2_zero_{n}") for n in names}
+        normalized = Signal(39, name="q_normalized")  # leading one at bit 38
+        m.d.comb += [
+            normalized.eq((s1_q << s1_s)[:39]),
+            # the ROMs read here and their outputs go straight into registers in stage 3:
+            # a block RAM's clock-to-output delay leaves no room for logic behind it
+            recip_rd.addr.eq(normalized[38 - ti.RECIP_SEG_BITS : 38]),
+            log_q_rd.addr.eq(normalized[38 - ti.LOG_Q_BITS : 38]),
+        ]
+        load += [s2_mfrac.eq(normalized[:38]), s2_s.eq(s1_s)]
+        for c in "uv":
+            load += [
+                # U = (uq << s) >> 8, signed 9.24 (U = u*m needs a bit more than u)
+                s2_ut[c].eq((s1_c[c] << s1_s)[8:41]),
+                s2_ovf[c].eq(s1_s > s1_rs[c] + 1),
+                s2_neg[c].eq(s1_c[c][39]),
+            ]
+        for n in names:
+            load += [
+                s2_mant[n].eq((s1_a[n] << s1_z[n])[47 - ti.MANT_BITS : 47]),
+                s2_p[n].eq(46 - s1_z[n]),
+                s2_zero[n].eq(s1_z[n] == 47),
+            ]
+        s2_ok = delay(m, ctl, s1_ok, 1, "ok1")
+
+        # ---- stage 3: ROM outputs registered, d**2, mantissa squares, per-TMU exponents
+        s3_c0, s3_a1, s3_c2 = reg(34, "s3_c0"), reg(26, "s3_a1"), reg(17, "s3_c2")
+        s3_tq = reg(ti.LOG_FRAC, "s3_tq")
+        load += [
+            s3_c0.eq(recip_rd.data[:34]),
+            s3_a1.eq(recip_rd.data[34:60]),
+            s3_c2.eq(recip_rd.data[60:77]),
+            s3_tq.eq(log_q_rd.data),
+        ]
+        s3_dh = reg(17, "s3_dh")
+        s3_dl = reg(8, "s3_dl")
+        s3_dsq = reg(34, "s3_dsq")
+        s3_sq = {n: reg(2 * ti.MANT_BITS, f"s3_sq_{n}") for n in names}
+        pairs = (("nux", "nvx"), ("nuy", "nvy"))
+        tmus = range(self.n_tmus)
+        s3_g = {}  # (tmu, name) -> exponent + log2 size
+        s3_diff = {}  # (tmu, pair) -> (g_a - g_b, g_b - g_a)
+        dh = s2_mfrac[12:29]
+        load += [s3_dh.eq(dh), s3_dl.eq(s2_mfrac[4:12]), s3_dsq.eq(dh * dh)]
+        for n in names:
+            load += s3_sq[n].eq(s2_mant[n] * s2_mant[n])
+        for t in tmus:
+            cfg = self.cfg[t]
+            for k, (na, nb) in enumerate(pairs):
+                ga, gb = reg(7, f"s3_g_{na}_{t}"), reg(7, f"s3_g_{nb}_{t}")
+                dab, dba = reg(signed(8), f"s3_d{k}_{t}"), reg(signed(8), f"s3_nd{k}_{t}")
+                load += [ga.eq(s2_p[na] + cfg.lw), gb.eq(s2_p[nb] + cfg.lh)]
+                dp = s2_p[na] - s2_p[nb]
+                dl = cfg.lw - cfg.lh
+                load += [dab.eq(dp + dl), dba.eq(-dp - dl)]
+                s3_g[t, na], s3_g[t, nb] = ga, gb
+                s3_diff[t, k] = (dab, dba)
+        s3_s = delay(m, ctl, s2_s, 1, "s2")
+        s3_zero = {n: delay(m, ctl, s2_zero[n], 1, f"zero2_{n}") for n in names}
+
+        # ---- stage 4: the reciprocal's products, q's LOD term, pair alignment
+        s4_p1 = reg(26, "s4_p1")
+        s4_p2 = reg(34, "s4_p2")
+        s4_p3 = reg(19, "s4_p3")
+        s4_p4 = reg(34, "s4_p4")
+        s4_c0 = reg(34, "s4_c0")
+        s4_qy = reg(signed(22), "s4_qy")
+        s4_pair = {}  # (tmu, pair) -> (big, small_shifted, g_big, zero)
+        load += [
+            s4_p1.eq(s3_a1[17:26] * s3_dh),
+            s4_p2.eq(s3_a1[:17] * s3_dh),
+            s4_p3.eq(s3_a1[15:26] * s3_dl),
+            s4_p4.eq(s3_c2 * s3_dsq[17:34]),
+            s4_c0.eq(s3_c0),
+            s4_qy.eq(
+                (s3_s << (ti.LOG_FRAC + 2))
+                - (s3_tq << 2)
+                - (ti.LOD_KEY_BIAS << ti.LOG_FRAC)
+                + (1 << (ti.LOD_SHIFT - 1))
+            ),
+        ]
+        for t in tmus:
+            for k, (na, nb) in enumerate(pairs):
+                dab, dba = s3_diff[t, k]
+                za, zb = s3_zero[na], s3_zero[nb]
+                a_big = ~za & (zb | ~dab[7])
+                absd = Mux(dab[7], dba, dab)[:7]
+                small = Mux(a_big, s3_sq[nb], s3_sq[na])
+                big = reg(2 * ti.MANT_BITS, f"s4_big{k}_{t}")
+                sh = reg(2 * ti.MANT_BITS, f"s4_sh{k}_{t}")
+                gbig = reg(7, f"s4_g{k}_{t}")
+                zp = reg(1, f"s4_z{k}_{t}")
+                load += [
+                    big.eq(Mux(a_big, s3_sq[na], s3_sq[nb])),
+                    sh.eq(Mux(absd >= ti.MANT_BITS, 0, small >> Cat(Const(0, 1), absd[:4]))),
+                    gbig.eq(Mux(a_big, s3_g[t, na], s3_g[t, nb])),
+                    zp.eq(za & zb),
+                ]
+                s4_pair[t, k] = (big, sh, gbig, zp)
+
+        # ---- stage 5: reciprocal partial sums, pair sums normalized to (key, index)
+        s5_sa = reg(signed(36), "s5_sa")
+        s5_sb = reg(27, "s5_sb")
+        s5_pair = {}  # (tmu, pair) -> (key, idx, zero)
+        load += [
+            s5_sa.eq(s4_c0 + (s4_p4 >> 17) - (s4_p3 >> 10)),
+            s5_sb.eq(s4_p1 + (s4_p2 >> 17)),
+        ]
+        for t in tmus:
+            for k in range(2):
+                big, sh, gbig, zp = s4_pair[t, k]
+                total = Signal(2 * ti.MANT_BITS + 1, name=f"s4_total{k}_{t}")
+                m.d.comb += total.eq(big + sh)
+                nb = ti.LOG_RHO_BITS
+                top = 2 * ti.MANT_BITS  # bit 24: k = 2, bit 23: k = 1
+                kk = Mux(total[top], 2, Mux(total[top - 1], 1, 0))
+                idx = Mux(
+                    total[top],
+                    total[top - nb : top],
+                    Mux(
+                        total[top - 1],
+                        total[top - 1 - nb : top - 1],
+                        total[top - 2 - nb : top - 2],
+                    ),
+                )
+                key, ix, z = (
+                    reg(8, f"s5_key{k}_{t}"),
+                    reg(nb, f"s5_idx{k}_{t}"),
+                    reg(1, f"s5_z{k}_{t}"),
+                )
+                load += [key.eq((gbig << 1) + kk), ix.eq(idx), z.eq(zp)]
+                s5_pair[t, k] = (key, ix, z)
+
+        # ---- stage 6: the reciprocal; per TMU the larger footprint and its log2 ROM read
+        # one copy of r per coordinate halves the fan-out to the multipliers (the two clamp
+        # expressions are equivalent but differ in form, so synthesis keeps both copies)
+        s6_r = {c: reg(34, f"s6_r_{c}") for c in "uv"}
+        s6_lod = {}  # tmu -> (key, zero, log2 ROM data)
+        r = Signal(signed(37), name="s5_r")
+        m.d.comb += r.eq(s5_sa - s5_sb)
+        # clamp to [0, 2**34 - 1] from the top bits alone (no comparator behind the adder)
+        r_high = ~r[36] & (r[34] | r[35])
+        load += [
+            s6_r["u"].eq(Mux(r[36], 0, Mux(r_high, (1 << 34) - 1, r[:34]))),
+            s6_r["v"].eq(Mux(r_high, (1 << 34) - 1, Mux(r[36], 0, r[:34]))),
+        ]
+        for t in tmus:
+            rom = Memory(
+                shape=unsigned(ti.LOG_FRAC),
+                depth=1 << ti.LOG_RHO_BITS,
+                init=ti.log_rho_table().tolist(),
+            )
+            m.submodules[f"log_rho_rom{t}"] = rom
+            rd = rom.read_port(domain="sync")
+            (kx, ix, zx), (ky, iy, zy) = s5_pair[t, 0], s5_pair[t, 1]
+            sel_x = ~zx & (zy | (Cat(ix, kx) >= Cat(iy, ky)))
+            key, z = reg(8, f"s6_key_{t}"), reg(1, f"s6_z_{t}")
+            m.d.comb += [rd.en.eq(ctl.en), rd.addr.eq(Mux(sel_x, ix, iy))]
+            load += [key.eq(Mux(sel_x, kx, ky)), z.eq(zx & zy)]
+            s6_lod[t] = (key, z, rd.data)
+        s6_qy = delay(m, ctl, s4_qy, 2, "qy")
+
+        # ---- stage 7: U*r partial products; the log2 ROM output registered
+        s6_ut = {c: delay(m, ctl, s2_ut[c], 4, f"{c}t") for c in "uv"}
+        s6_ok = delay(m, ctl, s2_ok, 4, "ok2")
+        s7_prod = {}
+        s7_lod = {}
+        for c in "uv":
+            r_hi, r_lo = s6_r[c][17:34], s6_r[c][:17]
+            u_hi, u_lo = s6_ut[c][17:33].as_signed(), s6_ut[c][:17]
+            a, b1 = reg(signed(34), f"s7_a_{c}"), reg(signed(34), f"s7_b1_{c}")
+            b2, cc = reg(34, f"s7_b2_{c}"), reg(34, f"s7_c_{c}")
+            load += [
+                a.eq(u_hi * r_hi),
+                b1.eq(u_hi * r_lo),
+                b2.eq(u_lo * r_hi),
+                cc.eq(u_lo * r_lo),
+            ]
+            s7_prod[c] = (a, b1, b2, cc)
+        for t in tmus:
+            key, z, tlog = s6_lod[t]
+            s7_t = reg(ti.LOG_FRAC, f"s7_log_{t}")
+            load += s7_t.eq(tlog)
+            s7_lod[t] = (delay(m, ctl, key, 1, f"key7_{t}"), delay(m, ctl, z, 1, f"z7_{t}"), s7_t)
+        s7_qy = delay(m, ctl, s6_qy, 1, "qy7")
+        s7_ovf = {c: delay(m, ctl, s2_ovf[c], 5, f"ovf_{c}") for c in "uv"}
+        s7_neg = {c: delay(m, ctl, s2_neg[c], 5, f"neg_{c}") for c in "uv"}
+        s7_ok = delay(m, ctl, s6_ok, 1, "ok3")
+
+        # ---- LOD: stage 8 the sum, stage 9 rounding shift and clamp
+        s8_ok_lod = delay(m, ctl, s7_ok, 1, "ok8")
+        s9_lod = {}
+        for t in tmus:
+            key, z, tlog = s7_lod[t]
+            cfg = self.cfg[t]
+            y = reg(signed(23), f"s8_y_{t}")
+            load += y.eq(s7_qy + Cat(tlog, key))
+            z8 = delay(m, ctl, z, 1, f"z8_{t}")
+            l8 = y >> ti.LOD_SHIFT
+            top = Cat(Const(0, 8), cfg.max_level)
+            clamped = Mux(l8 < 0, 0, Mux(l8 > top, top, l8[:12]))
+            lod = reg(12, f"s9_lod_{t}")
+            load += lod.eq(Mux(z8 | ~s8_ok_lod | ~cfg.mip, 0, clamped))
+            s9_lod[t] = lod
+
+        # ---- u, v: stage 8 middle partial products summed; stage 9 rounding, saturation
+        out_uv = {}
+        for c in "uv":
+            a, b1, b2, cc = s7_prod[c]
+            s8_a, s8_mid = reg(signed(34), f"s8_a_{c}"), reg(signed(37), f"s8_mid_{c}")
+            load += [s8_a.eq(a), s8_mid.eq(b1 + b2 + (cc >> 17))]
+            s8_ovf = delay(m, ctl, s7_ovf[c], 1, f"ovf8_{c}")
+            s8_neg = delay(m, ctl, s7_neg[c], 1, f"neg8_{c}")
+            s8_ok = delay(m, ctl, s7_ok, 1, f"ok8_{c}")
+            total = Signal(signed(52), name=f"s8_total_{c}")
+            # (a << 17) + 2**16 is a concatenation: the rounding half costs no adder
+            m.d.comb += total.eq(Cat(Const(1 << 16, 17), s8_a).as_signed() + s8_mid)
+            out = reg(signed(32), f"s9_{c}")
+            # |u| < 256: clamp to signed 8.24 when bits 32 and 31 differ (no comparator)
+            u9 = total[17:50]
+            lo, hi = ti.UV_FMT.min_int, ti.UV_FMT.max_int
+            clamp = Mux(u9[32], lo, hi)
+            sat = Mux(s8_ovf, Mux(s8_neg, lo, hi), Mux(u9[32] ^ u9[31], clamp, u9[:32]))
+            load += out.eq(Mux(~s8_ok, 0, sat))
+            out_uv[c] = out
+
+        o = self.o.payload
+        m.d.comb += [o.u.eq(out_uv["u"]), o.v.eq(out_uv["v"])]
+        for t in tmus:
+            lod = s9_lod[t]
+            m.d.comb += [o.lod[t].level.eq(lod[8:12]), o.lod[t].frac.eq(lod[:8])]
+        if self.tag_width:
+            m.d.comb += o.tag.eq(delay(m, ctl, p.tag, self.LATENCY, "tag"))
+
+        # ---- counters
+        occupied = Cat(*ctl.valid).any()
+        stalled = self.o.valid & ~self.o.ready
+        with m.If(occupied & ~stalled):
+            m.d.sync += self.busy_cycles.eq(self.busy_cycles + 1)
+        with m.If(stalled):
+            m.d.sync += self.stall_cycles.eq(self.stall_cycles + 1)
+        with m.If(~occupied):
+            m.d.sync += self.idle_cycles.eq(self.idle_cycles + 1)
+        return m

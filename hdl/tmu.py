@@ -1,0 +1,684 @@
+"""The texture unit: texel addresses, a texture cache filled over a memory port, DXT1
+decode and nearest / bilinear / trilinear filtering, bit-exact to :mod:`model.tmu_int`.
+
+Data flow::
+
+    i --> S1 level --> S2 scale, level offset --> S3 wrap/clamp, row base
+      --> T line addresses, sets, tags --(misses: tag written, line fill queued)--> mem
+      --> lookup queue (waits for its fills) --> D0 line read --> DXT1 decode (4 lanes)
+      / RGBA unpack --> 9 filter stages (bilinear, then the trilinear lerp) --> o
+
+The front (S1..T) stalls only when a miss cannot be queued; the back (D0..o) only on
+``o.ready``; the lookup queue between them hides the memory latency.
+"""
+
+from __future__ import annotations
+
+from amaranth.hdl import Array, Cat, Const, Module, Mux, Signal, signed, unsigned
+from amaranth.lib import data, fifo, stream, wiring
+from amaranth.lib.memory import Memory
+from amaranth.lib.wiring import In, Out
+
+from model.dxt1 import DXT1_MODES
+from model.tmu_int import COORD_BITS, COORD_FRAC, MAX_LOG2, WEIGHT_BITS, TmuConfigError
+
+from .dxt1 import RGBA8888, decode_texel, decoder_latency
+from .memport import MemPortSignature
+from .pipe import delay
+
+#: the counters, each an ``Out(32)`` port (wrap at 2**32)
+TMU_COUNTERS = (
+    "busy_cycles",  # clocks with a lookup anywhere inside or a line fill outstanding
+    "stall_cycles",  # clocks ``o`` waited for ``ready`` or the queue head waited for memory
+    "idle_cycles",  # clocks with nothing inside
+    "cache_hits",  # distinct lines of a footprint found in the cache when it looked
+    "cache_misses",  # line fills
+    "mem_reads",  # read requests accepted by the memory
+    "miss_stall_cycles",  # clocks the lookup queue's head waited for its line fills
+)
+
+TAPS = ((0, 0), (1, 0), (0, 1), (1, 1))  # (x index, y index) of taps 00, 10, 01, 11
+
+
+def cfg_layout(addr_bits: int = 24) -> data.StructLayout:
+    """The per-draw registers; meanings in :class:`model.tmu_int.TmuConfig`."""
+    return data.StructLayout(
+        {
+            "base": addr_bits,
+            "lw": 4,
+            "lh": 4,
+            "fmt": 1,
+            "filter": 1,
+            "mip": 2,
+            "wrap_u": 1,
+            "wrap_v": 1,
+            "max_level": 4,
+        }
+    )
+
+
+def request_layout(tag_width: int = 0) -> data.StructLayout:
+    """``u``, ``v`` signed 8.24 (normalized), ``level`` u4, ``frac`` u8, optional ``tag``."""
+    fields = {
+        "u": signed(COORD_BITS),
+        "v": signed(COORD_BITS),
+        "level": unsigned(4),
+        "frac": unsigned(8),
+    }
+    if tag_width:
+        fields["tag"] = unsigned(tag_width)
+    return data.StructLayout(fields)
+
+
+def response_layout(tag_width: int = 0) -> data.StructLayout:
+    """``rgba`` (:data:`hdl.dxt1.RGBA8888`), optional ``tag``."""
+    fields = {"rgba": RGBA8888}
+    if tag_width:
+        fields["tag"] = unsigned(tag_width)
+    return data.StructLayout(fields)
+
+
+class _LevelOffset:
+    """Word offset of level ``k`` (:func:`model.tmu_int.level_offsets`) without an adder
+    chain, as combinational logic in ``m``.
+
+    The level sizes are powers of two: while both sides shrink, level ``j`` has
+    ``2**(n - 2j)`` words (``n = lw + lh``), once one side is 1 it has ``2**(M - j)``
+    (``M = max``), so the sum of the first ``k`` is a bit pattern: every other bit from
+    ``n`` down to ``n - 2*min(k, m) + 2``, and the run of bits ``M - k + 1 .. M - m``
+    (``m = min``). DXT1 counts blocks the same way on ``max(l - 2, 0)``, adds one block per
+    level of a single block, and doubles (2 words per block).
+    """
+
+    def __init__(self, m: Module, width: int, name: str = "off"):
+        self.m = m
+        self.width = width
+        self.name = name
+
+    def _pattern(self, a, b, k, tag):
+        m = self.m
+        n = Signal(5, name=f"{self.name}_{tag}_n")
+        mn = Signal(4, name=f"{self.name}_{tag}_min")
+        mx = Signal(4, name=f"{self.name}_{tag}_max")
+        k1 = Signal(4, name=f"{self.name}_{tag}_k1")
+        m.d.comb += [
+            n.eq(a + b),
+            mn.eq(Mux(a < b, a, b)),
+            mx.eq(Mux(a < b, b, a)),
+            k1.eq(Mux(k < mn, k, mn)),
+        ]
+        bits = []
+        for p in range(self.width):
+            alt = (p <= n) & (p + 2 * k1 >= n + 2) & (n[0] == (p & 1))
+            run = (p + k >= mx + 1) & (p + mn <= mx)
+            bits.append(alt | run)
+        pat = Signal(self.width, name=f"{self.name}_{tag}_pat")
+        m.d.comb += pat.eq(Cat(*bits))
+        return pat, mx
+
+    def __call__(self, lw, lh, k, fmt):
+        m = self.m
+        rgba, _ = self._pattern(lw, lh, k, "rgba")
+        bw = Signal(4, name=f"{self.name}_bw")
+        bh = Signal(4, name=f"{self.name}_bh")
+        m.d.comb += [bw.eq(Mux(lw > 2, lw - 2, 0)), bh.eq(Mux(lh > 2, lh - 2, 0))]
+        mx2 = Signal(4, name=f"{self.name}_mx2")
+        kb = Signal(4, name=f"{self.name}_kb")
+        m.d.comb += [mx2.eq(Mux(bw < bh, bh, bw)), kb.eq(Mux(k < mx2, k, mx2))]
+        blocks, _ = self._pattern(bw, bh, kb, "dxt1")
+        single = Signal(2, name=f"{self.name}_single")  # levels of one block before k
+        m.d.comb += single.eq(Mux(k > mx2, k - mx2, 0))
+        out = Signal(self.width, name=self.name)
+        m.d.comb += out.eq(Mux(fmt, rgba, (blocks + single) << 1))
+        return out
+
+
+class TextureUnit(wiring.Component):
+    """Texture lookups through a memory port and a texture cache.
+
+    Parameters: ``addr_bits`` (word address width, 8..32), ``tag_width`` (pass-through tag,
+    0 = none), ``dxt1_mode`` (decoder variant of :mod:`hdl.dxt1`), ``cache_lines`` (lines
+    of 4 words, a power of two 4..256), ``alpha`` (DXT1 transparent code gives a = 0).
+
+    Ports
+    -----
+    ``i``: stream of :func:`request_layout`: ``u``, ``v`` signed 8.24 (normalized: 1.0 =
+    one texture width/height), ``level`` unsigned 4, ``frac`` unsigned 8 (lod = level +
+    frac/256), ``tag`` (opaque). ``o``: stream of :func:`response_layout`: ``rgba`` 4 x
+    unsigned 8, ``tag``. One output per input, in order.
+
+    ``cfg``: ``In(cfg_layout(addr_bits))``: ``base`` word address, ``lw``, ``lh`` u4 (log2
+    size, 0..10), ``fmt`` (0 DXT1, 1 RGBA8888), ``filter`` (0 nearest, 1 bilinear), ``mip``
+    u2 (0 level 0, 1 nearest level, 2 trilinear), ``wrap_u``, ``wrap_v`` (0 repeat, 1
+    clamp), ``max_level`` u4. Read live by every stage: hold it while lookups are inside.
+
+    ``mem``: ``Out(MemPortSignature(addr_bits, 32))``, read-only (``write_req.valid`` = 0);
+    responses in request order. Memory layout as in :mod:`model.tmu_int`.
+
+    Counters ``Out(32)``: :data:`TMU_COUNTERS`.
+
+    Arithmetic: :mod:`model.tmu_int` (bit-exact). Latency with every line present:
+    :attr:`latency` = 17 + ``decoder_latency(dxt1_mode)`` clocks (S1 level, S2 scale +
+    level offset, S3 wrap/clamp + row base, T1 tag compare, T2 misses, the lookup queue,
+    D0 line read, D1 block/word select, the DXT1 decode (4 lanes, one per tap; RGBA8888
+    words wait alongside), 9 filter stages). Throughput
+    one lookup per clock (nearest / bilinear: one fragment per clock; trilinear: two
+    lookups, one fragment per two clocks) while the cache hits.
+
+    Misses do not block the lookups behind them (a prefetching texture cache): the tag
+    stage spends one extra clock per missing line of a footprint (1..4 distinct lines),
+    writing the new tag at once and queueing a line fill (up to :attr:`FILL_QUEUE`); the
+    fills' reads (``min(4, row words)`` per line) go out back to back and their words are
+    written into the line store as they return, in order. The lookup waits in the lookup
+    queue (``queue_depth`` entries) until every fill queued up to and including its own
+    has been written, then reads its 4 lines. A miss whose set is still needed by a lookup
+    in the queue waits in the tag stage (so no line is replaced under a reader).
+
+    Cache: direct-mapped, ``cache_lines`` lines of 4 words (128 bits) in a 4-read-port
+    memory (one port per tap), tags (the line's start word address + valid) in a
+    4-read-port memory; placement :func:`model.tmu_int.cache_set`, under which the
+    distinct lines of one footprint never share a set. Counters: ``cache_hits`` counts
+    the distinct lines of each lookup present when it reaches the tag stage,
+    ``cache_misses`` the line fills, ``miss_stall_cycles`` the clocks the queue head
+    waited for its fills, ``stall_cycles`` those plus the clocks ``o`` was not ready.
+    The cache is only valid while texture memory does not change: reset the unit after
+    rewriting a texture.
+    """
+
+    FRONT_STAGES = 6  # S1, S2, S3, T1, T2, the lookup queue
+    FILL_QUEUE = 8  # line fills queued at most
+    FILTER_STAGES = 9
+
+    def __init__(
+        self,
+        addr_bits: int = 24,
+        tag_width: int = 0,
+        dxt1_mode: str = "ideal",
+        cache_lines: int = 64,
+        queue_depth: int = 16,
+        alpha: bool = True,
+    ):
+        try:
+            if not 8 <= addr_bits <= 32:
+                raise TmuConfigError(f"TextureUnit: addr_bits={addr_bits} outside 8..32")
+            if tag_width < 0:
+                raise TmuConfigError(f"TextureUnit: tag_width={tag_width} must be >= 0")
+            if dxt1_mode not in DXT1_MODES:
+                raise TmuConfigError(
+                    f"TextureUnit: dxt1_mode={dxt1_mode!r}; allowed {', '.join(DXT1_MODES)}"
+                )
+            if not 4 <= cache_lines <= 256 or cache_lines & (cache_lines - 1):
+                raise TmuConfigError(
+                    f"TextureUnit: cache_lines={cache_lines} must be a power of two in 4..256"
+                )
+            if not 2 <= queue_depth <= 64:
+                raise TmuConfigError(f"TextureUnit: queue_depth={queue_depth} outside 2..64")
+        except TmuConfigError:
+            self._MustUse__silence = True
+            raise
+        self.addr_bits = addr_bits
+        self.tag_width = tag_width
+        self.dxt1_mode = dxt1_mode
+        self.cache_lines = cache_lines
+        self.queue_depth = queue_depth
+        self.set_bits = cache_lines.bit_length() - 1
+        self.alpha = alpha
+        self.decode_latency = decoder_latency(dxt1_mode)
+        self.back_stages = 2 + self.decode_latency + self.FILTER_STAGES
+        #: clocks from input to output when every line is present
+        self.latency = self.FRONT_STAGES + self.back_stages
+        self.cfg_layout = cfg_layout(addr_bits)
+        self.request_layout = request_layout(tag_width)
+        self.response_layout = response_layout(tag_width)
+        ports = {
+            "i": In(stream.Signature(self.request_layout)),
+            "o": Out(stream.Signature(self.response_layout)),
+            "cfg": In(self.cfg_layout),
+            "mem": Out(MemPortSignature(addr_bits, 32)),
+        }
+        ports.update({name: Out(32) for name in TMU_COUNTERS})
+        super().__init__(ports)
+
+    def elaborate(self, platform):
+        m = Module()
+        cfg = self.cfg
+        ab = self.addr_bits
+        sb = self.set_bits
+        wb = WEIGHT_BITS
+        tw = self.tag_width
+        dxt = cfg.fmt == 0
+        bil = cfg.filter
+        tri = cfg.mip == 2
+        i_p = self.i.payload
+
+        # ---------------------------------------------------------------- front control
+        front_en = Signal()
+        back_en = Signal()
+        all_hit = Signal()
+        v1, v2, v3, vt, vt2 = (Signal(name=f"front_valid{k}") for k in (1, 2, 3, 4, 5))
+        second = Signal()  # the input fragment's second (level + 1) trilinear lookup is next
+        m.d.comb += [
+            front_en.eq(~vt2 | all_hit),
+            self.i.ready.eq(front_en & (~tri | second)),
+        ]
+        with m.If(front_en):
+            m.d.sync += [v1.eq(self.i.valid), v2.eq(v1), v3.eq(v2), vt.eq(v3), vt2.eq(vt)]
+            with m.If(self.i.valid & tri):
+                m.d.sync += second.eq(~second)
+
+        def reg(value, name, shape=None):
+            r = Signal(shape if shape is not None else value.shape(), name=name)
+            with m.If(front_en):
+                m.d.sync += r.eq(value)
+            return r
+
+        # ---------------------------------------------------------------- S1: the level
+        l_plus = Signal(5)
+        m.d.comb += l_plus.eq(i_p.level + Mux(cfg.mip == 1, i_p.frac[7], second))
+        lvl_now = Mux(cfg.mip == 0, 0, Mux(l_plus > cfg.max_level, cfg.max_level, l_plus))
+        u1 = reg(i_p.u, "u1")
+        w1 = reg(i_p.v, "v1")
+        lvl1 = reg(lvl_now, "lvl1", 4)
+        frac1 = reg(i_p.frac, "frac1")
+        lwk1 = reg(Mux(cfg.lw > lvl_now, cfg.lw - lvl_now, 0), "lwk1", 4)
+        lhk1 = reg(Mux(cfg.lh > lvl_now, cfg.lh - lvl_now, 0), "lhk1", 4)
+        first1 = reg(~tri | ~second, "first1", 1)
+        last1 = reg(~tri | second, "last1", 1)
+        tag1 = reg(i_p.tag, "tag1") if tw else None
+
+        # ---------------------------------------------------------------- S2: scale, offset
+        sw = COORD_BITS + MAX_LOG2 + 2
+        # u * w: a shift; the bilinear - 1/2 is folded into S3 (bit 23 and the integer part)
+        su2 = reg(u1 << lwk1, "su2", signed(sw))
+        sv2 = reg(w1 << lhk1, "sv2", signed(sw))
+        lwk2 = reg(lwk1, "lwk2", 4)
+        lhk2 = reg(lhk1, "lhk2", 4)
+        off_now = _LevelOffset(m, ab, "off")(cfg.lw, cfg.lh, lvl1, cfg.fmt)
+        off2 = reg(off_now, "off2")
+        lvl2, frac2, first2, last2 = (
+            reg(s, f"{n}2")
+            for s, n in ((lvl1, "lvl"), (frac1, "frac"), (first1, "first"), (last1, "last"))
+        )
+        tag2 = reg(tag1, "tag2") if tw else None
+
+        # ---------------------------------------------------------------- S3: texel indices
+        def axis(s, lk, clamp, name):
+            # s - 2**23 (bilinear): floor is hi - 1 + s[23], the fraction s[13:23] with
+            # bit 23 inverted; x1 = x0 + 1
+            hi = s[COORD_FRAC:].as_signed()
+            half_bit = s[COORD_FRAC - 1]
+            x0 = Signal(signed(len(hi) + 1), name=f"{name}0_raw")
+            x1 = Signal(signed(len(hi) + 1), name=f"{name}1_raw")
+            m.d.comb += [
+                x0.eq(hi + Mux(bil & ~half_bit, -1, 0)),
+                x1.eq(hi + (bil & half_bit)),
+            ]
+            mask = Cat(*[lk > b for b in range(MAX_LOG2)])
+            outs = []
+            for x, tag in ((x0, "0"), (x1, "1")):
+                wrapped = x[:MAX_LOG2] & mask
+                clamped = Mux(x < 0, 0, Mux(x > mask, mask, x[:MAX_LOG2]))
+                outs.append(reg(Mux(clamp, clamped, wrapped), f"{name}{tag}_3", MAX_LOG2))
+            weight = Cat(s[COORD_FRAC - wb : COORD_FRAC - 1], ~half_bit)
+            frac = reg(Mux(bil, weight, 0), f"{name}_w3", wb)
+            return outs, frac
+
+        xs3, fu3 = axis(su2, lwk2, cfg.wrap_u, "x")
+        ys3, fv3 = axis(sv2, lhk2, cfg.wrap_v, "y")
+        row3 = reg((cfg.base + off2)[:ab], "rowbase3", ab)
+        lwk3 = reg(lwk2, "lwk3")
+        lvl3, frac3, first3, last3 = (
+            reg(s, f"{n}3")
+            for s, n in ((lvl2, "lvl"), (frac2, "frac"), (first2, "first"), (last2, "last"))
+        )
+        tag3 = reg(tag2, "tag3") if tw else None
+
+        # ---------------------------------------------------------------- S3 -> T: lines
+        lrw = Signal(4)  # log2 of the words in one texel (or block) row
+        m.d.comb += lrw.eq(Mux(dxt, 1 + Mux(lwk3 > 2, lwk3 - 2, 0), lwk3))
+        xl = [Mux(dxt, x[3:], x[2:]) for x in xs3]  # line column in its row
+        sel = [Mux(dxt, x[2], x[:2]) for x in xs3]  # word (RGBA) / block (DXT1) in the line
+        yr = [Mux(dxt, y[2:], y) for y in ys3]  # row (texel or block row)
+
+        def set_index(col, row, lvl):
+            bits = [(col if b % 2 == 0 else row)[b // 2] for b in range(sb)]
+            return Cat(*bits) ^ (lvl << 2)[:sb]
+
+        m.submodules.tags = tags = Memory(shape=ab + 1, depth=self.cache_lines, init=[])
+        m.submodules.lines = lines = Memory(shape=128, depth=self.cache_lines, init=[])
+        # a miss writes its tag when the tag stage issues it: the next lookup's tag read, on
+        # the same edge at the latest, must see it (transparent read ports)
+        tp = tags.write_port()
+        addr_t, set_t, tag_rd = [], [], []
+        for k, (a, b) in enumerate(TAPS):
+            rel = (yr[b] << lrw) | (xl[a] << 2)
+            addr_t.append(reg((row3 + rel)[:ab], f"line_addr{k}", ab))
+            s_now = Signal(sb, name=f"set{k}_now")
+            m.d.comb += s_now.eq(set_index(xl[a], yr[b], lvl3))
+            set_t.append(reg(s_now, f"set{k}"))
+            # a lookup held in T1 reads its tags again every clock (misses of the lookup
+            # ahead of it, in T2, write tags meanwhile)
+            rp = tags.read_port(domain="sync", transparent_for=(tp,))
+            m.d.comb += [rp.addr.eq(Mux(front_en, s_now, set_t[-1])), rp.en.eq(1)]
+            tag_rd.append(rp.data)
+        nwords = reg(Mux(lrw == 0, 1, Mux(lrw == 1, 2, 4)), "nwords", 3)
+        same_x = reg(xl[0] == xl[1], "same_x", 1)
+        same_y = reg(yr[0] == yr[1], "same_y", 1)
+        sel_t = [reg(s, f"sel{k}_t", 2) for k, s in enumerate(sel)]
+        tx_t = [reg(x[:2], f"tx{k}_t") for k, x in enumerate(xs3)]
+        ty_t = [reg(y[:2], f"ty{k}_t") for k, y in enumerate(ys3)]
+        fu_t, fv_t = reg(fu3, "fu_t"), reg(fv3, "fv_t")
+        frac_t, first_t, last_t = (
+            reg(s, f"{n}_t") for s, n in ((frac3, "frac"), (first3, "first"), (last3, "last"))
+        )
+        tag_t = reg(tag3, "tag_t") if tw else None
+
+        # ---------------------------------------------------------------- T1 -> T2
+        # T1 compares the tags it read; T2 acts on the registered result. A lookup leaves
+        # T2 only in a clock without a miss of its own, so no tag is written on the edge
+        # where T1's result moves into T2, and T1's compare is never stale.
+        tag_hit1 = Cat(*[tag_rd[k] == Cat(addr_t[k], Const(1, 1)) for k in range(4)])
+        set1 = set_t
+        hit2 = reg(tag_hit1, "hit_t2", 4)
+        addr_t = [reg(x, f"line_addr{k}_t2") for k, x in enumerate(addr_t)]
+        set_t = [reg(x, f"set{k}_t2") for k, x in enumerate(set_t)]
+        nwords, same_x, same_y = (
+            reg(x, f"{n}_t2")
+            for x, n in ((nwords, "nwords"), (same_x, "same_x"), (same_y, "same_y"))
+        )
+        sel_t = [reg(x, f"sel{k}_t2") for k, x in enumerate(sel_t)]
+        tx_t = [reg(x, f"tx{k}_t2") for k, x in enumerate(tx_t)]
+        ty_t = [reg(x, f"ty{k}_t2") for k, x in enumerate(ty_t)]
+        fu_t, fv_t, frac_t = reg(fu_t, "fu_t2"), reg(fv_t, "fv_t2"), reg(frac_t, "frac_t2")
+        first_t, last_t = reg(first_t, "first_t2"), reg(last_t, "last_t2")
+        tag_t = reg(tag_t, "tag_t2") if tw else None
+
+        # ---------------------------------------------------------------- T2: misses
+        # A lookup stays in the tag stage one clock, plus one per missing line: each miss
+        # writes its tag at once and queues a line fill; the lookup then waits in the
+        # lookup queue (not here) until every fill queued before it has been written.
+        done = Signal(4)  # taps whose line was queued for a fill during this stay
+        present = Signal(4)
+        tag_hit = Signal(4)
+        m.d.comb += [tag_hit.eq(hit2), present.eq(hit2 | done)]
+
+        def shares(k, j):  # taps k and j of one footprint read the same line
+            ka, kb = TAPS[k]
+            ja, jb = TAPS[j]
+            return (Const(ka == ja) | same_x) & (Const(kb == jb) | same_y)
+
+        qd = self.queue_depth
+        fd = self.FILL_QUEUE
+        # lookup queue bookkeeping (registers, searched for the sets they still need)
+        q_valid = Signal(qd)
+        q_sets = [Signal(4 * sb, name=f"q_sets{e}") for e in range(qd)]
+        q_seq = Array([Signal(8, name=f"q_seq{e}") for e in range(qd)])
+        q_sets_a = Array(q_sets)
+        q_wr = Signal(range(qd))
+        q_rd = Signal(range(qd))
+        # fills: queued (tag stage), requested (read side), written (response side)
+        fills_queued = Signal(8)
+        fills_done = Signal(8)
+        f_addr = Array([Signal(ab, name=f"fill_addr{e}") for e in range(fd)])
+        f_set = Array([Signal(sb, name=f"fill_set{e}") for e in range(fd)])
+        f_words = Array([Signal(3, name=f"fill_words{e}") for e in range(fd)])
+        f_issue = Signal(8)  # fills whose reads have all been requested
+        fq_bits = (fd - 1).bit_length()
+
+        todo = Signal(4)
+        m.d.comb += todo.eq(~present)
+        pick = Signal(2)  # the first tap still missing
+        for k in reversed(range(4)):
+            with m.If(todo[k]):
+                m.d.comb += pick.eq(k)
+        pick_set = Signal(sb)
+        m.d.comb += pick_set.eq(Array(set_t)[pick])
+        # hazard[k]: a queued lookup still needs the line in tap k's set. Registered: for
+        # the lookup entering T2, from the queue now plus the lookup T2 hands on; for the one
+        # staying, from the queue now (at worst a clock late in seeing a pop).
+        q_room = Signal()
+        push = Signal()
+
+        def cam(st):
+            return Cat(
+                *[
+                    q_valid[e]
+                    & Cat(*[q_sets[e][sb * t : sb * (t + 1)] == st for t in range(4)]).any()
+                    for e in range(qd)
+                ]
+            ).any()
+
+        hazards = Signal(4)
+        for k in range(4):
+            pushed = push & Cat(*[set_t[t] == set1[k] for t in range(4)]).any()
+            m.d.sync += hazards[k].eq(cam(Mux(front_en, set1[k], set_t[k])) | (front_en & pushed))
+        hazard = Signal()
+        m.d.comb += hazard.eq(hazards.bit_select(pick, 1))
+        fill_room = Signal()
+        m.d.comb += fill_room.eq((fills_queued - fills_done)[: fq_bits + 1] != fd)
+        issue = Signal()
+        m.d.comb += issue.eq(vt2 & todo.any() & ~hazard & fill_room)
+        share_pick = Signal(4)
+        m.d.comb += share_pick.eq(
+            Array([Cat(*[shares(k, j) for k in range(4)]) for j in range(4)])[pick]
+        )
+        m.d.comb += [
+            push.eq(vt2 & (todo == 0) & q_room),
+            all_hit.eq(push),  # the tag stage hands its lookup on
+        ]
+        m.d.comb += [
+            tp.addr.eq(pick_set),
+            tp.data.eq(Cat(Array(addr_t)[pick], Const(1, 1))),
+            tp.en.eq(issue),
+        ]
+        with m.If(front_en):
+            m.d.sync += done.eq(0)
+        with m.Elif(issue):
+            m.d.sync += done.eq(done | share_pick)
+        with m.If(issue):
+            fw = fills_queued[:fq_bits]
+            m.d.sync += [
+                f_addr[fw].eq(Array(addr_t)[pick]),
+                f_set[fw].eq(pick_set),
+                f_words[fw].eq(nwords),
+                fills_queued.eq(fills_queued + 1),
+            ]
+
+        # fill reads: every word of each queued line, back to back, in queue order
+        rq, rs = self.mem.read_req, self.mem.read_resp
+        req_cnt = Signal(3)
+        fi = f_issue[:fq_bits]
+        m.d.comb += [
+            rq.valid.eq(f_issue != fills_queued),
+            rq.payload.addr.eq(f_addr[fi] + req_cnt),
+            self.mem.write_req.valid.eq(0),
+        ]
+        with m.If(rq.valid & rq.ready):
+            with m.If(req_cnt == f_words[fi] - 1):
+                m.d.sync += [req_cnt.eq(0), f_issue.eq(f_issue + 1)]
+            with m.Else():
+                m.d.sync += req_cnt.eq(req_cnt + 1)
+        # fill responses: into the line of the oldest fill not yet written
+        resp_cnt = Signal(2)
+        fr = fills_done[:fq_bits]
+        wp = lines.write_port(granularity=32)
+        got = Signal()
+        m.d.comb += [
+            rs.ready.eq(f_issue != fills_done),
+            got.eq(rs.valid & rs.ready),
+            wp.addr.eq(f_set[fr]),
+            wp.data.eq(Cat(*[rs.payload.data] * 4)),
+        ]
+        for lane in range(4):
+            m.d.comb += wp.en[lane].eq(got & (resp_cnt == lane))
+        line_done = Signal()
+        m.d.comb += line_done.eq(got & (resp_cnt == (f_words[fr] - 1)[:2]))
+        with m.If(got):
+            m.d.sync += resp_cnt.eq(Mux(line_done, 0, resp_cnt + 1))
+        with m.If(line_done):
+            m.d.sync += fills_done.eq(fills_done + 1)
+        fill_busy = Signal()
+        m.d.comb += fill_busy.eq(fills_queued != fills_done)
+
+        # ---------------------------------------------------------------- lookup queue
+        pay = [*sel_t, *tx_t, *ty_t, fu_t, fv_t, frac_t, first_t, last_t]
+        if tw:
+            pay.append(tag_t)
+        widths = [len(x) for x in pay]
+        m.submodules.lookup_queue = lq = fifo.SyncFIFO(width=sum(widths), depth=qd)
+        m.d.comb += [lq.w_data.eq(Cat(*pay)), lq.w_en.eq(push), q_room.eq(lq.w_rdy)]
+        head_ready = Signal()
+        m.d.comb += head_ready.eq(~(fills_done - q_seq[q_rd])[7])
+        pop = Signal()
+        m.d.comb += [pop.eq(lq.r_rdy & head_ready & back_en), lq.r_en.eq(pop)]
+        set_now = Cat(*set_t)
+        with m.If(push):
+            m.d.sync += [
+                q_sets_a[q_wr].eq(set_now),
+                q_seq[q_wr].eq(fills_queued),
+                q_wr.eq(Mux(q_wr == qd - 1, 0, q_wr + 1)),
+            ]
+        with m.If(pop):
+            m.d.sync += q_rd.eq(Mux(q_rd == qd - 1, 0, q_rd + 1))
+        for e in range(qd):
+            with m.If(push & (q_wr == e)):
+                m.d.sync += q_valid[e].eq(1)
+            with m.Elif(pop & (q_rd == e)):
+                m.d.sync += q_valid[e].eq(0)
+        head_sets = q_sets_a[q_rd]
+        fields = []
+        pos = 0
+        for w in widths:
+            fields.append(lq.r_data[pos : pos + w])
+            pos += w
+        sel_q, tx_q, ty_q = fields[0:2], fields[2:4], fields[4:6]
+        fu_q, fv_q, frac_q, first_q, last_q = fields[6:11]
+        tag_q = fields[11] if tw else None
+
+        # ---------------------------------------------------------------- back control
+        nb = self.back_stages
+        dl = self.decode_latency
+        bvalid = [Signal(name=f"back_valid{k}") for k in range(nb)]
+        a_stage = 1 + dl + 6  # the stage holding the bilinear value A
+
+        class _Ctl:
+            en = back_en
+
+        bctl = _Ctl
+        m.d.comb += [back_en.eq(~self.o.valid | self.o.ready), self.o.valid.eq(bvalid[-1])]
+
+        def breg(value, name, shape=None):
+            r = Signal(shape if shape is not None else value.shape(), name=name)
+            with m.If(back_en):
+                m.d.sync += r.eq(value)
+            return r
+
+        # D0: the line reads (ports addressed by the queue head's sets)
+        rd = []
+        for k in range(4):
+            p = lines.read_port(domain="sync")
+            m.d.comb += [p.addr.eq(head_sets[sb * k : sb * (k + 1)]), p.en.eq(back_en)]
+            rd.append(p.data)
+        sel0 = [breg(s, f"sel{k}_d0") for k, s in enumerate(sel_q)]
+        tx0 = [breg(s, f"tx{k}_d0") for k, s in enumerate(tx_q)]
+        ty0 = [breg(s, f"ty{k}_d0") for k, s in enumerate(ty_q)]
+        fu0, fv0, frac0 = breg(fu_q, "fu_d0"), breg(fv_q, "fv_d0"), breg(frac_q, "frac_d0")
+        first0, last0 = breg(first_q, "first_d0"), breg(last_q, "last_d0")
+        tag0 = breg(tag_q, "tag_d0") if tw else None
+
+        # D1: per tap the block (DXT1) or word (RGBA) of its line, registered (the line
+        # store's read data is late in the clock), then the decode
+        tex = 1 + dl  # the stage where the 4 texels are valid
+        texels = []
+        for k, (a, b) in enumerate(TAPS):
+            line = rd[k]
+            block = breg(Mux(sel0[a][0], line[64:128], line[0:64]), f"block{k}_d1")
+            word = breg(line.word_select(sel0[a], 32), f"word{k}_d1")
+            tx1 = breg(tx0[a], f"tx{k}_d1")
+            ty1 = breg(ty0[b], f"ty{k}_d1")
+            dec = decode_texel(m, bctl, block, tx1, ty1, self.dxt1_mode, self.alpha, f"tap{k}")
+            word_d = delay(m, bctl, word, dl, f"word{k}")
+            texels.append([Mux(dxt, dec[c], word_d[8 * c : 8 * c + 8]) for c in range(4)])
+
+        def bdelay(sig, stages, name):
+            return delay(m, bctl, sig, stages, name) if stages else sig
+
+        fu_1 = bdelay(fu0, tex + 1, "fu")  # used at stage tex+1 -> tex+2
+        fv_4 = bdelay(fv0, tex + 4, "fv")
+        frac_7 = bdelay(frac0, tex + 7, "frac")
+        first_6 = bdelay(first0, tex + 6, "first")
+        last_6 = bdelay(last0, tex + 6, "last")
+        outs = []
+        for c in range(4):
+            t00, t10, t01, t11 = (texels[k][c] for k in range(4))
+            # F1: the row differences
+            d0 = breg(t10 - t00, f"dtop{c}", signed(9))
+            d1 = breg(t11 - t01, f"dbot{c}", signed(9))
+            a0 = breg(t00, f"t00_{c}_f1", 8)
+            a1 = breg(t01, f"t01_{c}_f1", 8)
+            # F2: the row products
+            p0 = breg(d0 * fu_1, f"ptop{c}", signed(9 + wb + 1))
+            p1 = breg(d1 * fu_1, f"pbot{c}", signed(9 + wb + 1))
+            a0_2 = breg(a0, f"t00_{c}_f2")
+            a1_2 = breg(a1, f"t01_{c}_f2")
+            # F3: the rows, rounded to 8.8
+            rnd = 1 << (wb - 9)
+            h0 = breg((((a0_2 << wb) + p0 + rnd) >> (wb - 8))[:16], f"h0_{c}", 16)
+            h1 = breg((((a1_2 << wb) + p1 + rnd) >> (wb - 8))[:16], f"h1_{c}", 16)
+            # F4: the column difference
+            dv = breg(h1 - h0, f"dv{c}", signed(17))
+            h0_4 = breg(h0, f"h0_{c}_f4")
+            # F5: the column product
+            pv = breg(dv * fv_4, f"pv{c}", signed(17 + wb + 1))
+            h0_5 = breg(h0_4, f"h0_{c}_f5")
+            # F6: the bilinear value A (8.8)
+            av = breg((((h0_5 << wb) + pv + (1 << (wb - 1))) >> wb)[:16], f"a{c}", 16)
+            # F7: trilinear: P = the first level's A (kept in acc), Q = this A
+            acc = Signal(16, name=f"acc{c}")
+            with m.If(back_en & bvalid[a_stage] & first_6 & ~last_6):
+                m.d.sync += acc.eq(av)
+            pp = Mux(first_6, av, acc)
+            p7 = breg(pp, f"p{c}_f7", 16)
+            dq = breg(av - pp, f"dq{c}", signed(17))
+            # F8: the level product
+            pq = breg(dq * frac_7, f"pq{c}", signed(17 + 8 + 1))
+            p8 = breg(p7, f"p{c}_f8")
+            # F9: the output
+            out = breg((((p8 << 8) + pq + (1 << 15)) >> 16)[:8], f"out{c}", 8)
+            outs.append(out)
+        m.d.comb += self.o.payload.rgba.as_value().eq(Cat(*outs))
+        if tw:
+            m.d.comb += self.o.payload.tag.eq(bdelay(tag0, nb - 1, "tag"))
+        with m.If(back_en):
+            m.d.sync += bvalid[0].eq(pop)
+            for k in range(1, nb):
+                if k == a_stage + 1:  # a trilinear first lookup ends here (kept in acc)
+                    m.d.sync += bvalid[k].eq(bvalid[k - 1] & last_6)
+                else:
+                    m.d.sync += bvalid[k].eq(bvalid[k - 1])
+
+        # ---------------------------------------------------------------- counters
+        busy = Signal()
+        busy_now = v1 | v2 | v3 | vt | vt2 | fill_busy | lq.r_rdy | Cat(*bvalid).any()
+        m.d.comb += busy.eq(busy_now)
+        waiting = Signal()  # the queue head waits for its line fills
+        m.d.comb += waiting.eq(lq.r_rdy & ~head_ready)
+        fresh = Signal()  # the tag stage's lookup arrived this clock
+        m.d.sync += fresh.eq(front_en & vt)
+        distinct = Cat(Const(1, 1), ~same_x, ~same_y, ~same_x & ~same_y)
+        hits_now = Signal(3)
+        dh = distinct & tag_hit
+        m.d.comb += hits_now.eq(dh[0] + dh[1] + dh[2] + dh[3])
+        incs = {
+            "busy_cycles": busy,
+            "stall_cycles": (self.o.valid & ~self.o.ready) | waiting,
+            "idle_cycles": ~busy,
+            "cache_hits": Mux(fresh, hits_now, 0),
+            "cache_misses": issue,
+            "mem_reads": rq.valid & rq.ready,
+            "miss_stall_cycles": waiting,
+        }
+        for name, inc in incs.items():
+            cnt = getattr(self, name)
+            m.d.sync += cnt.eq(cnt + inc)
+        return m
