@@ -95,42 +95,56 @@ class _LevelOffset:
         self.width = width
         self.name = name
 
-    def _pattern(self, a, b, k, tag):
-        m = self.m
-        n = Signal(5, name=f"{self.name}_{tag}_n")
-        mn = Signal(4, name=f"{self.name}_{tag}_min")
-        mx = Signal(4, name=f"{self.name}_{tag}_max")
-        k1 = Signal(4, name=f"{self.name}_{tag}_k1")
-        m.d.comb += [
-            n.eq(a + b),
-            mn.eq(Mux(a < b, a, b)),
-            mx.eq(Mux(a < b, b, a)),
-            k1.eq(Mux(k < mn, k, mn)),
-        ]
+    def _sig(self, value, width, tag):
+        sig = Signal(width, name=f"{self.name}_{tag}")
+        self.m.d.comb += sig.eq(value)
+        return sig
+
+    def _sides(self, lw, lh):
+        """(a, b) of both formats: RGBA the sides, DXT1 the block counts' log2."""
+        bw = self._sig(Mux(lw > 2, lw - 2, 0), 4, "bw")
+        bh = self._sig(Mux(lh > 2, lh - 2, 0), 4, "bh")
+        return (lw, lh), (bw, bh)
+
+    def _minmax(self, a, b, tag):
+        mn = self._sig(Mux(a < b, a, b), 4, f"{tag}_min")
+        mx = self._sig(Mux(a < b, b, a), 4, f"{tag}_max")
+        return mn, mx
+
+    def prepare(self, lw, lh, k):
+        """First stage: the level clamps (``min(k, m)``; DXT1 ``min(k, M2)``, single-block
+        levels before ``k``)."""
+        (a, b), (bw, bh) = self._sides(lw, lh)
+        mn, _ = self._minmax(a, b, "rgba")
+        mn2, mx2 = self._minmax(bw, bh, "dxt1")
+        k1 = self._sig(Mux(k < mn, k, mn), 4, "k1")
+        kb = self._sig(Mux(k < mx2, k, mx2), 4, "kb")
+        k1b = self._sig(Mux(kb < mn2, kb, mn2), 4, "k1b")
+        single = self._sig(Mux(k > mx2, k - mx2, 0), 2, "single")
+        return [k, k1, kb, k1b, single]
+
+    def _pattern(self, a, b, k, k1, tag):
+        n = self._sig(a + b, 5, f"{tag}_n")
+        mn, mx = self._minmax(a, b, tag)
         bits = []
         for p in range(self.width):
             alt = (p <= n) & (p + 2 * k1 >= n + 2) & (n[0] == (p & 1))
             run = (p + k >= mx + 1) & (p + mn <= mx)
             bits.append(alt | run)
-        pat = Signal(self.width, name=f"{self.name}_{tag}_pat")
-        m.d.comb += pat.eq(Cat(*bits))
-        return pat, mx
+        return self._sig(Cat(*bits), self.width, f"{tag}_pat")
+
+    def patterns(self, lw, lh, k, k1, kb, k1b, single):
+        """Second stage: the two bit patterns (RGBA words, DXT1 blocks)."""
+        (a, b), (bw, bh) = self._sides(lw, lh)
+        return [self._pattern(a, b, k, k1, "rgba"), self._pattern(bw, bh, kb, k1b, "dxt1"), single]
+
+    def finish(self, fmt, rgba, blocks, single):
+        """Third stage: the offset in words."""
+        return self._sig(Mux(fmt, rgba, (blocks + single) << 1), self.width, "words")
 
     def __call__(self, lw, lh, k, fmt):
-        m = self.m
-        rgba, _ = self._pattern(lw, lh, k, "rgba")
-        bw = Signal(4, name=f"{self.name}_bw")
-        bh = Signal(4, name=f"{self.name}_bh")
-        m.d.comb += [bw.eq(Mux(lw > 2, lw - 2, 0)), bh.eq(Mux(lh > 2, lh - 2, 0))]
-        mx2 = Signal(4, name=f"{self.name}_mx2")
-        kb = Signal(4, name=f"{self.name}_kb")
-        m.d.comb += [mx2.eq(Mux(bw < bh, bh, bw)), kb.eq(Mux(k < mx2, k, mx2))]
-        blocks, _ = self._pattern(bw, bh, kb, "dxt1")
-        single = Signal(2, name=f"{self.name}_single")  # levels of one block before k
-        m.d.comb += single.eq(Mux(k > mx2, k - mx2, 0))
-        out = Signal(self.width, name=self.name)
-        m.d.comb += out.eq(Mux(fmt, rgba, (blocks + single) << 1))
-        return out
+        """All three stages combinationally."""
+        return self.finish(fmt, *self.patterns(lw, lh, *self.prepare(lw, lh, k)))
 
 
 class TextureUnit(wiring.Component):
@@ -185,7 +199,7 @@ class TextureUnit(wiring.Component):
     rewriting a texture.
     """
 
-    FRONT_STAGES = 6  # S1, S2, S3, T1, T2, the lookup queue
+    FRONT_STAGES = 8  # P1..P5, T1, T2, the lookup queue
     FILL_QUEUE = 8  # line fills queued at most
     FILTER_STAGES = 9
 
@@ -255,14 +269,22 @@ class TextureUnit(wiring.Component):
         front_en = Signal()
         back_en = Signal()
         all_hit = Signal()
-        v1, v2, v3, vt, vt2 = (Signal(name=f"front_valid{k}") for k in (1, 2, 3, 4, 5))
+        v1, v2, v3, v4, v5, vt, vt2 = (Signal(name=f"front_valid{k}") for k in range(1, 8))
         second = Signal()  # the input fragment's second (level + 1) trilinear lookup is next
         m.d.comb += [
             front_en.eq(~vt2 | all_hit),
             self.i.ready.eq(front_en & (~tri | second)),
         ]
         with m.If(front_en):
-            m.d.sync += [v1.eq(self.i.valid), v2.eq(v1), v3.eq(v2), vt.eq(v3), vt2.eq(vt)]
+            m.d.sync += [
+                v1.eq(self.i.valid),
+                v2.eq(v1),
+                v3.eq(v2),
+                v4.eq(v3),
+                v5.eq(v4),
+                vt.eq(v5),
+                vt2.eq(vt),
+            ]
             with m.If(self.i.valid & tri):
                 m.d.sync += second.eq(~second)
 
@@ -272,36 +294,42 @@ class TextureUnit(wiring.Component):
                 m.d.sync += r.eq(value)
             return r
 
-        # ---------------------------------------------------------------- S1: the level
+        # ---------------------------------------------------------------- P1: the level
         l_plus = Signal(5)
         m.d.comb += l_plus.eq(i_p.level + Mux(cfg.mip == 1, i_p.frac[7], second))
         lvl_now = Mux(cfg.mip == 0, 0, Mux(l_plus > cfg.max_level, cfg.max_level, l_plus))
-        u1 = reg(i_p.u, "u1")
-        w1 = reg(i_p.v, "v1")
         lvl1 = reg(lvl_now, "lvl1", 4)
-        frac1 = reg(i_p.frac, "frac1")
-        lwk1 = reg(Mux(cfg.lw > lvl_now, cfg.lw - lvl_now, 0), "lwk1", 4)
-        lhk1 = reg(Mux(cfg.lh > lvl_now, cfg.lh - lvl_now, 0), "lhk1", 4)
         first1 = reg(~tri | ~second, "first1", 1)
         last1 = reg(~tri | second, "last1", 1)
-        tag1 = reg(i_p.tag, "tag1") if tw else None
+        # the rest of the request only travels (one list, one register per stage)
+        carry = {"u": i_p.u, "v": i_p.v, "frac": i_p.frac, "first": first1, "last": last1}
+        if tw:
+            carry["tag"] = i_p.tag
+        c1 = {k: (v if k in ("first", "last") else reg(v, f"{k}1")) for k, v in carry.items()}
 
-        # ---------------------------------------------------------------- S2: scale, offset
+        def step(cur, n):
+            return {k: reg(v, f"{k}{n}") for k, v in cur.items()}
+
+        # ---------------------------------------------------------------- P2: level size
+        offs = _LevelOffset(m, ab, "off")
+        lwk2 = reg(Mux(cfg.lw > lvl1, cfg.lw - lvl1, 0), "lwk2", 4)
+        lhk2 = reg(Mux(cfg.lh > lvl1, cfg.lh - lvl1, 0), "lhk2", 4)
+        kmins2 = [reg(x, f"off_k{j}_2") for j, x in enumerate(offs.prepare(cfg.lw, cfg.lh, lvl1))]
+        lvl2 = reg(lvl1, "lvl2")
+        c2 = step(c1, 2)
+
+        # ---------------------------------------------------------------- P3: scale, offset
         sw = COORD_BITS + MAX_LOG2 + 2
-        # u * w: a shift; the bilinear - 1/2 is folded into S3 (bit 23 and the integer part)
-        su2 = reg(u1 << lwk1, "su2", signed(sw))
-        sv2 = reg(w1 << lhk1, "sv2", signed(sw))
-        lwk2 = reg(lwk1, "lwk2", 4)
-        lhk2 = reg(lhk1, "lhk2", 4)
-        off_now = _LevelOffset(m, ab, "off")(cfg.lw, cfg.lh, lvl1, cfg.fmt)
-        off2 = reg(off_now, "off2")
-        lvl2, frac2, first2, last2 = (
-            reg(s, f"{n}2")
-            for s, n in ((lvl1, "lvl"), (frac1, "frac"), (first1, "first"), (last1, "last"))
-        )
-        tag2 = reg(tag1, "tag2") if tw else None
+        # u * w: a shift; the bilinear - 1/2 is folded into P4 (bit 23 and the integer part)
+        su3 = reg(c2["u"] << lwk2, "su3", signed(sw))
+        sv3 = reg(c2["v"] << lhk2, "sv3", signed(sw))
+        lwk3, lhk3, lvl3 = reg(lwk2, "lwk3"), reg(lhk2, "lhk3"), reg(lvl2, "lvl3")
+        pats3 = [
+            reg(x, f"off_pat{j}_3") for j, x in enumerate(offs.patterns(cfg.lw, cfg.lh, *kmins2))
+        ]
+        c3 = step(c2, 3)
 
-        # ---------------------------------------------------------------- S3: texel indices
+        # ---------------------------------------------------------------- P4: texel indices
         def axis(s, lk, clamp, name):
             # s - 2**23 (bilinear): floor is hi - 1 + s[23], the fraction s[13:23] with
             # bit 23 inverted; x1 = x0 + 1
@@ -318,69 +346,76 @@ class TextureUnit(wiring.Component):
             for x, tag in ((x0, "0"), (x1, "1")):
                 wrapped = x[:MAX_LOG2] & mask
                 clamped = Mux(x < 0, 0, Mux(x > mask, mask, x[:MAX_LOG2]))
-                outs.append(reg(Mux(clamp, clamped, wrapped), f"{name}{tag}_3", MAX_LOG2))
+                outs.append(reg(Mux(clamp, clamped, wrapped), f"{name}{tag}_4", MAX_LOG2))
             weight = Cat(s[COORD_FRAC - wb : COORD_FRAC - 1], ~half_bit)
-            frac = reg(Mux(bil, weight, 0), f"{name}_w3", wb)
+            frac = reg(Mux(bil, weight, 0), f"{name}_w4", wb)
             return outs, frac
 
-        xs3, fu3 = axis(su2, lwk2, cfg.wrap_u, "x")
-        ys3, fv3 = axis(sv2, lhk2, cfg.wrap_v, "y")
-        row3 = reg((cfg.base + off2)[:ab], "rowbase3", ab)
-        lwk3 = reg(lwk2, "lwk3")
-        lvl3, frac3, first3, last3 = (
-            reg(s, f"{n}3")
-            for s, n in ((lvl2, "lvl"), (frac2, "frac"), (first2, "first"), (last2, "last"))
-        )
-        tag3 = reg(tag2, "tag3") if tw else None
+        xs4, fu4 = axis(su3, lwk3, cfg.wrap_u, "x")
+        ys4, fv4 = axis(sv3, lhk3, cfg.wrap_v, "y")
+        off4 = reg(offs.finish(cfg.fmt, *pats3), "off4")
+        lrw4 = Signal(4)  # log2 of the words in one texel (or block) row
+        m.d.comb += lrw4.eq(Mux(dxt, 1 + Mux(lwk3 > 2, lwk3 - 2, 0), lwk3))
+        lrw4 = reg(lrw4, "lrw4_r")
+        lvl4 = reg(lvl3, "lvl4")
+        c4 = step(c3, 4)
 
-        # ---------------------------------------------------------------- S3 -> T: lines
-        lrw = Signal(4)  # log2 of the words in one texel (or block) row
-        m.d.comb += lrw.eq(Mux(dxt, 1 + Mux(lwk3 > 2, lwk3 - 2, 0), lwk3))
-        xl = [Mux(dxt, x[3:], x[2:]) for x in xs3]  # line column in its row
-        sel = [Mux(dxt, x[2], x[:2]) for x in xs3]  # word (RGBA) / block (DXT1) in the line
-        yr = [Mux(dxt, y[2:], y) for y in ys3]  # row (texel or block row)
+        # ---------------------------------------------------------------- P5: lines
+        row5 = reg((cfg.base + off4)[:ab], "rowbase5", ab)
+        xl = [Mux(dxt, x[3:], x[2:]) for x in xs4]  # line column in its row
+        sel = [Mux(dxt, x[2], x[:2]) for x in xs4]  # word (RGBA) / block (DXT1) in the line
+        yr = [Mux(dxt, y[2:], y) for y in ys4]  # row (texel or block row)
 
         def set_index(col, row, lvl):
             bits = [(col if b % 2 == 0 else row)[b // 2] for b in range(sb)]
             return Cat(*bits) ^ (lvl << 2)[:sb]
 
+        rel5, set5 = [], []
+        for k, (a, b) in enumerate(TAPS):
+            rel5.append(reg((yr[b] << lrw4) | (xl[a] << 2), f"rel{k}_5", ab))
+            set5.append(reg(set_index(xl[a], yr[b], lvl4), f"set{k}_5", sb))
+        nwords5 = reg(Mux(lrw4 == 0, 1, Mux(lrw4 == 1, 2, 4)), "nwords5", 3)
+        same_x5 = reg(xl[0] == xl[1], "same_x5", 1)
+        same_y5 = reg(yr[0] == yr[1], "same_y5", 1)
+        sel5 = [reg(x, f"sel{k}_5", 2) for k, x in enumerate(sel)]
+        tx5 = [reg(x[:2], f"tx{k}_5") for k, x in enumerate(xs4)]
+        ty5 = [reg(y[:2], f"ty{k}_5") for k, y in enumerate(ys4)]
+        fu5, fv5 = reg(fu4, "fu5"), reg(fv4, "fv5")
+        c5 = step(c4, 5)
+
+        # ---------------------------------------------------------------- T1: tag read
         m.submodules.tags = tags = Memory(shape=ab + 1, depth=self.cache_lines, init=[])
         m.submodules.lines = lines = Memory(shape=128, depth=self.cache_lines, init=[])
-        # a miss writes its tag when the tag stage issues it: the next lookup's tag read, on
-        # the same edge at the latest, must see it (transparent read ports)
+        # a miss writes its tag when T2 issues it: a lookup in T1 (which reads its tags
+        # again every clock while it waits) sees it on the next edge (transparent ports)
         tp = tags.write_port()
         addr_t, set_t, tag_rd = [], [], []
-        for k, (a, b) in enumerate(TAPS):
-            rel = (yr[b] << lrw) | (xl[a] << 2)
-            addr_t.append(reg((row3 + rel)[:ab], f"line_addr{k}", ab))
-            s_now = Signal(sb, name=f"set{k}_now")
-            m.d.comb += s_now.eq(set_index(xl[a], yr[b], lvl3))
-            set_t.append(reg(s_now, f"set{k}"))
-            # a lookup held in T1 reads its tags again every clock (misses of the lookup
-            # ahead of it, in T2, write tags meanwhile)
+        for k in range(4):
+            addr_t.append(reg((row5 + rel5[k])[:ab], f"line_addr{k}", ab))
+            set_t.append(reg(set5[k], f"set{k}"))
             rp = tags.read_port(domain="sync", transparent_for=(tp,))
-            m.d.comb += [rp.addr.eq(Mux(front_en, s_now, set_t[-1])), rp.en.eq(1)]
+            m.d.comb += [rp.addr.eq(Mux(front_en, set5[k], set_t[-1])), rp.en.eq(1)]
             tag_rd.append(rp.data)
-        nwords = reg(Mux(lrw == 0, 1, Mux(lrw == 1, 2, 4)), "nwords", 3)
-        same_x = reg(xl[0] == xl[1], "same_x", 1)
-        same_y = reg(yr[0] == yr[1], "same_y", 1)
-        sel_t = [reg(s, f"sel{k}_t", 2) for k, s in enumerate(sel)]
-        tx_t = [reg(x[:2], f"tx{k}_t") for k, x in enumerate(xs3)]
-        ty_t = [reg(y[:2], f"ty{k}_t") for k, y in enumerate(ys3)]
-        fu_t, fv_t = reg(fu3, "fu_t"), reg(fv3, "fv_t")
-        frac_t, first_t, last_t = (
-            reg(s, f"{n}_t") for s, n in ((frac3, "frac"), (first3, "first"), (last3, "last"))
-        )
-        tag_t = reg(tag3, "tag_t") if tw else None
+        nwords = reg(nwords5, "nwords")
+        same_x = reg(same_x5, "same_x")
+        same_y = reg(same_y5, "same_y")
+        sel_t = [reg(x, f"sel{k}_t") for k, x in enumerate(sel5)]
+        tx_t = [reg(x, f"tx{k}_t") for k, x in enumerate(tx5)]
+        ty_t = [reg(x, f"ty{k}_t") for k, x in enumerate(ty5)]
+        fu_t, fv_t = reg(fu5, "fu_t"), reg(fv5, "fv_t")
+        c_t = step(c5, "_t")
+        frac_t, first_t, last_t = c_t["frac"], c_t["first"], c_t["last"]
+        tag_t = c_t.get("tag")
 
         # ---------------------------------------------------------------- T1 -> T2
-        # T1 compares the tags it read; T2 acts on the registered result. A lookup leaves
-        # T2 only in a clock without a miss of its own, so no tag is written on the edge
-        # where T1's result moves into T2, and T1's compare is never stale.
-        tag_hit1 = Cat(*[tag_rd[k] == Cat(addr_t[k], Const(1, 1)) for k in range(4)])
+        # The tags T1 read are registered into T2 (block RAM data is late in the clock) and
+        # compared there. A lookup leaves T2 only in a clock without a miss of its own, so
+        # no tag is written on the edge where T1's tags move into T2: they are never stale.
         set1 = set_t
-        hit2 = reg(tag_hit1, "hit_t2", 4)
+        tag_q = [reg(x, f"tag{k}_t2") for k, x in enumerate(tag_rd)]
         addr_t = [reg(x, f"line_addr{k}_t2") for k, x in enumerate(addr_t)]
+        hit2 = Signal(4)
+        m.d.comb += hit2.eq(Cat(*[tag_q[k] == Cat(addr_t[k], Const(1, 1)) for k in range(4)]))
         set_t = [reg(x, f"set{k}_t2") for k, x in enumerate(set_t)]
         nwords, same_x, same_y = (
             reg(x, f"{n}_t2")
@@ -451,7 +486,9 @@ class TextureUnit(wiring.Component):
         hazards = Signal(4)
         for k in range(4):
             pushed = push & Cat(*[set_t[t] == set1[k] for t in range(4)]).any()
-            m.d.sync += hazards[k].eq(cam(Mux(front_en, set1[k], set_t[k])) | (front_en & pushed))
+            # both candidates searched in parallel: front_en (late) only picks one
+            entering = cam(set1[k]) | pushed
+            m.d.sync += hazards[k].eq(Mux(front_en, entering, cam(set_t[k])))
         hazard = Signal()
         m.d.comb += hazard.eq(hazards.bit_select(pick, 1))
         fill_room = Signal()
@@ -586,14 +623,15 @@ class TextureUnit(wiring.Component):
         first0, last0 = breg(first_q, "first_d0"), breg(last_q, "last_d0")
         tag0 = breg(tag_q, "tag_d0") if tw else None
 
-        # D1: per tap the block (DXT1) or word (RGBA) of its line, registered (the line
-        # store's read data is late in the clock), then the decode
+        # D1: the lines registered (block RAM data is late in the clock); then per tap the
+        # block (DXT1) or word (RGBA) of its line, into the decode
         tex = 1 + dl  # the stage where the 4 texels are valid
         texels = []
         for k, (a, b) in enumerate(TAPS):
-            line = rd[k]
-            block = breg(Mux(sel0[a][0], line[64:128], line[0:64]), f"block{k}_d1")
-            word = breg(line.word_select(sel0[a], 32), f"word{k}_d1")
+            line = breg(rd[k], f"line{k}_d1")
+            sel1 = breg(sel0[a], f"sel{k}_d1")
+            block = Mux(sel1[0], line[64:128], line[0:64])
+            word = line.word_select(sel1, 32)
             tx1 = breg(tx0[a], f"tx{k}_d1")
             ty1 = breg(ty0[b], f"ty{k}_d1")
             dec = decode_texel(m, bctl, block, tx1, ty1, self.dxt1_mode, self.alpha, f"tap{k}")
@@ -659,7 +697,7 @@ class TextureUnit(wiring.Component):
 
         # ---------------------------------------------------------------- counters
         busy = Signal()
-        busy_now = v1 | v2 | v3 | vt | vt2 | fill_busy | lq.r_rdy | Cat(*bvalid).any()
+        busy_now = v1 | v2 | v3 | v4 | v5 | vt | vt2 | fill_busy | lq.r_rdy | Cat(*bvalid).any()
         m.d.comb += busy.eq(busy_now)
         waiting = Signal()  # the queue head waits for its line fills
         m.d.comb += waiting.eq(lq.r_rdy & ~head_ready)

@@ -22,7 +22,7 @@ from model.fixed import FixedRangeError
 _COMMAND_MODULES = ("sim.cli_texture", "sim.cli_fpga")
 
 BACKENDS = ("model", "rtl", "fixed")
-ENGINES = ("pysim", "compiled")
+ENGINES = ("auto", "pysim", "compiled")
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -85,8 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--engine",
         choices=ENGINES,
-        default="pysim",
-        help="RTL simulator: Amaranth's pysim, or the compiled engine (rtl backend)",
+        default="auto",
+        help="RTL simulator: Amaranth's pysim, the compiled engine (Verilator), or auto: "
+        "pysim for frames up to 64x64 pixels a pass, compiled above (rtl backend)",
     )
     r.add_argument("--size", type=_parse_size, metavar="WxH", help="override the scene's size")
     r.add_argument(

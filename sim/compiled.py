@@ -20,10 +20,9 @@ transfer cycles and cycle counts. Payloads of any width work (Verilator ``VlWide
 Waveforms: ``run(..., vcd=path, vcd_window=(start, end))`` runs a second cached build
 with Verilator's VCD tracing (plain runs never pay for it) whose harness dumps only the
 cycles of the window, on the time axis and with the values of pysim's dump of the same
-window (:mod:`sim.vcd`). Build cost: a cached build is found by a quick key (the
-component's class, parameters and the package's source) without generating RTLIL, which
-takes seconds for the top; modules that differ only in their names (the copies of a
-``pipes`` top) are compiled once (:func:`merge_identical_modules`).
+window (:mod:`sim.vcd`). A cached build is found by a quick key (the component's class,
+parameters and the package's source) without generating RTLIL, which takes seconds for
+the top.
 
 Non-stream input ports are configuration: ``config={"name": value}`` holds them constant
 for the whole run (default: the port's init value). Non-stream output ports are sampled
@@ -563,7 +562,6 @@ class CompiledModel:
         component=None,
         opt: str = "-O2",
         trace: bool = False,
-        merge: bool = True,
     ):
         self.name = name
         self.exe = exe
@@ -575,7 +573,6 @@ class CompiledModel:
         self.trace = trace
         self._component = component
         self._opt = opt
-        self._merge = merge
         self._traced: CompiledModel | None = self if trace else None
 
     def traced(self, progress: bool = False) -> CompiledModel:
@@ -589,7 +586,6 @@ class CompiledModel:
                 progress=progress,
                 opt=self._opt,
                 trace=True,
-                merge=self._merge,
             )
         return self._traced
 
@@ -1002,85 +998,6 @@ def _verilog_from_rtlil(il_text: str) -> str:
     return verilog._convert_rtlil_text(il_text)
 
 
-_MODULE_RE = re.compile(r"^module\s+(\\\S+\s|[A-Za-z_][A-Za-z0-9_$]*)", re.M)
-_AUTO_RE = re.compile(r"(dump_module\$)(\d+)")
-
-
-def _module_blocks(text: str) -> list[tuple[str, int, int, int]]:
-    """(name, start, name_end, end) of every ``module ... endmodule`` (start includes the
-    ``(* ... *)`` attribute lines above it)."""
-    blocks = []
-    for m in _MODULE_RE.finditer(text):
-        start = m.start()
-        while start > 0:
-            prev = text.rfind("\n", 0, start - 1)
-            line = text[prev + 1 : start - 1]
-            if not (line.startswith("(*") and line.rstrip().endswith("*)")):
-                break
-            start = prev + 1
-        end = text.index("\nendmodule", m.end()) + len("\nendmodule")
-        blocks.append((m.group(1).strip(), start, m.end(), end))
-    return blocks
-
-
-def _shared_modules(text: str, min_chars: int = 20000) -> list[str]:
-    """Modules instantiated more than once (after merging)."""
-    names = re.findall(r"^\s+(\\\S+|[A-Za-z_]\w*)\s+[\\\w$.]+\s*\($", text, re.M)
-    # only big ones: Verilator's inlining of small modules costs little code
-    defined = {b[0] for b in _module_blocks(text) if b[3] - b[1] > min_chars}
-    counts: dict[str, int] = {}
-    for n in names:
-        if n in defined:
-            counts[n] = counts.get(n, 0) + 1
-    return sorted(n for n, c in counts.items() if c > 1)
-
-
-def merge_identical_modules(text: str, top: str) -> tuple[str, int]:
-    """Yosys-written Verilog with modules that differ only in their names merged into one
-    (-> ``(text, modules removed)``).
-
-    Amaranth writes one module per instance: the ``pipes`` copies of the fragment path are
-    N identical modules, which Verilator compiles N times. Merged, Verilator compiles the
-    pipe once and instantiates it N times; the instance names, hence the hierarchy and the
-    waveform scopes, stay the same. Yosys numbers its own ``dump_module$N`` registers
-    across the file: they are renumbered per module first (they are module-local)."""
-    out, pos = [], 0
-    for _name, _start, name_end, end in _module_blocks(text):
-        seen: dict[str, str] = {}
-
-        def local(m, seen=seen):
-            return m.group(1) + seen.setdefault(m.group(2), str(len(seen) + 1))
-
-        out += [text[pos:name_end], _AUTO_RE.sub(local, text[name_end:end])]
-        pos = end
-    text = "".join(out) + text[pos:]
-    removed = 0
-    while True:
-        first: dict[str, str] = {}
-        alias: dict[str, str] = {}
-        blocks = _module_blocks(text)
-        for name, _start, name_end, end in blocks:
-            if name.lstrip("\\") == top:
-                continue
-            alias_of = first.setdefault(text[name_end:end], name)
-            if alias_of != name:
-                alias[name] = alias_of
-        if not alias:
-            return text, removed
-        removed += len(alias)
-        out, pos = [], 0
-        for name, start, _name_end, end in blocks:
-            if name in alias:
-                out.append(text[pos:start])
-                pos = end
-        text = "".join(out) + text[pos:]
-        for old, new in alias.items():
-            if old.startswith("\\"):  # an escaped identifier ends at a blank
-                text = text.replace(old + " ", new + " ")
-            else:
-                text = re.sub(rf"(?<![\w$\\]){re.escape(old)}(?![\w$])", new, text)
-
-
 _DEFINES = [
     "-DVERILATOR=1",
     "-DVM_COVERAGE=0",
@@ -1098,6 +1015,8 @@ _DEFINES_TRACE = [
     for d in _DEFINES
 ]
 _RUNTIME_SOURCES = ("verilated.cpp", "verilated_threads.cpp")
+#: -O level of the generated code that is not run every cycle (see compile_component)
+_COLD_OPT = "-O1"
 _RUNTIME_SOURCES_TRACE = (*_RUNTIME_SOURCES, "verilated_vcd_c.cpp")
 
 
@@ -1313,7 +1232,7 @@ def _quick_file(quick: str) -> Path:
     return build_root() / "_quick" / quick
 
 
-def _quick_lookup(component, name, quick, opt, trace, merge) -> CompiledModel | None:
+def _quick_lookup(component, name, quick, opt, trace) -> CompiledModel | None:
     if quick is None:
         return None
     try:
@@ -1329,7 +1248,7 @@ def _quick_lookup(component, name, quick, opt, trace, merge) -> CompiledModel | 
     except AkcelError:
         return None
     _mark_elaborated(component)
-    return CompiledModel(name, exe, lay, folder, False, component, opt, trace, merge)
+    return CompiledModel(name, exe, lay, folder, False, component, opt, trace)
 
 
 def _mark_elaborated(obj, depth: int = 0) -> None:
@@ -1369,7 +1288,6 @@ def compile_component(
     progress: bool = False,
     opt: str = "-O2",
     trace: bool = False,
-    merge: bool = True,
 ) -> CompiledModel:
     """Verilate ``component`` (a ``wiring.Component`` with stream ports) once; cached.
 
@@ -1379,13 +1297,11 @@ def compile_component(
     the model and harness (1-3 s for a block); Verilator's runtime is compiled once.
     ``trace=True`` builds (and caches separately) a variant with VCD tracing, which
     :meth:`CompiledModel.run` uses when given ``vcd=``; it builds it on demand itself.
-    ``merge``: compile modules that differ only in name once (:func:`merge_identical_modules`:
-    the copies of a ``pipes`` top), which divides their build time by the copies.
     """
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name) or name == _SHELL_TOP:
         raise AkcelError(f"compile_component: {name!r} is not a usable Verilog module name")
-    quick = _quick_key(component, name, opt + ("" if merge else "|nomerge"), trace)
-    hit = _quick_lookup(component, name, quick, opt, trace, merge)
+    quick = _quick_key(component, name, opt, trace)
+    hit = _quick_lookup(component, name, quick, opt, trace)
     if hit is not None:
         return hit
     il_text = _rtlil(component, name)
@@ -1396,8 +1312,6 @@ def compile_component(
         key.update(part.encode())
     if trace:
         key.update(f"|trace-vcd{_TRACE_VERSION}".encode())
-    if not merge:
-        key.update(b"|no-merge")
     digest = key.hexdigest()[:20]
     root = build_root()
     final = root / f"{name}-{digest}"
@@ -1409,14 +1323,12 @@ def compile_component(
             verilog_text = (final / f"{name}.v").read_text()
             lay = _plan(component, verilog_text, name)
             _quick_store(quick, final)
-            return CompiledModel(name, exe, lay, final, False, component, opt, trace, merge)
+            return CompiledModel(name, exe, lay, final, False, component, opt, trace)
         _check_build_tools()
         t0 = time.perf_counter()
         if progress:
             print(f"akcel: building the compiled model of {name} (Verilator)...", flush=True)
         verilog_text = _verilog_from_rtlil(il_text)
-        if merge:
-            verilog_text, _merged = merge_identical_modules(verilog_text, name)
         lay = _plan(component, verilog_text, name)
         includes = _include_dirs(argv, env)
         runtime = _runtime_objects(root, includes, version, trace)
@@ -1426,12 +1338,6 @@ def compile_component(
             (tmp / f"{name}.v").write_text(verilog_text)
             (tmp / "shell.v").write_text(_shell_verilog(name, lay.ports))
             (tmp / "harness.cc").write_text(_harness_cpp(lay, trace))
-            vlt = []
-            shared = _shared_modules(verilog_text) if os.environ.get("AKCEL_NO_INLINE") else []
-            if shared:
-                lines = "".join(f'no_inline -module "{m.lstrip(chr(92))}"\n' for m in shared)
-                (tmp / "shared.vlt").write_text("`verilator_config\n" + lines)
-                vlt = ["shared.vlt"]
             verilate = [
                 *argv,
                 "--cc",
@@ -1449,7 +1355,6 @@ def compile_component(
                 _SHELL_TOP,
                 "--Mdir",
                 "obj",
-                *vlt,
                 "shell.v",
                 f"{name}.v",
             ]
@@ -1460,29 +1365,41 @@ def compile_component(
                     f"{name}: Verilator rejected the Verilog (log: {log}): "
                     + _errors(proc.stdout + proc.stderr)
                 )
-            # one translation unit: the generated model files and the harness
+            # two translation units compiled side by side: the per-cycle code with the
+            # harness at ``opt``, and the code that runs once or only while dumping
+            # (Verilator's __Slow and __Trace files, most of a tracing build) at -O1
             sources = sorted(p.name for p in (tmp / "obj").glob(f"V{_SHELL_TOP}*.cpp"))
-            unity = "".join(f'#include "{src}"\n' for src in sources)
-            (tmp / "obj" / "model_all.cpp").write_text(unity + '#include "../harness.cc"\n')
-            compile_cmd = [
-                _cxx(),
-                opt,
-                "-Iobj",
-                *includes,
-                *(_DEFINES_TRACE if trace else _DEFINES),
-                "obj/model_all.cpp",
-                *map(str, runtime),
-                "-o",
-                "sim",
-                "-pthread",
+            cold = [s for s in sources if "__Slow" in s or "__Trace" in s]
+            hot = [s for s in sources if s not in cold]
+            units = [
+                ("model_hot", hot, opt, '#include "../harness.cc"\n'),
+                ("model_cold", cold, _COLD_OPT, ""),
             ]
-            proc = subprocess.run(compile_cmd, cwd=tmp, capture_output=True, text=True)
+            defines = _DEFINES_TRACE if trace else _DEFINES
+            commands, procs = [], []
+            for unit, files, level, tail in units:
+                text = "".join(f'#include "{src}"\n' for src in files) + tail
+                (tmp / "obj" / f"{unit}.cpp").write_text(text)
+                cmd = [_cxx(), level, "-Iobj", *includes, *defines, "-c", f"obj/{unit}.cpp"]
+                cmd += ["-o", f"obj/{unit}.o"]
+                commands.append(cmd)
+                procs.append(subprocess.Popen(cmd, cwd=tmp, stderr=subprocess.PIPE, text=True))
+            errors = [p.communicate()[1] for p in procs]
+            link = [_cxx(), *(f"obj/{u[0]}.o" for u in units), *map(str, runtime)]
+            link += ["-o", "sim", "-pthread"]
+            if all(p.returncode == 0 for p in procs):
+                proc = subprocess.run(link, cwd=tmp, capture_output=True, text=True)
+                errors.append(proc.stdout + proc.stderr)
+                ok = proc.returncode == 0
+            else:
+                ok = False
             with open(log, "a") as fh:
-                fh.write(" ".join(compile_cmd) + "\n" + proc.stdout + proc.stderr)
-            if proc.returncode != 0 or not (tmp / "sim").exists():
+                for cmd, err in zip([*commands, link], errors):
+                    fh.write(" ".join(cmd) + "\n" + err)
+            if not ok or not (tmp / "sim").exists():
                 raise CompileError(
                     f"{name}: compiling the Verilated model failed (log: {log}):"
-                    " " + _errors(proc.stdout + proc.stderr)
+                    " " + _errors("".join(errors))
                 )
             shutil.rmtree(tmp / "obj", ignore_errors=True)  # keep the cache small
             (tmp / "build_seconds.txt").write_text(f"{time.perf_counter() - t0:.2f}\n")
@@ -1494,7 +1411,7 @@ def compile_component(
             if tmp.exists() and not log.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
             raise
-        return CompiledModel(name, exe, lay, final, True, component, opt, trace, merge)
+        return CompiledModel(name, exe, lay, final, True, component, opt, trace)
 
 
 def _errors(text: str) -> str:

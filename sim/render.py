@@ -99,13 +99,20 @@ def render_command(args) -> int:
         result = mod.render_fixed(scene)
     else:
         mod = rtl_path_for(scene)
+        engine = args.engine
+        if engine == "auto":
+            pixels = scene.width * scene.height
+            engine = "pysim" if pixels <= 64 * 64 else "compiled"
+        vcd_window = args.vcd_window
+        if args.vcd and vcd_window is None:
+            vcd_window = "0:2000"
         result = mod.render(
             scene,
-            engine=args.engine,
+            engine=engine,
             pipes=args.pipes,
             progress=not args.no_progress,
             vcd=args.vcd,
-            vcd_window=args.vcd_window,
+            vcd_window=vcd_window,
         )
     result.scene = scene.name
     report = write_render(result, out)

@@ -1,5 +1,7 @@
-"""`akcel render bump_sphere --backend rtl` end to end: files, report.json, PSNR >= 40 dB,
-and one-line errors for scenes the bump path cannot run."""
+"""The bump path (:func:`sim.rtl_bump.render`: the lighting unit alone, fed the model
+pipeline's fragments) end to end: files, report fields, PSNR >= 40 dB; and one-line CLI
+errors for bump scenes the accelerator top cannot run (`akcel render` now takes every
+scene through the whole top, sim.rtl_pipeline)."""
 
 import json
 from pathlib import Path
@@ -14,6 +16,18 @@ def render_rtl(tmp_path, *args):
     out = tmp_path / "out"
     code = main(["render", *args, "--backend", "rtl", "--no-progress", "--out", str(out)])
     return code, out
+
+
+def render_block(tmp_path, name, size=None, aa=None, engine="pysim"):
+    """The lighting-unit block path, written like ``akcel render`` writes a frame."""
+    from model.scenes import load_scene
+    from sim.report import write_render
+    from sim.rtl_bump import render
+
+    out = tmp_path / "out"
+    res = render(load_scene(name, size=size, aa=aa), engine=engine, progress=False)
+    write_render(res, out)
+    return 0, out
 
 
 def check_report(out: Path, min_fragments: int):
@@ -36,7 +50,7 @@ def test_bump_scene_is_listed():
 
 
 def test_cli_render_bump_scene_small(tmp_path):
-    code, out = render_rtl(tmp_path, "bump_sphere", "--size", "32x24")
+    code, out = render_block(tmp_path, "bump_sphere", size=(32, 24))
     assert code == 0
     rep = check_report(out, min_fragments=300)
     assert rep["width"] == 32 and rep["height"] == 24
@@ -55,7 +69,6 @@ def bad_scene(tmp_path, edit):
     [
         (lambda o: o["lights"][0].update(attenuation=[1, 0, 0.1]), "attenuation"),
         (lambda o: o["materials"]["stone"].update(diffuse=[3, 3, 3]), "mat_diffuse"),
-        (lambda o: o["meshes"][1].update(shading="gouraud"), "gouraud"),
         (lambda o: o["lights"].extend([o["lights"][0]] * 3), "5 lights"),
     ],
 )
@@ -68,7 +81,7 @@ def test_cli_errors_are_one_line(tmp_path, capsys, edit, message):
 
 @pytest.mark.slow
 def test_cli_render_bump_scene_full_size_compiled(tmp_path):
-    code, out = render_rtl(tmp_path, "bump_sphere", "--engine", "compiled")
+    code, out = render_block(tmp_path, "bump_sphere", engine="compiled")
     assert code == 0
     rep = check_report(out, min_fragments=8000)
     assert rep["width"] == 160 and rep["engine"] == "compiled"
@@ -87,7 +100,7 @@ def test_pysim_and_compiled_frames_are_identical():
 
 
 def test_cli_render_bump_scene_with_aa_passes(tmp_path):
-    code, out = render_rtl(tmp_path, "bump_sphere", "--size", "20x15", "--aa", "rgss2")
+    code, out = render_block(tmp_path, "bump_sphere", size=(20, 15), aa="rgss2")
     assert code == 0
     rep = check_report(out, min_fragments=2 * 100)
     assert rep["passes"] == 2 and rep["draws"] == 4  # 2 passes x 2 materials

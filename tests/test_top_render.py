@@ -138,15 +138,16 @@ def test_fixed_model_psnr_builtin_scenes():
 
 def test_supports_and_errors():
     assert rp.supports(load_scene("gouraud_tri"))
-    assert not rp.supports(load_scene("aa_lines"))
-    assert not rp.supports(SimpleNamespace(aa="none", name="not a HwScene"))
+    assert rp.supports(load_scene("aa_lines"))  # AA passes: the accumulation unit
+    assert rp.supports(load_scene("demo"))  # full scenes: the full top
+    assert not rp.supports(SimpleNamespace(aa="none", name="not a scene"))
     scene = load_scene("gouraud_tri", size=(8, 6))
     with pytest.raises(AkcelError, match="engine"):
         rp.run_top(plan_pass(scene), engine="spice")
     with pytest.raises(AkcelError, match="pipes"):
         rp.render(scene, pipes=3, progress=False)
-    with pytest.raises(AkcelError, match="without AA"):
-        rp.render_fixed(load_scene("aa_lines"))
+    with pytest.raises(AkcelError, match="not a scene"):
+        rp.render_fixed(SimpleNamespace(aa="none", name="thing"))
 
 
 def _compiled_available() -> bool:
