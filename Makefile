@@ -16,15 +16,12 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-# The demo scene itself (textures, bump, lighting, AA) renders through the golden model until
-# the accelerator top carries the texture and lighting units (issue 7); the three RTL paths
-# that exist render their scenes cycle by cycle on the compiled engine, each with golden.png,
-# diff.png and report.json beside the RTL's frame.png.
+# The demo scene through the whole accelerator top (texture units reading DXT1 mip chains from
+# the board memory, lighting unit, combine, pixel engine, accumulation unit for the rgss4
+# passes) on the compiled engine: frame.png (RTL), golden.png (float model), diff.png,
+# report.json / report.csv. The first run builds the Verilator model (cached in build/).
 demo: $(STAMP)
-	$(BIN)/akcel render demo --backend model --out out/demo
-	$(BIN)/akcel render gouraud --backend rtl --engine compiled --out out/gouraud
-	$(BIN)/akcel render bump_sphere --backend rtl --engine compiled --out out/bump_sphere
-	$(BIN)/akcel render aa_lines --backend rtl --engine compiled --out out/aa_lines
+	$(BIN)/akcel render demo --backend rtl --engine compiled --out out/demo
 
 test: $(STAMP)
 	$(BIN)/pytest -n 2 -m "not slow" -q

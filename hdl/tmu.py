@@ -3,13 +3,14 @@ decode and nearest / bilinear / trilinear filtering, bit-exact to :mod:`model.tm
 
 Data flow::
 
-    i --> S1 level --> S2 scale, level offset --> S3 wrap/clamp, row base
-      --> T line addresses, sets, tags --(misses: tag written, line fill queued)--> mem
-      --> lookup queue (waits for its fills) --> D0 line read --> DXT1 decode (4 lanes)
-      / RGBA unpack --> 9 filter stages (bilinear, then the trilinear lerp) --> o
+    i --> P1 level --> P2 level size --> P3 u*w, v*h (shifts), level offset --> P4 wrap/clamp
+      --> P5 line offsets, sets --> T1 tag read --> T2 tag compare; per missing line: tag
+      written, fill queued (fills: reads back to back on ``mem``, words into the line store)
+      --> lookup queue (waits for its fills) --> D0 line read --> D1 --> DXT1 decode
+      (4 lanes) / RGBA unpack --> 9 filter stages (bilinear, then the trilinear lerp) --> o
 
-The front (S1..T) stalls only when a miss cannot be queued; the back (D0..o) only on
-``o.ready``; the lookup queue between them hides the memory latency.
+The front (P1..T2) stalls only when a miss cannot be queued or the queue is full; the
+back (D0..o) only on ``o.ready``; the lookup queue between them hides memory latency.
 """
 
 from __future__ import annotations
@@ -172,9 +173,10 @@ class TextureUnit(wiring.Component):
     Counters ``Out(32)``: :data:`TMU_COUNTERS`.
 
     Arithmetic: :mod:`model.tmu_int` (bit-exact). Latency with every line present:
-    :attr:`latency` = 17 + ``decoder_latency(dxt1_mode)`` clocks (S1 level, S2 scale +
-    level offset, S3 wrap/clamp + row base, T1 tag compare, T2 misses, the lookup queue,
-    D0 line read, D1 block/word select, the DXT1 decode (4 lanes, one per tap; RGBA8888
+    :attr:`latency` = 19 + ``decoder_latency(dxt1_mode)`` clocks (P1 level, P2 level size
+    and offset clamps, P3 scale + offset patterns, P4 wrap/clamp + offset, P5 line
+    offsets + sets, T1 tag read, T2 tag compare + misses, the lookup queue, D0 line read,
+    D1 line register, the DXT1 decode (4 lanes, one per tap; RGBA8888
     words wait alongside), 9 filter stages). Throughput
     one lookup per clock (nearest / bilinear: one fragment per clock; trilinear: two
     lookups, one fragment per two clocks) while the cache hits.

@@ -251,7 +251,7 @@ def simulate(
             memory = BoardMemoryConfig(**{**memory.__dict__, "row_miss_cycles": 0})
         from .compiled import MemoryImage, compile_component
 
-        model = compile_component(dut, name, progress=progress)
+        model = compile_component(dut, name, progress=progress, trace=bool(vcd))
         t0 = time.perf_counter()
         image = MemoryImage(words, memory.memory_config(4), memory_init)
         kw = {}
@@ -314,9 +314,7 @@ def simulate(
             for n in names:
                 raw[n] = int(ctx.get(getattr(dut, n)))
 
-        kw = {"vcd": vcd}
-        if vcd and vcd_window is not None:
-            kw["vcd_window"] = vcd_window
+        kw = {"vcd": vcd, "vcd_window": vcd_window if vcd else None}
         try:
             run_streams(
                 dut,

@@ -117,6 +117,7 @@ def run_streams(
     extra_processes: Sequence[Callable] = (),
     finish: Callable | None = None,
     vcd_window: tuple[int, int] | str | None = None,
+    scramble_gaps: bool = False,
 ) -> StreamRun:
     """Simulate ``dut`` with streams ``inputs`` (port name -> payload ints) and collect
     ``outputs`` (port name -> expected item count).
@@ -135,6 +136,9 @@ def run_streams(
     ``vcd``: write a waveform (VCD) of the run there; ``vcd_window=(start, end)`` (or
     ``"START:END"``) keeps only the cycles ``start <= c < end`` (:mod:`sim.vcd`: Amaranth
     dumps the whole run to a temporary file beside ``vcd``, then it is cut).
+    ``scramble_gaps``: drive random payload bits on an input while its ``valid`` is low
+    (as a real producer may), so a block that looks at the payload of an invalid item fails
+    (default: the last item is held; the timing of valid and ready is the same either way).
     """
     window = None
     if vcd_window is not None:
@@ -181,15 +185,17 @@ def run_streams(
         port = getattr(dut, name)
         r = random.Random(seeds[name])
 
+        payload = port.payload.as_value() if hasattr(port.payload, "as_value") else port.payload
+        junk = random.Random(seeds[name] + 1)  # its own generator: the gap timing is unchanged
+
         async def feeder(ctx):
             await wait_setup(ctx)
             for item in items:
                 while valid_prob < 1.0 and r.random() >= valid_prob:
+                    if scramble_gaps:
+                        ctx.set(payload, junk.getrandbits(len(payload)))
                     await ctx.tick()
-                ctx.set(
-                    port.payload.as_value() if hasattr(port.payload, "as_value") else port.payload,
-                    item,
-                )
+                ctx.set(payload, item)
                 ctx.set(port.valid, 1)
                 # wait for the transfer edge, but give up at the deadline so that a block
                 # that stops accepting input fails the run instead of hanging it
@@ -202,6 +208,8 @@ def run_streams(
                         return
                 result.in_cycles[name].append(state["cycle"])
                 ctx.set(port.valid, 0)
+                if scramble_gaps:
+                    ctx.set(payload, junk.getrandbits(len(payload)))
             state["inputs_done"] += 1
 
         return feeder

@@ -114,6 +114,7 @@ def run_pixel_rtl(
         valid_prob=valid_prob,
         extra_processes=[dm.process, cm.process],
         finish=finish,
+        scramble_gaps=True,  # the engine must not look at the payload of an invalid item
     )
     assert out["done"], "pixel engine did not drain"
     return PixelRun(

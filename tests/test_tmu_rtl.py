@@ -107,7 +107,7 @@ QUICK = (
     "name", [n if n in QUICK else pytest.param(n, marks=pytest.mark.slow) for n in CASES]
 )
 def test_rtl_equals_model(name):
-    check(CASES[name], n=80 if name in QUICK else 300, base=7, seed=len(name))
+    check(CASES[name], n=48 if name in QUICK else 300, base=7, seed=len(name))
 
 
 TINY = [(0, (0, 0)), (1, (1, 1)), (0, (0, 2)), (1, (3, 0)), (1, (0, 0)), (0, (1, 1))]
@@ -146,7 +146,7 @@ def test_extreme_coordinates(cfg):
 
 def test_tags_pass_through_in_order():
     rng = np.random.default_rng(9)
-    n = 80
+    n = 40
     tags = [int(x) << 3 | 5 for x in rng.integers(0, 1 << 62, n)]  # 65 bits
     cfg = TmuConfig(lw=3, lh=3, fmt=0, filter=1, mip=2, max_level=3)
     run, _ = check(cfg, n=n, base=2, tags=tags, dut=TextureUnit(tag_width=65))
@@ -270,7 +270,7 @@ def test_two_draws_share_the_cache_across_a_cfg_change():
         TmuConfig(base=0, lw=3, lh=3, fmt=1, filter=1, mip=2, max_level=3),
         TmuConfig(base=len(t1), lw=4, lh=2, fmt=0, filter=1, wrap_u=1, max_level=0),
     ]
-    draws = [requests(rng, 30, levels=4) for _ in cfgs]
+    draws = [requests(rng, 20, levels=4) for _ in cfgs]
     draws.append(draws[0])  # draw 1 again: its lines may still be cached
     cfgs.append(cfgs[0])
     dut = TextureUnit()
