@@ -82,6 +82,13 @@ def speed(args):
         )
 
 
+def _child_cpu() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def build_times(args, trace: bool):
     from hdl.top import AcceleratorTop, MultiPipeTop
     from sim.compiled import compile_component
@@ -96,13 +103,15 @@ def build_times(args, trace: bool):
     tmp = tempfile.mkdtemp(prefix="akcel_bench_build_")
     os.environ["AKCEL_BUILD_DIR"] = tmp
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _child_cpu()
         model = compile_component(dut(), name, trace=trace)
-        cold = time.perf_counter() - t0
+        cold, cold_cpu = time.perf_counter() - t0, _child_cpu() - c0
         shutil.rmtree(model.build_dir)  # an RTL change: the runtime stays, the model goes
-        t0 = time.perf_counter()
+        for f in (Path(tmp) / "compiled" / "_quick").glob("*"):
+            f.unlink()
+        t0, c0 = time.perf_counter(), _child_cpu()
         model = compile_component(dut(), name, trace=trace)
-        rebuild = time.perf_counter() - t0
+        rebuild, rebuild_cpu = time.perf_counter() - t0, _child_cpu() - c0
         t0 = time.perf_counter()
         compile_component(dut(), name, trace=trace)
         cached = time.perf_counter() - t0
@@ -113,93 +122,70 @@ def build_times(args, trace: bool):
         else:
             os.environ["AKCEL_BUILD_DIR"] = old
     print(
-        f"== {kind} build of {name}: cold {cold:.1f} s, after an RTL change {rebuild:.1f} s, "
-        f"cached {cached:.2f} s (cached = elaboration + RTLIL + hash)"
+        f"== {kind} build of {name}: cold {cold:.1f} s ({cold_cpu:.1f} s CPU of Verilator "
+        f"and g++), after an RTL change {rebuild:.1f} s ({rebuild_cpu:.1f} s CPU), "
+        f"cached {cached:.2f} s (quick key)"
     )
 
 
 def waveform_cost(args):
+    """Seconds of a run without and with a dump of cycles 100:600, both engines."""
+    from hdl.top import AcceleratorTop
+    from sim.compiled import run_engine
+    from sim.memory import MemoryModel
+
     size = _size(args.small)
-    print(f"== windowed waveform cost, {size[0]}x{size[1]}")
+    plan = plan_pass(load_scene("gouraud_fan", size=size))
+    print(f"== windowed waveform (cycles 100:600), Gouraud top {size[0]}x{size[1]}")
     with tempfile.TemporaryDirectory() as tmp:
         for engine in ("pysim", "compiled"):
-            _run, wall_plain = run_frame(size, engine, args.pipes)
-            path = Path(tmp) / f"{engine}.vcd"
-            plan = plan_pass(load_scene("gouraud_fan", size=size), pipes=args.pipes)
-            if engine == "compiled":
-                from hdl.top import AcceleratorTop
-                from sim.compiled import MemoryImage, compile_component
-
-                model = compile_component(AcceleratorTop(plan.fmt), "akcel_top1", trace=True)
-                img = MemoryImage(plan.layout.words, MEMORY.memory_config(4), plan.memory_init)
-                t0 = time.perf_counter()
-                run = model.run(
-                    {"cmd": plan.pipe_words[0]},
-                    {},
-                    memories={"ext": img},
-                    wait_for={"idle": 1},
-                    max_cycles=10**7,
-                    vcd=str(path),
-                    vcd_window=(100, 600),
-                )
-                wall = time.perf_counter() - t0
-                t0 = time.perf_counter()
-                model.run(
-                    {"cmd": plan.pipe_words[0]},
-                    {},
-                    memories={"ext": img},
-                    wait_for={"idle": 1},
-                    max_cycles=10**7,
-                )
-                no_dump = time.perf_counter() - t0
-                print(
-                    f" compiled: tracing build {no_dump:.3f} s without a dump, "
-                    f"{wall:.3f} s with cycles 100:600 ({path.stat().st_size / 1e6:.2f} MB); "
-                    f"plain build {wall_plain:.3f} s (call)"
-                )
-            else:
-                from hdl.top import AcceleratorTop
-                from sim.board_memory import BoardMemory
-                from sim.streams import run_streams
-
+            times = []
+            for vcd in (None, str(Path(tmp) / f"{engine}.vcd")):
                 dut = AcceleratorTop(plan.fmt)
-                mem = BoardMemory(
-                    dut.ext, plan.layout.words, MEMORY, init=plan.memory_init.astype(np.uint64)
-                )
-
-                async def finish(ctx, dut=dut, n=len(plan.pipe_words[0])):
-                    taken = 0
-                    while True:
-                        v, r, idle = (
-                            await ctx.tick().sample(dut.cmd.valid, dut.cmd.ready, dut.idle)
-                        )[-3:]
-                        taken += int(v and r)
-                        if taken == n and idle:
-                            return
-
+                init = plan.memory_init.astype(np.uint64)
+                mem = MemoryModel(dut.ext, plan.layout.words, MEMORY.memory_config(4), init=init)
+                extra = {"vcd": vcd, "vcd_window": (100, 600)} if vcd else {}
+                if engine == "compiled":  # build both variants first: time runs only
+                    run_engine(
+                        engine,
+                        dut,
+                        {"cmd": plan.pipe_words[0]},
+                        {},
+                        name="akcel_top1",
+                        memories=[mem],
+                        wait_for={"idle": 1},
+                        max_cycles=10**7,
+                        **extra,
+                    )
+                    dut = AcceleratorTop(plan.fmt)
+                    mem = MemoryModel(
+                        dut.ext, plan.layout.words, MEMORY.memory_config(4), init=init
+                    )
                 t0 = time.perf_counter()
-                run_streams(
+                run = run_engine(
+                    engine,
                     dut,
                     {"cmd": plan.pipe_words[0]},
                     {},
-                    extra_processes=[mem.process],
-                    finish=finish,
-                    vcd=str(path),
-                    vcd_window=(100, 600),
+                    name="akcel_top1",
+                    memories=[mem],
+                    wait_for={"idle": 1},
+                    max_cycles=10**7,
+                    **extra,
                 )
                 wall = time.perf_counter() - t0
-                print(
-                    f"    pysim: {wall:.2f} s with cycles 100:600 "
-                    f"({path.stat().st_size / 1e6:.2f} MB), {wall_plain:.2f} s without"
-                )
+                times.append(getattr(run, "seconds", 0.0) or wall)
+            mb = (Path(tmp) / f"{engine}.vcd").stat().st_size / 1e6
+            print(
+                f"{engine:>9}: {run.cycles} cycles, {times[0]:.3f} s without a dump, "
+                f"{times[1]:.3f} s with the window ({mb:.2f} MB)"
+            )
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--small", default="24x18", help="the frame both engines run (WxH)")
-    ap.add_argument(
-        "--big", nargs="*", default=["320x240", "640x480"], help="compiled-only frames"
-    )
+    ap.add_argument("--big", nargs="*", default=["320x240", "640x480"], help="compiled-only frames")
     ap.add_argument("--pipes", type=int, default=1, choices=(1, 2, 4))
     ap.add_argument("--no-build", action="store_true", help="skip the build-time figures")
     ap.add_argument("--trace", action="store_true", help="also the tracing build and dumps")

@@ -136,9 +136,10 @@ class PixelEngine(wiring.Component):
     ``base + y*stride + x`` (halved for 16-bit pixels) and the hazard match vector, E3
     (the hazard OR gets a clock of its own), then issue (reads requested; the fragment
     enters an in-flight queue of ``queue_depth`` entries); once its read data is back (any
-    memory latency): R1 depth compare and colour unpack, R2 blend products (registered
-    multiplies), R3/R4 exact ``/255``, R5/R6 RGB565 quantization (dither or round), R7
-    word/mask packing, which presents the writes. Skid registers (no added latency) sit
+    memory latency): R1 depth compare (less, equal) and colour unpack, R2 the depth
+    function's verdict and the blend products (registered multiplies), R3/R4 exact
+    ``/255``, R5/R6 RGB565 quantization (dither or round), R7 word/mask packing, which
+    presents the writes. Skid registers (no added latency) sit
     before the issue decision and before the write requests, so neither the late issue
     decision nor the memory's ``ready`` reaches a pipeline's shared enable; ``i.ready`` is
     a function of registers only. With memory answering in ``L`` cycles: ``L + 11``
@@ -479,14 +480,18 @@ class PixelEngine(wiring.Component):
         # hazard clears one clock late, never early.
         stay_e2 = ~skid.valid
         e3_next = skid.held & e_out.valid
-        stay_match = Mux(stay_e2, e2_match, cand["match"])
-        next_match = Mux(e3_next, e3_match, e2_match)
         e2_valid = ectl.valid[1]
+        # one OR over live slots per waiting stage, then pick: the picks stay out of the
+        # 32-wide trees (kept, so they are not merged back into one tree behind a mux)
+        live = {}
+        for name, vec in (("held", skid.regs["match"]), ("e3", e3_match), ("e2", e2_match)):
+            live[name] = Signal(name=f"{name}_hits_live_slot", attrs={"keep": 1})
+            m.d.comb += live[name].eq((vec & cam_valid).any())
         for reg, stay, after_issue in (
             (
                 hazard_match,
-                (stay_match & cam_valid).any(),
-                (next_match & cam_valid).any() | Mux(e3_next, held_same_e3, cand_same_e2),
+                Mux(skid.held, live["held"], Mux(e_out.valid, live["e3"], live["e2"])),
+                Mux(e3_next, live["e3"] | held_same_e3, live["e2"] | cand_same_e2),
             ),
             (c_valid, skid.valid | e2_valid, e3_next | e2_valid),
             (
@@ -507,38 +512,25 @@ class PixelEngine(wiring.Component):
             m.d.comb += [stay_net.eq(stay), issue_net.eq(after_issue)]
             m.d.sync += reg.eq(Mux(issue, issue_net, stay_net))
 
-        # ---- R1: depth compare, destination colour unpack ---------------------------
+        # ---- R1: depth compare (less / equal registered; the function picks in R2),
+        # destination colour unpack ----------------------------------------------------
         zword = zresp.r_data
         z_old = Mux(h.zsel, zword[16:32], zword[0:16]) if zb == 16 else zword[0:24]
-        z_new = h.z
-        passed = Signal()
-        with m.Switch(h.flags.depth_func):
-            for code, expr in enumerate(
-                (
-                    Const(0, 1),
-                    z_new < z_old,
-                    z_new == z_old,
-                    z_new <= z_old,
-                    z_new > z_old,
-                    z_new != z_old,
-                    z_new >= z_old,
-                    Const(1, 1),
-                )
-            ):
-                with m.Case(code):
-                    m.d.comb += passed.eq(expr)
+        r1_less = Signal()
+        r1_equal = Signal()
+        with m.If(rctl.en):
+            m.d.sync += [r1_less.eq(h.z < z_old), r1_equal.eq(h.z == z_old)]
         cword = Mux(h.flags.interleave, zword, cresp.r_data) if zb == 16 else cresp.r_data
         half = Mux(h.csel, cword[16:32], cword[0:16])
         dst_r5, dst_g6, dst_b5 = half[11:16], half[5:11], half[0:5]
         dst565 = [Cat(dst_r5[2:5], dst_r5), Cat(dst_g6[4:6], dst_g6), Cat(dst_b5[2:5], dst_b5)]
         dst888 = [cword[16:24], cword[8:16], cword[0:8]]
-        r1_pass = Signal()
         r1_dst = [Signal(8, name=f"r1_dst_{c}") for c in "rgb"]
         r1_a = Signal(8)  # source weight: alpha when blending, else 255 (src passes exactly)
         r1_inv_a = Signal(8)
         a_eff = Mux(h.flags.blend, h.color[24:32], 255)
         with m.If(rctl.en):
-            m.d.sync += [r1_pass.eq(passed), r1_a.eq(a_eff), r1_inv_a.eq(255 - a_eff)]
+            m.d.sync += [r1_a.eq(a_eff), r1_inv_a.eq(255 - a_eff)]
             for k in range(3):
                 m.d.sync += r1_dst[k].eq(Mux(h.flags.color_format, dst888[k], dst565[k]))
         r1 = delay(m, rctl, h, 1, "r1")
@@ -551,7 +543,17 @@ class PixelEngine(wiring.Component):
             for k in range(3):
                 m.d.sync += [r2_ps[k].eq(src1[k] * r1_a), r2_pd[k].eq(r1_dst[k] * r1_inv_a)]
         r2 = delay(m, rctl, r1, 1, "r2")
-        r2_pass = delay(m, rctl, r1_pass, 1, "r2_pass")
+        lt, eq = r1_less, r1_equal
+        passed = Signal()
+        with m.Switch(r1.flags.depth_func):
+            for code, expr in enumerate(
+                (Const(0, 1), lt, eq, lt | eq, ~(lt | eq), ~eq, ~lt, Const(1, 1))
+            ):
+                with m.Case(code):
+                    m.d.comb += passed.eq(expr)
+        r2_pass = Signal()
+        with m.If(rctl.en):
+            m.d.sync += r2_pass.eq(passed)
 
         # ---- R3, R4: exact round(sum / 255) ----------------------------------------
         r3_t = [Signal(17, name=f"r3_t_{c}") for c in "rgb"]
@@ -686,7 +688,7 @@ class PixelEngine(wiring.Component):
         m.d.comb += self.idle.eq(~busy)
         with m.If(self.i.valid & self.i.ready):
             m.d.sync += st.fragments_in.eq(st.fragments_in + 1)
-        with m.If(rctl.en & rctl.valid[0] & r1_pass):
+        with m.If(rctl.en & rctl.valid[1] & r2_pass):
             m.d.sync += st.depth_passed.eq(st.depth_passed + 1)
         with m.If(retire & wc["wrote_c"]):
             m.d.sync += st.written.eq(st.written + 1)

@@ -36,6 +36,9 @@ class Block:
     #: function of the other keyword arguments giving the ones that cannot come from the
     #: command line (e.g. the sampler's texture contents), or None
     derived: object = None
+    #: function of no arguments giving entries to record among the parameters (readable
+    #: forms of derived ones, e.g. the top's TopConfig), or None
+    shown: object = None
 
     def load(self) -> type:
         """Import the block's class, or raise :class:`RegistryError` saying why not."""
@@ -74,6 +77,8 @@ class Block:
             if p.default is not inspect.Parameter.empty:
                 out[k] = p.default
         out.update(self.params)
+        if self.shown is not None:
+            out.update(self.shown())
         return out
 
     def build(self, params: dict | str | None = None):
@@ -109,7 +114,29 @@ def _sampler_texture(kwargs: dict) -> dict:
     return {"blocks": blocks * np.uint64(2) + np.uint64(1)}
 
 
-#: every block by command-line name. ``top`` is the whole accelerator (issue 7).
+def _full_top_config():
+    """The TopConfig every full scene renders with: two texture units, two Blinn lights,
+    accumulation unit (AA sums up to 16 passes)."""
+    from hdl.top import TopConfig
+
+    return TopConfig(tmus=2, lights=2, specular="blinn", accum=True, accum_max_weight=16)
+
+
+def _gouraud_top_config():
+    """The Gouraud-only top: rasterizer -> combine -> pixel engine, no texture units."""
+    from hdl.top import TopConfig
+
+    return TopConfig()
+
+
+def _config(make):
+    # ``config`` is a TopConfig (not settable from the command line): derived, and shown
+    # in the recorded parameters as its repr
+    return lambda kwargs: {"config": make()}, lambda: {"config": repr(make())}
+
+
+#: every block by command-line name. ``top`` is the whole accelerator (issue 7): the full
+#: path (``top_gouraud`` the Gouraud-only one), ``top4`` four pipes of it.
 BLOCKS: dict[str, Block] = {
     b.name: b
     for b in (
@@ -181,14 +208,34 @@ BLOCKS: dict[str, Block] = {
             "top4",
             "hdl.top",
             "MultiPipeTop",
-            "four accelerator pipes, scan-line bands, one memory channel each",
+            "four full accelerator pipes, scan-line bands, one memory channel each",
             {"pipes": 4},
+            *_config(_full_top_config),
         ),
         Block(
             "top",
             "hdl.top",
             ("AcceleratorTop", "AkcelTop", "Accelerator", "Top"),
-            "the whole accelerator pipeline (pipes=1)",
+            "the whole accelerator, one pipe: texcoord, 2 TMUs, lighting (2 lights), "
+            "combine, pixel engine, accumulation unit, memory arbiter",
+            {},
+            *_config(_full_top_config),
+        ),
+        Block(
+            "top_gouraud",
+            "hdl.top",
+            "AcceleratorTop",
+            "the Gouraud-only accelerator, one pipe: rasterizer, combine, pixel engine, arbiter",
+            {},
+            *_config(_gouraud_top_config),
+        ),
+        Block(
+            "top4_gouraud",
+            "hdl.top",
+            "MultiPipeTop",
+            "four Gouraud-only accelerator pipes, one memory channel each",
+            {"pipes": 4},
+            *_config(_gouraud_top_config),
         ),
     )
 }
@@ -269,6 +316,12 @@ def parse_params(block: Block | str, text: str | None) -> dict:
             allowed = ", ".join(f"{k}={defaults.get(k, '?')!r}" for k in known) or "none"
             raise RegistryError(
                 f"block {block.name!r} has no parameter {key!r}; parameters (defaults): {allowed}"
+            )
+        if block.shown is not None and key in block.shown():
+            raise RegistryError(
+                f"block {block.name!r}: parameter {key!r} ({defaults[key]}) cannot be set "
+                "from the command line; use the Python API or another block name "
+                f"({', '.join(n for n, b in BLOCKS.items() if b.module == block.module)})"
             )
         default = defaults.get(key)
         note = str(known[key].annotation)

@@ -104,6 +104,9 @@ class TopConfig:
     subpixel_bits: int = 4
     #: fragments the side FIFO beside the texture / lighting chain holds
     side_depth: int = 128
+    #: lines (4 words each) of each texture unit's cache: 256 = 4 KiB (the demo's normal
+    #: maps miss 9.3 % of lookups with 64 lines, 6.2 % with 256; colour textures 2.7 / 1.2 %)
+    cache_lines: int = 256
 
     def __post_init__(self):
         if self.tmus not in (0, 2):
@@ -332,10 +335,16 @@ class AcceleratorTop(wiring.Component):
             m.submodules.texcoord = tc = TexCoordUnit(n_tmus=cfg.tmus, tag_width=vec_bits)
             tmu0_tag = vec_bits + 2 * 32 + 12
             m.submodules.tmu0 = tmu0 = TextureUnit(
-                self.addr_bits, tag_width=tmu0_tag, dxt1_mode=cfg.dxt1_mode
+                self.addr_bits,
+                tag_width=tmu0_tag,
+                dxt1_mode=cfg.dxt1_mode,
+                cache_lines=cfg.cache_lines,
             )
             m.submodules.tmu1 = tmu1 = TextureUnit(
-                self.addr_bits, tag_width=vec_bits + 32, dxt1_mode=cfg.dxt1_mode
+                self.addr_bits,
+                tag_width=vec_bits + 32,
+                dxt1_mode=cfg.dxt1_mode,
+                cache_lines=cfg.cache_lines,
             )
             units.update(texcoord=tc.cfg, tmu0=tmu0.cfg, tmu1=tmu1.cfg)
         if cfg.lights:

@@ -1293,8 +1293,11 @@ def compile_component(
 
     ``name`` becomes the Verilog module name. Raises :class:`ToolMissing` when Verilator
     or the C++ toolchain is not installed and :class:`CompileError` when a build fails.
-    A build is Verilator (C++ generation, well under a second) plus one C++ compile of
-    the model and harness (1-3 s for a block); Verilator's runtime is compiled once.
+    A build is Verilator (C++ generation, 1-3 s of CPU for the top) plus two C++ compiles
+    run side by side (the per-cycle code and the harness at ``opt``, the code run once or
+    only while dumping at -O1; 1-3 s for a block, ~10 s of CPU for the Gouraud top);
+    Verilator's runtime is compiled once. A cached build is found by its quick key
+    without generating RTLIL (``_quick_key``), else by the hash of its RTLIL.
     ``trace=True`` builds (and caches separately) a variant with VCD tracing, which
     :meth:`CompiledModel.run` uses when given ``vcd=``; it builds it on demand itself.
     """

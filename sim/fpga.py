@@ -173,6 +173,8 @@ LINT_EXPLANATIONS = {
     "GENUNNAMED": "Yosys-generated unnamed blocks",
     "UNOPTFLAT": "a combinational signal Verilator cannot order bit by bit (simulation "
     "speed only, no functional effect)",
+    "UNSIGNED": "a comparison that an elaboration-time loop makes constant for one index "
+    "(the texture unit's `p <= n` at p = 0, written by Yosys as `n >= 0`)",
 }
 
 #: codes that would mean a real problem in the RTL (reported as defects)

@@ -200,6 +200,8 @@ class SimResult:
     board: dict  #: board-memory counters (summed over channels)
     seconds: float
     raw: dict  #: every counter port as read
+    #: per command stream: the cycle each command word was accepted
+    in_cycles: list = field(default_factory=list)
 
 
 def simulate(
@@ -269,6 +271,7 @@ def simulate(
         )
         stores = [np.asarray(run.memories[e].store).astype(np.uint32) for e in ext_ports]
         raw = {k: int(run.signals[k]) for k in names}
+        accepted = [list(run.in_cycles.get(c, [])) for c in cmd_ports]
         mem_counters = [dict(run.memories[e].counters) for e in ext_ports]
     else:
         init = memory_init.astype(np.uint64)
@@ -316,7 +319,7 @@ def simulate(
 
         kw = {"vcd": vcd, "vcd_window": vcd_window if vcd else None}
         try:
-            run_streams(
+            res = run_streams(
                 dut,
                 inputs,
                 {},
@@ -332,6 +335,7 @@ def simulate(
                 bar.close()
         stores = [m.store.astype(np.uint32) for m in mems]
         mem_counters = [dict(m.counters) for m in mems]
+        accepted = [list(res.in_cycles.get(c, [])) for c in cmd_ports]
     seconds = time.perf_counter() - t0
     if not multi:
         counters, board = raw, mem_counters[0]
@@ -346,7 +350,7 @@ def simulate(
         }
         board["cycles"] = max(c.get("cycles", 0) for c in mem_counters)
         board["channels"] = pipes
-    return SimResult(stores, counters, board, seconds, raw)
+    return SimResult(stores, counters, board, seconds, raw, accepted)
 
 
 def _report(plan: DrawPlan, run: TopRun, memory: BoardMemoryConfig) -> dict:
@@ -425,6 +429,8 @@ class SceneRun:
     board: dict
     seconds: float
     engine: str
+    #: clocks of each AA pass (from its first command word to the next pass's)
+    pass_cycles: list = field(default_factory=list)
 
 
 def read_frame(plan, stores) -> np.ndarray:
@@ -494,7 +500,21 @@ def run_scene(
         name=top_name(plan),
     )
     frame = read_frame(plan, sim.stores)
-    return SceneRun(frame, sim.stores, sim.counters, sim.board, sim.seconds, engine)
+    from .scene_driver import pass_starts
+
+    # a pass begins when its first command word is taken (the latest over the pipes)
+    lists = plan.pipe_items if plan.pipes > 1 else [plan.items]
+    begin = None
+    for items, acc in zip(lists, sim.in_cycles):
+        st = [acc[i] if i < len(acc) else 0 for i in pass_starts(plan, items)]
+        begin = st if begin is None else [max(a, b) for a, b in zip(begin, st)]
+    total = sim.counters["active_cycles"]
+    pass_cycles = []
+    if begin:
+        edges = [*begin[1:], max(total, begin[-1])]
+        pass_cycles = [int(b - a) for a, b in zip(begin, edges)]
+        pass_cycles[0] += int(begin[0])  # the first pass also holds the start-up
+    return SceneRun(frame, sim.stores, sim.counters, sim.board, sim.seconds, engine, pass_cycles)
 
 
 def scene_report(plan, run: SceneRun, memory) -> dict:
@@ -546,6 +566,7 @@ def scene_report(plan, run: SceneRun, memory) -> dict:
         "pipes": plan.pipes,
         "band_rows": plan.band_rows if plan.pipes > 1 else None,
         "per_pipe_active_cycles": c.get("per_pipe_active_cycles", [cycles]),
+        "cycles_per_pass": run.pass_cycles,
         "cycles_per_pass_mean": round(cycles / passes, 1),
         "draws": plan.draws,
         "triangles": plan.triangles,

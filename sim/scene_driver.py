@@ -692,9 +692,17 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     return plan
 
 
-def command_stream(plan: ScenePlan, items=None) -> list[int]:
+def pass_starts(plan: ScenePlan, items=None) -> list[int]:
+    """Index of the first command word of each AA pass in :func:`command_stream`."""
+    starts: list[int] = []
+    command_stream(plan, items, starts)
+    return starts
+
+
+def command_stream(plan: ScenePlan, items=None, starts: list | None = None) -> list[int]:
     """The packed command words of ``plan``'s items (or of ``items``, one pipe's list);
-    register writes only where a value changes."""
+    register writes only where a value changes. ``starts``: filled with the word index at
+    which each pass begins."""
     from hdl.top import OP_ACCUM, OP_BITS, top_command_layout
 
     from .driver import draw_words, register_words
@@ -704,6 +712,8 @@ def command_stream(plan: ScenePlan, items=None) -> list[int]:
     current: dict = {}
     acc_layout = None
     for it in plan.items if items is None else items:
+        if starts is not None and len(starts) <= it.pass_index:
+            starts.append(len(words))
         if it.kind == "regs":
             changed = {}
             for name, value in it.regs.items():

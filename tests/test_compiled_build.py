@@ -16,6 +16,8 @@ from sim.streams import pack, run_streams
 
 
 def test_quick_key_finds_the_build_without_rtlil(monkeypatch):
+    # the shared checkout's sources change under a running test: hold them still here
+    monkeypatch.setattr(compiled, "_sources_digest", lambda classes: "fixed")
     first = compile_component(AddPipe(), "addpipe_quick")
 
     def no_rtlil(*a, **k):
@@ -33,7 +35,7 @@ def test_quick_key_finds_the_build_without_rtlil(monkeypatch):
     assert got.outputs == ref.outputs and got.out_cycles == ref.out_cycles
     # another parameter is another design: not found by the quick key
     with pytest.raises(AssertionError, match="RTLIL"):
-        compile_component(AddPipe(drop_every=3), "addpipe_quick")
+        compile_component(_pipe(drop_every=3), "addpipe_quick")
 
 
 def _pipe(**kw):

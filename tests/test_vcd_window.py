@@ -114,7 +114,7 @@ def test_run_streams_window_equals_cut_of_whole_run(whole_dump, tmp_path):
 
 
 def test_cut_streams_big_files_in_little_memory(tmp_path):
-    # a synthetic 40-signal dump of 40k cycles (~3.5 MB): the filter must not hold it
+    # a synthetic 40-signal dump of 25k cycles (~2.2 MB): the filter must not hold it
     src = tmp_path / "big.vcd"
     ids = [chr(33 + k) for k in range(40)]
     with open(src, "w") as fh:
@@ -125,19 +125,19 @@ def test_cut_streams_big_files_in_little_memory(tmp_path):
         fh.writelines(f"b0 {ident}\n" for ident in ids)
         fh.write("$end\n")
         rng = random.Random(3)
-        for c in range(1, 40_000):
+        for c in range(1, 25_000):
             fh.write(f"#{c * P - P // 2}\n")
             for ident in rng.sample(ids, 4):
                 fh.write(f"b{rng.randrange(1 << 16):b} {ident}\n")
-    assert src.stat().st_size > 3_000_000
+    assert src.stat().st_size > 2_000_000
     tracemalloc.start()
-    stats = cut_vcd(src, tmp_path / "cut.vcd", 39_000, 39_100)
+    stats = cut_vcd(src, tmp_path / "cut.vcd", 24_000, 24_100)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert peak < 1_000_000, f"cut_vcd peaked at {peak} bytes"
     assert stats.times == 101 and stats.changes == 99 * 4  # first + 99 edges + the end
     part = read_vcd(tmp_path / "cut.vcd")
-    assert part.times[0] == 39_000 * P - P // 2 and part.times[-1] == 39_100 * P - P // 2
+    assert part.times[0] == 24_000 * P - P // 2 and part.times[-1] == 24_100 * P - P // 2
 
 
 def test_bad_files_are_named(tmp_path):

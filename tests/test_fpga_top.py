@@ -1,0 +1,83 @@
+"""The accelerator top in the block registry (issue 8's top targets): ``top`` is the full
+path every full scene uses, ``top_gouraud`` the Gouraud-only one, ``top4`` four full pipes.
+
+Construction only in the quick suite (elaborating the full top takes tens of seconds);
+its export and lint run in tests/test_fpga_blocks.py's slow suite, its synthesis in
+bench/bench_synth_top.py.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hdl.registry import BLOCKS, RegistryError, get_block, parse_params
+from hdl.top import AcceleratorTop, MultiPipeTop, TopConfig
+from model.errors import ConfigError
+from sim.cli import main
+
+FULL = TopConfig(tmus=2, lights=2, specular="blinn", accum=True, accum_max_weight=16)
+
+
+def test_top_is_the_full_pipe():
+    top = get_block("top").build()
+    assert type(top) is AcceleratorTop and top.pipes == 1
+    assert top.config == FULL
+    # every unit of the full path is built: its counters and memory clients are there
+    assert top.config.stages == ("texcoord", "tmu0", "tmu1", "lighting")
+    assert set(top.config.clients) == {"depth", "color", "tex0", "tex1", "accum"}
+    names = set(top.counter_names())
+    for stage in ("texcoord", "tmu0", "tmu1", "lighting"):
+        assert f"{stage}_busy" in names, stage
+    assert "accum_busy" in names and "mem_tex1_" in " ".join(names)
+
+
+def test_gouraud_top_and_four_pipes():
+    gouraud = get_block("top_gouraud").build()
+    assert type(gouraud) is AcceleratorTop and gouraud.config == TopConfig()
+    assert gouraud.config.stages == () and "tmu0_busy" not in gouraud.counter_names()
+    top4 = get_block("top4").build()
+    assert type(top4) is MultiPipeTop and top4.pipes == 4 and top4.config == FULL
+    assert all(p.config == FULL for p in top4.pipe_tops)
+    assert "cmd3" in top4.signature.members and "ext3" in top4.signature.members
+    assert get_block("top4_gouraud").build().config == TopConfig()
+
+
+def test_top_params_and_recorded_config():
+    top = get_block("top").build("addr_bits=22,queue_depth=8")
+    assert top.addr_bits == 22 and top.queue_depth == 8 and top.config == FULL
+    shown = get_block("top").defaults()["config"]
+    assert shown == repr(FULL) and "tmus=2" in shown and "accum_max_weight=16" in shown
+    assert "tmus=0" in get_block("top_gouraud").defaults()["config"]
+    with pytest.raises(RegistryError, match="'config'.*cannot be set.*top_gouraud"):
+        parse_params("top", "config=gouraud")
+    with pytest.raises(ConfigError, match="pipes=3"):
+        get_block("top4").build("pipes=3")
+
+
+def test_cli_top_config_error(tmp_path, capsys):
+    assert main(["export", "top", "--params", "config=x", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "'config'" in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir())
+
+
+def test_registry_lists_the_tops(capsys):
+    for name in ("top", "top_gouraud", "top4", "top4_gouraud"):
+        assert name in BLOCKS
+    assert main(["blocks"]) == 0
+    out = capsys.readouterr().out
+    assert "top_gouraud" in out and "not available" not in out.split("top_gouraud")[1][:200]
+
+
+@pytest.mark.slow
+def test_gouraud_top_exports_and_lints(tmp_path):
+    from sim.fpga import export_block
+    from tests.test_fpga_blocks import _lint_ok
+
+    desc = export_block("top_gouraud", None, tmp_path)
+    _lint_ok(desc["lint"])
+    assert (
+        "tmus=0" in json.loads((tmp_path / "top_gouraud.json").read_text())["parameters"]["config"]
+    )
