@@ -119,9 +119,15 @@ def render_command(args) -> int:
     elapsed = time.perf_counter() - t0
     from .compare import compare_images
 
+    rate = ""
+    if "fill_rate_mpix_s" in report:
+        rate = (
+            f", {report['pixels_per_clock']} pixels/clock = {report['fill_rate_mpix_s']} Mpix/s"
+            f" at {report['clock_mhz']:g} MHz"
+        )
     print(
         f"{scene.name}: {result.backend}/{result.engine} {report['width']}x{report['height']}"
-        f" in {elapsed:.1f} s, {report['cycles']} cycles"
+        f" in {elapsed:.1f} s, {report['cycles']} cycles{rate}"
     )
     print(format_summary(compare_images(result.frame, result.golden)))
     print(f"files: {out}/frame.png golden.png diff.png report.json")

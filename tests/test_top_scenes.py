@@ -114,6 +114,17 @@ def test_builtin_scene_compiled_equals_fixed(name):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtin_scene_pysim_equals_fixed(name):
+    """Every built-in scene with its own AA mode on Amaranth's simulator, at a tiny size
+    (pysim runs the full top at some tens of clocks per second)."""
+    scene = load_scene(name, size=(8, 6))
+    plan = plan_any(scene)
+    frame, memory, _ = run_fixed_scene(plan)
+    _assert_same(rp.run_scene(plan, engine="pysim"), frame, memory)
+
+
+@pytest.mark.slow
 def test_pysim_equals_compiled_on_the_full_top():
     """Both engines: the same frame, memory and every counter on a small full scene."""
     scene = load_scene("bump_sphere", size=(12, 9))
@@ -149,7 +160,11 @@ def test_bandwidth_slows_textures_not_gouraud():
 
 @pytest.mark.slow
 def test_four_pipes_take_fewer_cycles():
-    scene = load_scene("shading", size=(96, 32), aa="none")
+    """The same frame on one and on four pipes (scan-line bands, accumulation per band):
+    identical, and four pipes take well under 60 % of the clocks. On the Gouraud top
+    with the accumulation unit (a four-pipe full top is a 4x bigger Verilator build; its
+    band split is checked on the integer model above)."""
+    scene = load_scene("gouraud_fan", size=(96, 64), aa="rgss2")
     one = rp.run_scene(plan_any(scene), engine="compiled")
     four = rp.run_scene(plan_any(scene, pipes=4), engine="compiled")
     assert np.array_equal(one.frame, four.frame)
