@@ -30,7 +30,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-#: the ECP5 family (LUT4s, MULT18X18D, DP16KD), for the fit column and the pipes=4 estimate
+#: the ECP5 family (LUT4s, MULT18X18D, DP16KD; one FF per LUT4), for the fit column and the
+#: pipes=4 estimate
 ECP5_PARTS = {
     "LFE5U-25F": (24_288, 28, 56),
     "LFE5U-45F": (43_848, 72, 108),
@@ -70,8 +71,22 @@ def load_result(out: Path, block: str, target: str) -> dict | None:
     if stat.exists() and stat.stat().st_size:
         r = {"block": block, "target": target, "fmax_mhz": None, "critical_path": None}
         r.update(yosys_counts(stat))
+        # the wrapper's port registers and XOR tree, as synth_block subtracts them
+        from hdl.registry import get_block
+        from sim.fpga import RegisteredWrapper
+
+        w = RegisteredWrapper(get_block(block).build())
+        r["block_luts"] = r["luts"] - w.overhead_luts
+        r["block_ffs"] = r["ffs"] - w.in_bits - w.out_bits - w.overhead_ffs - 1
         r["source"] = "yosys"
         r["note"] = "place-and-route did not finish: Yosys cell counts"
+        log = out / "nextpnr.log"
+        if log.exists():
+            from sim.fpga import overused_resources
+
+            over = overused_resources(log.read_text())
+            if over:
+                r["note"] = "nextpnr: does not fit the device: " + ", ".join(over)
         return r
     return None
 
@@ -80,7 +95,7 @@ def fits(r: dict, part: str) -> str:
     luts, dsps, brams = ECP5_PARTS[part]
     over = [
         f"{k} {r[k]}/{cap}"
-        for k, cap in (("luts", luts), ("dsps", dsps), ("brams", brams))
+        for k, cap in (("luts", luts), ("ffs", luts), ("dsps", dsps), ("brams", brams))
         if r.get(k) is not None and r[k] > cap
     ]
     return "yes" if not over else "no (" + ", ".join(over) + ")"
@@ -125,7 +140,8 @@ def print_pipes4(one: dict) -> None:
         "brams": 4 * one["brams"],
     }
     print(
-        f"\npipes=4 estimate from {one['block']} ({one['source']}): 4 x ({luts} LUT4, {ffs} FF, "
+        f"\npipes=4 estimate from {one['block']} on {one['target']} ({one['source']}, port "
+        f"registers taken out): 4 x ({luts} LUT4, {ffs} FF, "
         f"{one['dsps']} DSP, {one['brams']} BRAM) + multi-pipe logic = {est['luts']} LUT4, "
         f"{est['ffs']} FF, {est['dsps']} DSP, {est['brams']} BRAM; four memory channels"
     )
@@ -165,9 +181,9 @@ def main(argv=None) -> int:
         return 1
     print()
     print_table(rows)
-    full = [r for r in rows if r["block"] == "top"]
-    if full:
-        print_pipes4(full[0])
+    for r in rows:
+        if r["block"] in ("top", "top_gouraud"):
+            print_pipes4(r)
     return 0
 
 

@@ -168,13 +168,14 @@ class LightingUnit(wiring.Component):
     register stages, so the registers must be stable 2 clocks before the first fragment
     of a draw is accepted.
 
-    Latency :attr:`latency` clocks: ``phong`` 44 (height source 47), ``blinn`` 60,
-    ``seed`` 42, for any number of lights; throughput one fragment per clock
-    (:class:`hdl.pipe.PipeCtrl`, globally stalled). Every multiply has its operands and
-    its product registered and is at most 18x18 (signed x signed or unsigned x
-    unsigned, an unsigned operand against a signed one at most 17 bits): one
-    MULT18X18D each on ECP5. Each renormalizer holds a 1024 x 17 rsqrt table (one block
-    RAM). Multiplier count: :attr:`multipliers`.
+    Latency :attr:`latency` clocks, 2 lights: ``phong`` 57 (height source 61), ``blinn``
+    73, ``seed`` 51 (one clock less with 1 light, one more with 4); throughput one
+    fragment per clock (:class:`hdl.pipe.PipeCtrl`, globally stalled). Every multiply has
+    its operands and its product registered and is at most 18x18 (signed x signed or
+    unsigned x unsigned, an unsigned operand against a signed one at most 17 bits): one
+    MULT18X18D each on ECP5; every other stage holds at most one carry chain (one add, or
+    one compare-and-clamp). Each renormalizer holds two 1024-entry tables, rsqrt and its
+    rounded square (two block RAMs). Multiplier count: :attr:`multipliers`.
     """
 
     def __init__(

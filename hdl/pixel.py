@@ -10,7 +10,7 @@ modelled bit-exactly, by :mod:`model.pixel_int`.
 from __future__ import annotations
 
 from amaranth.hdl import Array, Cat, Const, Module, Mux, Signal
-from amaranth.lib import data, stream, wiring
+from amaranth.lib import data, fifo, stream, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
@@ -105,45 +105,6 @@ class _SkidRegister:
         with m.If(~self.held):  # load while empty: a value taken at once is simply unused
             m.d.sync += [self.regs[k].eq(v) for k, v in src.items()]
         m.d.sync += self.held.eq(self.valid & ~self.take)
-
-
-class _Ring:
-    """A FIFO of ``depth`` entries in a LUT RAM with an asynchronous read port, whose
-    ``nonempty`` flag is a register (loaded from ``push``, ``pop`` and the level), so the
-    pop decision downstream starts from registers. The user pushes only with ``room`` and
-    pops only when ``nonempty``. ``write_ahead``: the free slot at the write pointer is
-    written every clock (``w_data`` must then be valid whenever ``push`` may come), so
-    only the pointer, not the RAM's write enable, waits for a late ``push``."""
-
-    def __init__(self, m: Module, name: str, width: int, depth: int, write_ahead=False):
-        ram = Memory(shape=width, depth=depth, init=[])
-        m.submodules[name] = ram
-        wp = ram.write_port()
-        rp = ram.read_port(domain="comb")
-        self.push = Signal(name=f"{name}_push")
-        self.pop = Signal(name=f"{name}_pop")
-        self.w_data = wp.data
-        self.r_data = rp.data
-        self.room = Signal(name=f"{name}_room")
-        self.nonempty = Signal(name=f"{name}_nonempty")
-        wptr = Signal(range(depth), name=f"{name}_wptr")
-        rptr = Signal(range(depth), name=f"{name}_rptr")
-        level = Signal(range(depth + 1), name=f"{name}_level")
-        m.d.comb += [
-            self.room.eq(level != depth),
-            wp.addr.eq(wptr),
-            wp.en.eq(self.room if write_ahead else self.push),
-            rp.addr.eq(rptr),
-        ]
-        with m.If(self.push):
-            m.d.sync += wptr.eq(wptr + 1)
-        with m.If(self.pop):
-            m.d.sync += rptr.eq(rptr + 1)
-        with m.If(self.push & ~self.pop):
-            m.d.sync += level.eq(level + 1)
-        with m.Elif(self.pop & ~self.push):
-            m.d.sync += level.eq(level - 1)
-        m.d.sync += self.nonempty.eq(self.push | (level >= 2) | ((level == 1) & ~self.pop))
 
 
 class PixelEngine(wiring.Component):
@@ -334,10 +295,17 @@ class PixelEngine(wiring.Component):
         n = self.queue_depth
         # the in-flight queue: a ring whose free slot at the write pointer is written every
         # clock, so only the pointer (not the RAM's write enable) waits for the issue decision
-        queue = _Ring(m, "queue", entry_layout.size, n, write_ahead=True)
-        q_room, q_any = queue.room, queue.nonempty
-        zresp = _Ring(m, "zresp", WORD_BITS, n)
-        cresp = _Ring(m, "cresp", WORD_BITS, n)
+        queue_ram = m.submodules.queue = Memory(shape=entry_layout.size, depth=n, init=[])
+        q_w = queue_ram.write_port()
+        q_r = queue_ram.read_port(domain="comb")
+        q_wptr = Signal(range(n))
+        q_rptr = Signal(range(n))
+        q_level = Signal(range(n + 1))
+        q_room = Signal()
+        q_any = Signal()
+        m.d.comb += [q_room.eq(q_level != n), q_any.eq(q_level != 0), q_r.addr.eq(q_rptr)]
+        zresp = m.submodules.zresp = fifo.SyncFIFO(width=WORD_BITS, depth=n)
+        cresp = m.submodules.cresp = fifo.SyncFIFO(width=WORD_BITS, depth=n)
 
         # Hazard tracking: every fragment from issue until its writes are accepted holds a
         # slot of a ring (allocated in issue order, freed in retire order) with its (x, y).
@@ -377,7 +345,7 @@ class PixelEngine(wiring.Component):
         w_out = _Handshake("write")
         rs = self.RESOLVE_STAGES
         rctl = PipeCtrl(m, r_in, w_out, depth=rs, name="resolve")
-        head_entry = data.View(entry_layout, queue.r_data)
+        head_entry = data.View(entry_layout, q_r.data)
 
         # hazard_match: the candidate matches a live slot. A register, computed a clock
         # ahead for whichever fragment is the candidate next (see below); conservative by
@@ -423,30 +391,36 @@ class PixelEngine(wiring.Component):
             new_entry.need_zr.eq(need_zr),
             new_entry.need_cr.eq(need_cr),
             new_entry.dxy.eq(Cat(c_frag.x[0:2], c_frag.y[0:2])),
-            queue.w_data.eq(new_entry),
-            queue.push.eq(issue),
+            q_w.addr.eq(q_wptr),
+            q_w.data.eq(new_entry),
+            q_w.en.eq(q_room),  # the slot at the write pointer is free
         ]
 
         # read responses: always accepted (room for every outstanding read)
         for port, rf in ((self.depth_mem, zresp), (self.color_mem, cresp)):
             m.d.comb += [
                 rf.w_data.eq(port.read_resp.payload.data),
-                rf.push.eq(port.read_resp.valid & rf.room),
-                port.read_resp.ready.eq(rf.room),
+                rf.w_en.eq(port.read_resp.valid),
+                port.read_resp.ready.eq(rf.w_rdy),
             ]
 
         # ---- pop: the oldest entry once its read data is back -----------------------
         h = head_entry
-        m.d.comb += r_in.valid.eq(
-            q_any & (~h.need_zr | zresp.nonempty) & (~h.need_cr | cresp.nonempty)
-        )
+        m.d.comb += r_in.valid.eq(q_any & (~h.need_zr | zresp.r_rdy) & (~h.need_cr | cresp.r_rdy))
         pop = Signal()
         m.d.comb += [
             pop.eq(r_in.valid & r_in.ready),
-            queue.pop.eq(pop),
-            zresp.pop.eq(pop & h.need_zr),
-            cresp.pop.eq(pop & h.need_cr),
+            zresp.r_en.eq(pop & h.need_zr),
+            cresp.r_en.eq(pop & h.need_cr),
         ]
+        with m.If(issue):
+            m.d.sync += q_wptr.eq(q_wptr + 1)
+        with m.If(pop):
+            m.d.sync += q_rptr.eq(q_rptr + 1)
+        with m.If(issue & ~pop):
+            m.d.sync += q_level.eq(q_level + 1)
+        with m.Elif(pop & ~issue):
+            m.d.sync += q_level.eq(q_level - 1)
 
         # ---- hazard ring: allocate at issue, free at retire (writes accepted) ----------
         retire = Signal()

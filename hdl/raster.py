@@ -32,14 +32,6 @@ def _times(value, d: int):
     return acc
 
 
-def _left_right(neg, grow):
-    """(left, right) of one pixel from its three edges' sign bits: some edge that grows
-    with x is negative (the pixel is left of the span), some other edge is negative."""
-    left = (neg[0] & grow[0]) | (neg[1] & grow[1]) | (neg[2] & grow[2])
-    right = (neg[0] & ~grow[0]) | (neg[1] & ~grow[1]) | (neg[2] & ~grow[2])
-    return left, right
-
-
 def _layout(fields) -> data.StructLayout:
     return data.StructLayout({n: (signed(w) if s else unsigned(w)) for n, s, w in fields})
 
@@ -98,11 +90,10 @@ class Rasterizer(wiring.Component):
     the buffered command) and selected by the move it makes. Every input of those
     candidate decisions is a register: the walker keeps each edge's value at all
     :data:`OFFSETS` from x (the look-ahead of x and of every pixel a step reaches), the
-    next row's start values and the buffer's, each offset with its registered left/right
-    flags, and the flags ``remain > 2**k + 2**s``. So the decision loop is flip-flops -> one
+    next row's start values, and the buffer's. So the decision loop is flip-flops -> one
     LUT of one-hot move select -> fan-out -> AND-OR of candidates -> flip-flops, and the
-    candidate logic is flags -> a few LUTs -> the same AND-OR; adders and comparators
-    only feed registers. The attribute
+    candidate logic is sign bits -> a few LUTs -> the same AND-OR; adders (the edge
+    values a step cannot take from another offset) only feed registers. The attribute
     iterators run one clock behind the walker from its registered move (one adder per
     channel: ``P`` or ``P_row`` plus ``P_dx << s`` or ``P_dy``), so however many channels
     a format has, the walker's decision never fans out to them. Attribute iterators are
@@ -145,12 +136,6 @@ class Rasterizer(wiring.Component):
         p_width = Signal(pb + 1)
         p_fits = [Signal(name=f"p_fits{1 << k}") for k in range(nk)]
         p_last_row = Signal()
-        # left/right flags of every offset, and "width > 2**k + 2**s" (fits after step s)
-        p_left = {d: Signal(name=f"p_left{d}") for d in OFFSETS}
-        p_right = {d: Signal(name=f"p_right{d}") for d in OFFSETS}
-        p_fits_after = [
-            [Signal(name=f"p_fits{1 << k}_after{1 << t}") for k in range(nk)] for t in range(nk)
-        ]
         take = Signal()
         m.d.comb += self.cmd.ready.eq(~p_valid)
         with m.If(self.cmd.ready):
@@ -163,22 +148,11 @@ class Rasterizer(wiring.Component):
                 p_last_row.eq(cmd.y0 + 1 == cmd.y1),
             ]
             m.d.sync += [p_fits[k].eq(width > (1 << k)) for k in range(nk)]
-            for t in range(nk):
-                for k in range(nk):
-                    m.d.sync += p_fits_after[t][k].eq(width > (1 << k) + (1 << t))
-            grow_in = [Signal(name=f"cmd_e{e}_grows") for e in range(3)]
-            look_in = [{} for _ in range(3)]
             for e in range(3):
                 start, step_x = cmd[f"e{e}"], cmd[f"e{e}_dx"]
-                m.d.comb += grow_in[e].eq(step_x > 0)
-                m.d.sync += p_grows[e].eq(grow_in[e])
+                m.d.sync += p_grows[e].eq(step_x > 0)
                 for d in OFFSETS:
-                    look_in[e][d] = Signal(signed(ew), name=f"cmd_e{e}_at{d}")
-                    m.d.comb += look_in[e][d].eq(start + _times(step_x, d))
-                    m.d.sync += p_look[e][d].eq(look_in[e][d])
-            for d in OFFSETS:
-                lr = _left_right([look_in[e][d][-1] for e in range(3)], grow_in)
-                m.d.sync += [p_left[d].eq(lr[0]), p_right[d].eq(lr[1])]
+                    m.d.sync += p_look[e][d].eq(start + _times(step_x, d))
         with m.Elif(take):
             m.d.sync += p_valid.eq(0)
 
@@ -198,27 +172,20 @@ class Rasterizer(wiring.Component):
         # edge values at x + d, and at x0 + d of the next row
         val = [{d: Signal(signed(ew), name=f"e{e}_at{d}") for d in OFFSETS} for e in range(3)]
         nrow = [{d: Signal(signed(ew), name=f"e{e}_nrow{d}") for d in OFFSETS} for e in range(3)]
-        # left/right flags of the kept values (and of the next row's), and "remain > 2**k +
-        # 2**s" (fits after a step by 2**s): the candidate decisions read registers only
-        left = {d: Signal(name=f"left{d}") for d in OFFSETS}
-        right = {d: Signal(name=f"right{d}") for d in OFFSETS}
-        nleft = {d: Signal(name=f"nrow_left{d}") for d in OFFSETS}
-        nright = {d: Signal(name=f"nrow_right{d}") for d in OFFSETS}
-        fits_after = [
-            [Signal(name=f"fits{1 << k}_after{1 << t}") for k in range(nk)] for t in range(nk)
-        ]
-        wfits_after = [
-            [Signal(name=f"width_fits{1 << k}_after{1 << t}") for k in range(nk)] for t in range(nk)
-        ]
         # the decision for the current pixel, registered: computed in the previous clock
         # for every state the walker could move to, then selected by the move it made
         d_inside = Signal()  # the pixel at x is covered: emit it
         d_stay = Signal()  # the next pixel visited is in this row
         d_step = [Signal(name=f"d_step{1 << k}") for k in range(nk)]  # one-hot: x += 2**k
 
-        def decide(left, right, fits):
-            """(inside, stay, one-hot step) of a walker state from its left/right flags at
-            x + c for every look-ahead c and the flags x + 2**k < x1."""
+        def decide(neg, grow, fits):
+            """(inside, stay, one-hot step) of a walker state from its edges' sign bits at
+            x + c (``neg[e][k]``), the grows-with-x flags and the flags x + 2**k < x1."""
+            left, right = [], []  # per look-ahead: a growing edge < 0, another edge < 0
+            for k in range(nk):
+                n = [neg[e][k] for e in range(3)]
+                left.append((n[0] & grow[0]) | (n[1] & grow[1]) | (n[2] & grow[2]))
+                right.append((n[0] & ~grow[0]) | (n[1] & ~grow[1]) | (n[2] & ~grow[2]))
             # growing edges only grow: left[k] implies left[j] for j < k (a thermometer),
             # so the farthest jump proven empty is the last set left flag; falling edges
             # only fall: right[j] implies right[k], so "right at the last skipped pixel"
@@ -235,11 +202,13 @@ class Rasterizer(wiring.Component):
         # candidate decisions: after a step by 2**s (the look-ahead of x + 2**s is kept),
         # after a move to the next row, and for the buffered command
         cand_step = []
-        for s_ in range(nk):
-            at = [(1 << s_) + c for c in LOOKAHEAD]
-            cand_step.append(decide([left[d] for d in at], [right[d] for d in at], fits_after[s_]))
-        cand_row = decide([nleft[c] for c in LOOKAHEAD], [nright[c] for c in LOOKAHEAD], wfits)
-        cand_load = decide([p_left[c] for c in LOOKAHEAD], [p_right[c] for c in LOOKAHEAD], p_fits)
+        for s in range(nk):
+            neg = [[val[e][(1 << s) + c][-1] for c in LOOKAHEAD] for e in range(3)]
+            fits = [remain > (1 << k) + (1 << s) for k in range(nk)]
+            cand_step.append(decide(neg, grows, fits))
+        cand_row = decide([[nrow[e][c][-1] for c in LOOKAHEAD] for e in range(3)], grows, wfits)
+        neg = [[p_look[e][c][-1] for c in LOOKAHEAD] for e in range(3)]
+        cand_load = decide(neg, p_grows, p_fits)
 
         # ---- the walker's move this clock, from registered bits only. The selects are
         # one-hot without the enable (which goes to the flip-flops' clock enable), and each
@@ -297,24 +266,6 @@ class Rasterizer(wiring.Component):
                         cands.append((sl, nxt))
                     cands += [(sel_row, nrow[e][d]), (sel_load, p_look[e][d])]
                     m.d.sync += val[e][d].eq(pick(cands))
-            for d in OFFSETS:
-                lc, rc = [], []
-                for sl, s in steps:
-                    there = d + (1 << s)
-                    if there in left:
-                        lr = (left[there], right[there])
-                    else:
-                        lr = _left_right([(val[e][d] + (ea[e] << s))[-1] for e in range(3)], grows)
-                    lc.append((sl, lr[0]))
-                    rc.append((sl, lr[1]))
-                lc += [(sel_row, nleft[d]), (sel_load, p_left[d])]
-                rc += [(sel_row, nright[d]), (sel_load, p_right[d])]
-                m.d.sync += [left[d].eq(pick(lc)), right[d].eq(pick(rc))]
-            for t in range(nk):
-                for k in range(nk):
-                    cands = [(sl, remain > (1 << k) + (1 << t) + (1 << s)) for sl, s in steps]
-                    cands += [(sel_row, wfits_after[t][k]), (sel_load, p_fits_after[t][k])]
-                    m.d.sync += fits_after[t][k].eq(pick(cands))
             dec = [(sl, cand_step[s]) for sl, s in steps]
             dec += [(sel_row, cand_row), (sel_load, cand_load)]
             m.d.sync += [
@@ -328,17 +279,10 @@ class Rasterizer(wiring.Component):
                 y.eq(Mux(sel_load, p_cmd.y0, y + 1)),
                 last_row.eq(Mux(sel_load, p_last_row, y + 2 == y1)),
             ]
-            new_rows = [{} for _ in range(3)]
             for e in range(3):
                 step_y = Mux(sel_load, p_cmd[f"e{e}_dy"], eb[e])
                 for d in OFFSETS:
-                    new_rows[e][d] = Signal(signed(ew), name=f"e{e}_nrow{d}_next")
-                    m.d.comb += new_rows[e][d].eq(Mux(sel_load, p_look[e][d], nrow[e][d]) + step_y)
-                    m.d.sync += nrow[e][d].eq(new_rows[e][d])
-            grow_next = [Mux(sel_load, p_grows[e], grows[e]) for e in range(3)]
-            for d in OFFSETS:
-                lr = _left_right([new_rows[e][d][-1] for e in range(3)], grow_next)
-                m.d.sync += [nleft[d].eq(lr[0]), nright[d].eq(lr[1])]
+                    m.d.sync += nrow[e][d].eq(Mux(sel_load, p_look[e][d], nrow[e][d]) + step_y)
         with m.If(en & active & ~d_stay & last_row):
             m.d.sync += active.eq(0)
         with m.If(take):
@@ -349,8 +293,6 @@ class Rasterizer(wiring.Component):
                 width.eq(p_width),
             ]
             m.d.sync += [wfits[k].eq(p_fits[k]) for k in range(nk)]
-            for t in range(nk):
-                m.d.sync += [wfits_after[t][k].eq(p_fits_after[t][k]) for k in range(nk)]
             for e in range(3):
                 m.d.sync += [
                     ea[e].eq(p_cmd[f"e{e}_dx"]),

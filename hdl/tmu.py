@@ -191,10 +191,11 @@ class TextureUnit(wiring.Component):
     in the queue waits in the tag stage (so no line is replaced under a reader).
 
     Cache: direct-mapped, ``cache_lines`` lines of 4 words (128 bits) in a 4-read-port
-    memory (one port per tap), tags (the line's start word address + valid) in a
-    4-read-port memory; placement :func:`model.tmu_int.cache_set`, under which the
-    distinct lines of one footprint never share a set. Counters: ``cache_hits`` counts
-    the distinct lines of each lookup present when it reaches the tag stage,
+    memory (one synchronous port per tap: block RAM), tags (the line's start word address
+    + valid) in a 4-read-port asynchronous memory (LUT RAM); placement
+    :func:`model.tmu_int.cache_set`, under which the distinct lines of one footprint
+    never share a set. Counters: ``cache_hits`` counts the distinct lines of each lookup
+    present when it reaches the tag stage,
     ``cache_misses`` the line fills, ``miss_stall_cycles`` the clocks the queue head
     waited for its fills, ``stall_cycles`` those plus the clocks ``o`` was not ready.
     The cache is only valid while texture memory does not change: reset the unit after
@@ -388,15 +389,16 @@ class TextureUnit(wiring.Component):
         # ---------------------------------------------------------------- T1: tag read
         m.submodules.tags = tags = Memory(shape=ab + 1, depth=self.cache_lines, init=[])
         m.submodules.lines = lines = Memory(shape=128, depth=self.cache_lines, init=[])
-        # a miss writes its tag when T2 issues it: a lookup in T1 (which reads its tags
-        # again every clock while it waits) sees it on the next edge (transparent ports)
+        # tags in LUT RAM read asynchronously by T1: a lookup waiting in T1 always sees the
+        # tags T2's misses wrote on earlier edges (block RAM output would be late in the
+        # clock, and the compare after it the critical path)
         tp = tags.write_port()
         addr_t, set_t, tag_rd = [], [], []
         for k in range(4):
             addr_t.append(reg((row5 + rel5[k])[:ab], f"line_addr{k}", ab))
             set_t.append(reg(set5[k], f"set{k}"))
-            rp = tags.read_port(domain="sync", transparent_for=(tp,))
-            m.d.comb += [rp.addr.eq(Mux(front_en, set5[k], set_t[-1])), rp.en.eq(1)]
+            rp = tags.read_port(domain="comb")
+            m.d.comb += rp.addr.eq(set_t[-1])
             tag_rd.append(rp.data)
         nwords = reg(nwords5, "nwords")
         same_x = reg(same_x5, "same_x")
@@ -410,14 +412,13 @@ class TextureUnit(wiring.Component):
         tag_t = c_t.get("tag")
 
         # ---------------------------------------------------------------- T1 -> T2
-        # The tags T1 read are registered into T2 (block RAM data is late in the clock) and
-        # compared there. A lookup leaves T2 only in a clock without a miss of its own, so
-        # no tag is written on the edge where T1's tags move into T2: they are never stale.
+        # T1 compares the tags it reads; T2 acts on the registered result. A lookup leaves
+        # T2 only in a clock without a miss of its own, so no tag is written on the edge
+        # where T1's result moves into T2: it is never stale.
+        tag_hit1 = Cat(*[tag_rd[k] == Cat(addr_t[k], Const(1, 1)) for k in range(4)])
         set1 = set_t
-        tag_q = [reg(x, f"tag{k}_t2") for k, x in enumerate(tag_rd)]
+        hit2 = reg(tag_hit1, "hit_t2", 4)
         addr_t = [reg(x, f"line_addr{k}_t2") for k, x in enumerate(addr_t)]
-        hit2 = Signal(4)
-        m.d.comb += hit2.eq(Cat(*[tag_q[k] == Cat(addr_t[k], Const(1, 1)) for k in range(4)]))
         set_t = [reg(x, f"set{k}_t2") for k, x in enumerate(set_t)]
         nwords, same_x, same_y = (
             reg(x, f"{n}_t2")

@@ -47,8 +47,9 @@ import shutil
 import struct
 import subprocess
 import tempfile
+import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -62,7 +63,7 @@ from .streams import StreamRun, StreamTimeout
 from .vcd import CLOCK_PERIOD_FS, VcdError, check_window
 
 #: bump when the harness or the file format changes, so cached builds are rebuilt
-HARNESS_VERSION = 5
+HARNESS_VERSION = 6
 #: bump when only the tracing build's harness changes (rebuilds the tracing builds only)
 _TRACE_VERSION = 2
 _MAGIC_IN = 0x414B43454C494E31  # "AKCELIN1"
@@ -638,6 +639,10 @@ class CompiledModel:
         wait_for: Mapping[str, int] | None = None,
         vcd: str | os.PathLike | None = None,
         vcd_window: tuple[int, int] | str | None = None,
+        progress: Callable[[int, dict[str, int]], object] | bool | None = None,
+        progress_signals: Sequence[str] | None = None,
+        progress_interval: float = 0.25,
+        progress_total: int | None = None,
     ) -> CompiledRun:
         """Stream ``inputs`` (port -> payload ints) through, collect ``outputs`` (port ->
         count). Same arguments and result as :func:`sim.streams.run_streams`.
@@ -655,7 +660,61 @@ class CompiledModel:
         :func:`sim.streams.run_streams`' dump of the same window (see :mod:`sim.vcd`).
         It runs the tracing build (:meth:`traced`, built on first use); runs without
         ``vcd`` never pay for tracing.
+
+        ``progress``: a callable ``progress(cycle, values)``, called (in this thread)
+        about every ``progress_interval`` seconds of wall time while the harness runs and
+        once more at the end with the final cycle count; ``values`` maps each name of
+        ``progress_signals`` (non-stream outputs of at most 64 bits, e.g. the top's
+        ``fragments`` counter; default: all of them) to its value at that cycle. The
+        harness reads the clock only every 4096 cycles, so reporting costs nothing
+        measurable. ``progress=True`` draws a tqdm bar of the first of
+        ``progress_signals`` (of cycles if none is named) with ``progress_total`` as its
+        total and the cycle count as its postfix. Default: no reporting.
         """
+        reporter = _progress_reporter(
+            self.name, progress, progress_signals, progress_total, self.layout
+        )
+        if reporter is not None and not progress_interval > 0:
+            raise AkcelError(
+                f"{self.name}: progress_interval={progress_interval!r}: allowed > 0 seconds"
+            )
+        prog = None if reporter is None else (reporter, float(progress_interval))
+        try:
+            return self._run_with(
+                inputs,
+                outputs,
+                seed,
+                valid_prob,
+                ready_prob,
+                max_cycles,
+                config,
+                drain,
+                memories,
+                wait_for,
+                vcd,
+                vcd_window,
+                prog,
+            )
+        finally:
+            if reporter is not None:
+                reporter.close()
+
+    def _run_with(
+        self,
+        inputs,
+        outputs,
+        seed,
+        valid_prob,
+        ready_prob,
+        max_cycles,
+        config,
+        drain,
+        memories,
+        wait_for,
+        vcd,
+        vcd_window,
+        prog,
+    ) -> CompiledRun:
         if vcd is not None:
             window = check_window(vcd_window)
             if not str(vcd).endswith(".vcd"):
@@ -673,6 +732,7 @@ class CompiledModel:
                 memories,
                 wait_for,
                 (str(vcd), window),
+                prog,
             )
         if vcd_window is not None:
             check_window(vcd_window)
@@ -688,6 +748,7 @@ class CompiledModel:
             memories,
             wait_for,
             None,
+            prog,
         )
 
     def _run(
@@ -703,6 +764,7 @@ class CompiledModel:
         memories,
         wait_for,
         wave,
+        prog=None,
     ) -> CompiledRun:
         lay = self.layout
         ins = [s for s in lay.streams if s.direction == "in"]
@@ -766,6 +828,10 @@ class CompiledModel:
         buf += struct.pack("<Q", len(wait))
         for k, v in wait:
             buf += struct.pack("<QQ", k, v)
+        reporter = prog[0] if prog is not None else None
+        prog_idx = reporter.indices if reporter is not None else []
+        buf += struct.pack(f"<{1 + len(prog_idx)}Q", len(prog_idx), *prog_idx)
+        buf += struct.pack("<Bd", int(reporter is not None), prog[1] if prog else 0.0)
         with tempfile.TemporaryDirectory(prefix="akcel_run_") as tmp:
             fin, fout = Path(tmp) / "in.bin", Path(tmp) / "out.bin"
             fin.write_bytes(bytes(buf))
@@ -774,7 +840,10 @@ class CompiledModel:
             if wave is not None:
                 path, (w0, w1) = wave
                 argv += [path, str(w0), str(min(w1, (1 << 63) - 1))]
-            proc = subprocess.run(argv, capture_output=True, text=True)
+            if reporter is None:
+                proc = subprocess.run(argv, capture_output=True, text=True)
+            else:
+                proc = _run_reporting(argv, reporter)
             seconds = time.perf_counter() - t0
             if wave is not None and Path(wave[0]).exists():
                 _close_wave(fout, wave)
@@ -847,12 +916,102 @@ class CompiledModel:
                 raise StreamTimeout(
                     f"{self.name}.{name}: {got} items, {got - count} more than the {count} expected"
                 )
+        if reporter is not None:
+            reporter.report(run.cycles, [run.signals[lay.observed[k].name] for k in prog_idx])
         if _hard and (wait or not outputs):
             raise StreamTimeout(
                 f"{self.name}: still running after {run.cycles} cycles "
                 f"(deadline {max_cycles}; waiting for {dict(wait_for or {})})"
             )
         return run
+
+
+class _ProgressReporter:
+    """Turns the harness's ``akcel-progress`` lines into calls of the user's callable."""
+
+    def __init__(self, names: list[str], indices: list[int], callback, bar=None):
+        self.names = names
+        self.indices = indices
+        self.callback = callback
+        self.bar = bar
+
+    def line(self, text: str) -> bool:
+        """Handle one stderr line; False when it is not a progress line."""
+        if not text.startswith(_PROGRESS_PREFIX):
+            return False
+        fields = text[len(_PROGRESS_PREFIX) :].split()
+        if len(fields) != 1 + len(self.names):
+            return False
+        nums = [int(f) for f in fields]
+        self.report(nums[0], nums[1:])
+        return True
+
+    def report(self, cycle: int, values: Sequence[int]) -> None:
+        self.callback(int(cycle), dict(zip(self.names, (int(v) for v in values))))
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+_PROGRESS_PREFIX = "akcel-progress "
+
+
+def _progress_reporter(name, progress, signals, total, lay) -> _ProgressReporter | None:
+    if progress is None or progress is False:
+        return None
+    if not (progress is True or callable(progress)):
+        raise AkcelError(
+            f"{name}: progress={progress!r}: allowed None, True or a callable(cycle, values)"
+        )
+    obs_index = {p.name: k for k, p in enumerate(lay.observed) if p.width <= 64}
+    if signals is None:
+        signals = list(obs_index)
+    elif isinstance(signals, str):
+        signals = [signals]
+    names, indices = [], []
+    for key in signals:
+        k = obs_index.get(str(key).replace(".", "__"))
+        if k is None:
+            raise AkcelError(
+                f"{name}: progress_signals {key!r} is not a status output of at most "
+                f"64 bits (outputs: {sorted(obs_index)})"
+            )
+        names.append(str(key))
+        indices.append(k)
+    if callable(progress):
+        return _ProgressReporter(names, indices, progress)
+    from tqdm import tqdm
+
+    counted = names[0] if names else None
+    bar = tqdm(total=total, unit=counted or "cyc", desc=name, leave=False)
+
+    def show(cycle: int, values: dict[str, int]) -> None:
+        done = values[counted] if counted is not None else cycle
+        bar.set_postfix_str(f"{cycle} cyc", refresh=False)
+        bar.update(done - bar.n)
+
+    return _ProgressReporter(names, indices, show, bar)
+
+
+def _run_reporting(argv: list[str], reporter: _ProgressReporter) -> subprocess.CompletedProcess:
+    """Run the harness, handing its progress lines to ``reporter`` as they arrive; the
+    rest of stderr is kept for error messages."""
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, bufsize=1
+    )
+    other = []
+    try:
+        for text in proc.stderr:
+            if not reporter.line(text):
+                other.append(text)
+        proc.wait()
+    finally:
+        if proc.poll() is None:  # the callable raised (or Ctrl-C): do not leave it running
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+    return subprocess.CompletedProcess(argv, proc.returncode, "", "".join(other))
 
 
 def _close_wave(result: Path, wave) -> None:
@@ -1307,6 +1466,54 @@ def compile_component(
     hit = _quick_lookup(component, name, quick, opt, trace)
     if hit is not None:
         return hit
+    with _BuildTicker(name, progress) as ticker:
+        return _compile(component, name, quick, opt, trace, progress, ticker)
+
+
+class _BuildTicker:
+    """With ``progress``, prints the elapsed time every ``every`` seconds while a build's
+    slow steps (RTLIL export, Verilator, g++) run, so a minutes-long build of the top
+    does not look hung, and the build time at the end (:meth:`built`)."""
+
+    def __init__(self, name: str, progress: bool, every: float = 10.0):
+        self.name = name
+        self.progress = progress
+        self.every = every
+        self.stage = "exporting RTLIL"
+        self.t0 = time.perf_counter()
+        self._stop = threading.Event()
+        self._thread = None
+
+    def __enter__(self) -> _BuildTicker:
+        if self.progress:
+            self._thread = threading.Thread(target=self._tick, daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(self.every):
+            print(
+                f"akcel: {self.name}: {self.stage}, {time.perf_counter() - self.t0:.0f} s",
+                flush=True,
+            )
+
+    def built(self, seconds: float) -> None:
+        """Report the build: total time, and ``seconds`` of Verilator and g++ in it."""
+        if self.progress:
+            total = time.perf_counter() - self.t0
+            print(
+                f"akcel: built the compiled model of {self.name} in {total:.1f} s "
+                f"(Verilator and g++: {seconds:.1f} s)",
+                flush=True,
+            )
+
+
+def _compile(component, name, quick, opt, trace, progress, ticker: _BuildTicker) -> CompiledModel:
     il_text = _rtlil(component, name)
     argv, env = verilator_env()
     version = verilator_version()
@@ -1331,9 +1538,11 @@ def compile_component(
         t0 = time.perf_counter()
         if progress:
             print(f"akcel: building the compiled model of {name} (Verilator)...", flush=True)
+        ticker.stage = "writing Verilog"
         verilog_text = _verilog_from_rtlil(il_text)
         lay = _plan(component, verilog_text, name)
         includes = _include_dirs(argv, env)
+        ticker.stage = "compiling the Verilator runtime (once per machine)"
         runtime = _runtime_objects(root, includes, version, trace)
         tmp = Path(tempfile.mkdtemp(prefix=f"{name}-", dir=root))
         log = tmp / "build.log"
@@ -1361,6 +1570,7 @@ def compile_component(
                 "shell.v",
                 f"{name}.v",
             ]
+            ticker.stage = "Verilator running"
             proc = subprocess.run(verilate, cwd=tmp, env=env, capture_output=True, text=True)
             log.write_text(" ".join(verilate) + "\n" + proc.stdout + proc.stderr)
             if proc.returncode != 0:
@@ -1379,6 +1589,7 @@ def compile_component(
                 ("model_cold", cold, _COLD_OPT, ""),
             ]
             defines = _DEFINES_TRACE if trace else _DEFINES
+            ticker.stage = "g++ compiling the Verilated model"
             commands, procs = [], []
             for unit, files, level, tail in units:
                 text = "".join(f'#include "{src}"\n' for src in files) + tail
@@ -1405,7 +1616,8 @@ def compile_component(
                     " " + _errors("".join(errors))
                 )
             shutil.rmtree(tmp / "obj", ignore_errors=True)  # keep the cache small
-            (tmp / "build_seconds.txt").write_text(f"{time.perf_counter() - t0:.2f}\n")
+            build_seconds = time.perf_counter() - t0
+            (tmp / "build_seconds.txt").write_text(f"{build_seconds:.2f}\n")
             if final.exists():
                 shutil.rmtree(final)
             tmp.rename(final)
@@ -1414,6 +1626,7 @@ def compile_component(
             if tmp.exists() and not log.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
             raise
+        ticker.built(build_seconds)
         return CompiledModel(name, exe, lay, final, True, component, opt, trace)
 
 

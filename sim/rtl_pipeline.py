@@ -259,16 +259,35 @@ def simulate(
         kw = {}
         if vcd:
             kw = {"vcd": vcd, "vcd_window": vcd_window}
-        run = model.run(
-            inputs,
-            {},
-            seed=seed,
-            valid_prob=valid_prob,
-            memories={e: image for e in ext_ports},
-            wait_for={"idle": 1},
-            max_cycles=deadline,
-            **kw,
-        )
+        prog, bar = {}, None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(
+                total=expected_fragments, unit="frag", desc=f"{name} (compiled)", leave=False
+            )
+
+            def show(cycle, values):
+                bar.set_postfix_str(f"{cycle} cyc", refresh=False)
+                bar.update(sum(values.values()) - bar.n)
+
+            frag = [f"p{k}_fragments" for k in range(pipes)] if multi else ["fragments"]
+            prog = {"progress": show, "progress_signals": frag}
+        try:
+            run = model.run(
+                inputs,
+                {},
+                seed=seed,
+                valid_prob=valid_prob,
+                memories={e: image for e in ext_ports},
+                wait_for={"idle": 1},
+                max_cycles=deadline,
+                **kw,
+                **prog,
+            )
+        finally:
+            if bar is not None:
+                bar.close()
         stores = [np.asarray(run.memories[e].store).astype(np.uint32) for e in ext_ports]
         raw = {k: int(run.signals[k]) for k in names}
         accepted = [list(run.in_cycles.get(c, [])) for c in cmd_ports]

@@ -73,11 +73,12 @@ def test_registry_lists_the_tops(capsys):
 
 @pytest.mark.slow
 def test_gouraud_top_exports_and_lints(tmp_path):
-    from sim.fpga import export_block
-    from tests.test_fpga_blocks import _lint_ok
+    from sim.fpga import LINT_EXPLANATIONS, export_block
 
     desc = export_block("top_gouraud", None, tmp_path)
-    _lint_ok(desc["lint"])
-    assert (
-        "tmus=0" in json.loads((tmp_path / "top_gouraud.json").read_text())["parameters"]["config"]
-    )
+    lint = desc["lint"]
+    assert lint["errors"] == [] and lint["defects"] == [], lint
+    assert not set(lint["warnings"]) - set(LINT_EXPLANATIONS), lint["warnings"]
+    recorded = json.loads((tmp_path / "top_gouraud.json").read_text())["parameters"]
+    assert "tmus=0" in recorded["config"]
+    assert not any(p["name"].startswith("tmu0_") for p in desc["ports"])

@@ -5,6 +5,7 @@
 // the design settles (eval), the values a clock edge sees are sampled, the clock rises,
 // then the feeders, collectors and memories update their state from what they sampled.
 // This is the order of sim/streams.py's testbenches and sim/memory.py's MemoryModel.
+#include <chrono>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -241,7 +242,25 @@ int main(int argc, char **argv) {
     const uint64_t n_wait = rd64();
     std::vector<uint64_t> wait_idx(n_wait), wait_val(n_wait);
     for (uint64_t k = 0; k < n_wait; k++) { wait_idx[k] = rd64(); wait_val[k] = rd64(); }
+    // progress: every ~interval seconds of wall time a stderr line
+    // "akcel-progress CYCLE V0 V1 ..." with the values of these status outputs; the clock
+    // is read only every 4096 cycles so that a run with reporting is as fast as one without
+    const uint64_t n_prog = rd64();
+    std::vector<uint64_t> prog_idx(n_prog);
+    for (uint64_t k = 0; k < n_prog; k++) prog_idx[k] = rd64();
+    const bool progress = rd8();
+    const double prog_interval = rdf64();
     fclose(fin);
+    auto status_value = [&](uint64_t k) -> uint64_t {
+        uint64_t v = 0;
+        switch (k) {
+@WAIT_CASES@
+        }
+        return v;
+    };
+    typedef std::chrono::steady_clock Clock;
+    Clock::time_point prog_next = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+        std::chrono::duration<double>(prog_interval));
 @SET_CONFIG@
 @CLK_LOW@
     uint64_t cycle = 0;
@@ -272,6 +291,15 @@ int main(int argc, char **argv) {
 @SAMPLE@
 @EDGE@
         cycle++;
+        if (progress && (cycle & 4095) == 0 && Clock::now() >= prog_next) {
+            prog_next = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                std::chrono::duration<double>(prog_interval));
+            fprintf(stderr, "akcel-progress %llu", (unsigned long long)cycle);
+            for (uint64_t k = 0; k < n_prog; k++)
+                fprintf(stderr, " %llu", (unsigned long long)status_value(prog_idx[k]));
+            fputc('\n', stderr);
+            fflush(stderr);
+        }
         for (int j = 0; j < @N_IN@; j++) {
             Feeder &f = fe[j];
             if (f.done) continue;
