@@ -257,8 +257,8 @@ class AcceleratorTop(wiring.Component):
     ``<stage>_busy`` / ``_stall``, ``tmu<k>_<cache counter>``, ``accum_busy``, and
     ``mem_<client>_<counter>`` per memory client, :data:`hdl.memsys.CLIENT_COUNTERS`).
 
-    Latency (Gouraud path): command to first fragment 3 clocks (rasterizer), + 4
-    (combine), + memory latency + 10 (pixel engine) + 1 (arbiter) to its writes; the full
+    Latency (Gouraud path): command to first fragment 4 clocks (rasterizer), + 4
+    (combine), + memory latency + 11 (pixel engine) + 1 (arbiter) to its writes; the full
     path adds the chain's latencies (texture-coordinate unit, two texture units with
     their cache misses, lighting unit). Throughput: one fragment per clock while the
     memory keeps up; with depth test a depth read and two writes per fragment, so the

@@ -1176,6 +1176,8 @@ _DEFINES_TRACE = [
 _RUNTIME_SOURCES = ("verilated.cpp", "verilated_threads.cpp")
 #: -O level of the generated code that is not run every cycle (see compile_component)
 _COLD_OPT = "-O1"
+#: per-cycle C++ above this many bytes is compiled as two translation units in parallel
+_SPLIT_BYTES = 2_000_000
 _RUNTIME_SOURCES_TRACE = (*_RUNTIME_SOURCES, "verilated_vcd_c.cpp")
 
 
@@ -1584,10 +1586,22 @@ def _compile(component, name, quick, opt, trace, progress, ticker: _BuildTicker)
             sources = sorted(p.name for p in (tmp / "obj").glob(f"V{_SHELL_TOP}*.cpp"))
             cold = [s for s in sources if "__Slow" in s or "__Trace" in s]
             hot = [s for s in sources if s not in cold]
-            units = [
-                ("model_hot", hot, opt, '#include "../harness.cc"\n'),
-                ("model_cold", cold, _COLD_OPT, ""),
-            ]
+            # a big model's per-cycle code in two halves of about equal size, compiled side
+            # by side (the whole accelerator top is ~14 MB of C++: one g++ takes minutes)
+            sizes = {f: (tmp / "obj" / f).stat().st_size for f in hot}
+            halves: list[list[str]] = [[], []]
+            if sum(sizes.values()) > _SPLIT_BYTES and len(hot) > 1:
+                load = [0, 0]
+                for f in sorted(hot, key=lambda f: -sizes[f]):
+                    k = 0 if load[0] <= load[1] else 1
+                    halves[k].append(f)
+                    load[k] += sizes[f]
+            else:
+                halves[0] = hot
+            units = [("model_hot", sorted(halves[0]), opt, '#include "../harness.cc"\n')]
+            if halves[1]:
+                units.append(("model_hot1", sorted(halves[1]), opt, ""))
+            units.append(("model_cold", cold, _COLD_OPT, ""))
             defines = _DEFINES_TRACE if trace else _DEFINES
             ticker.stage = "g++ compiling the Verilated model"
             commands, procs = [], []

@@ -508,22 +508,90 @@ def _clear_draw(fmt: RasterFormat, width: int, height: int) -> RasterCommands:
     return setup_triangles(xy, vals, fmt, scissor=(0, 0, width, height), source="clear")
 
 
+def _frame_buffers(width: int, height: int, pattern, config):
+    """The frame buffers of a plan: ``(color_base, accum_base, final_base, end, params)``
+    (Z16 depth at word 0; accumulation and final buffers only with AA passes)."""
+    from model.accum_int import AccumUnitParams, check_unit_passes
+
+    scale = pattern.scale
+    pw, ph = width * scale, height * scale
+    color_base = _align((pw * ph + 1) // 2)
+    end = color_base + pw * ph
+    accum_base = final_base = params = None
+    if pattern.kind != "none":
+        params = AccumUnitParams(24, config.accum_max_weight, 2)
+        passes = pattern.passes if pattern.kind == "accum" else 1
+        check_unit_passes(params, passes, 1, scale)
+        wpp = 1 if config.accum_max_weight <= 4 else 2
+        accum_base = _align(end)
+        final_base = _align(accum_base + wpp * width * height)
+        end = final_base + width * height
+    return color_base, accum_base, final_base, end, params
+
+
+def _clear_items(fmt, layout, background, regs: dict, p: int) -> list:
+    """A pass's clear: its registers, then a background-coloured quad over the pass with
+    depth always and Z far (the background goes in as the quad's flat base colour)."""
+    bg = np.clip(np.floor(np.asarray(background, np.float64) * 255 + 0.5), 0, 255)
+    cmds = _clear_draw(fmt, layout.pass_width, layout.pass_height)
+    names = [a.name for a in fmt.attrs]
+    for c, ch in enumerate("rgb"):
+        ci = names.index(ch)
+        cmds.attr[:, ci, 0] = int(bg[c]) << fmt.attrs[ci].fmt.frac_bits
+        cmds.attr[:, ci, 1:] = 0
+    return [PlanItem("regs", regs=regs, pass_index=p), PlanItem("draw", cmds=cmds, pass_index=p)]
+
+
+def _accum_items(layout, pattern, p: int, last: bool) -> list:
+    """After pass ``p``: the accumulation unit's registers and LOAD (first pass) or
+    ACCUMULATE; after the last pass also RESOLVE by the total weight."""
+    from model.accum_int import OP_ACCUMULATE, OP_LOAD, OP_RESOLVE, AccumCommand, AccumRegs
+
+    if pattern.kind == "none":
+        return []
+    scale = pattern.scale
+    aregs = AccumRegs(
+        width=layout.width,
+        height=layout.height,
+        src_base=layout.color_base,
+        src_stride=layout.pass_width,
+        scale=scale,
+        accum_base=layout.accum_base,
+        dst_base=layout.final_base,
+        dst_stride=layout.width,
+    )
+    op = OP_LOAD if p == 0 else OP_ACCUMULATE
+    out = [
+        PlanItem(
+            "regs", regs={f"accum.{k}": int(v) for k, v in aregs.fields().items()}, pass_index=p
+        ),
+        PlanItem("accum", accum=AccumCommand(op, weight=1), pass_index=p),
+    ]
+    if last:
+        weight = (pattern.passes if pattern.kind == "accum" else 1) * scale * scale
+        out.append(PlanItem("accum", accum=AccumCommand(OP_RESOLVE, divisor=weight), pass_index=p))
+    return out
+
+
+def _pixel_configs(layout, depth: bool = True):
+    """(draw, clear) pixel-engine registers of a pass: depth less-than with write (or
+    every fragment in draw order without a depth buffer), and the clear's depth always."""
+    from model.pixel_int import PixelConfig
+
+    kw = {"depth_base": 0, "color_base": layout.color_base, "stride": layout.pass_width}
+    draw = PixelConfig.named(
+        "less" if depth else "always", "rgb888", depth_write=depth, color_write=True, **kw
+    )
+    clear = PixelConfig.named("always", "rgb888", depth_write=True, color_write=True, **kw)
+    return draw, clear
+
+
 def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     """Every pass of a full scene as the full top's command stream and memory image."""
     from hdl.top import control_word, register_map
     from model.aa import aa_pattern
-    from model.accum_int import (
-        OP_ACCUMULATE,
-        OP_LOAD,
-        OP_RESOLVE,
-        AccumCommand,
-        AccumRegs,
-        AccumUnitParams,
-        check_unit_passes,
-    )
     from model.combine_int import CombineMode
     from model.pipeline import prepare
-    from model.pixel_int import PixelConfig
     from model.scenes import Scene
 
     name = getattr(scene, "name", "")
@@ -539,17 +607,9 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     scale = pattern.scale
     pw, ph = scene.width * scale, scene.height * scale
     # ---- memory map
-    depth_words = (pw * ph + 1) // 2
-    color_base = _align(depth_words)
-    top = color_base + pw * ph
-    accum_base = final_base = None
-    params = None
-    if pattern.kind != "none":
-        params = AccumUnitParams(24, config.accum_max_weight, 2)
-        wpp = 1 if config.accum_max_weight <= 4 else 2
-        accum_base = _align(top)
-        final_base = _align(accum_base + wpp * scene.width * scene.height)
-        top = final_base + scene.width * scene.height
+    color_base, accum_base, final_base, top, params = _frame_buffers(
+        scene.width, scene.height, pattern, config
+    )
     texture_base = _align(top)
     slots = {}
     cursor = texture_base
@@ -582,32 +642,12 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         texture_base,
         cursor,
     )
-    pixel = PixelConfig.named(
-        "less",
-        "rgb888",
-        depth_write=True,
-        color_write=True,
-        depth_base=0,
-        color_base=color_base,
-        stride=pw,
-    )
-    clear_pixel = PixelConfig.named(
-        "always",
-        "rgb888",
-        depth_write=True,
-        color_write=True,
-        depth_base=0,
-        color_base=color_base,
-        stride=pw,
-    )
-    bg = np.clip(np.floor(np.asarray(scene.background, np.float64) * 255 + 0.5), 0, 255)
+    pixel, clear_pixel = _pixel_configs(layout)
     light_cfgs = [lighting_registers(scene, mat, config.lights) for mat in scene.materials]
     base_regs = {"top.depth_base": 0, "top.color_base": color_base, "top.stride": pw}
     prep = prepare(scene)
     items: list[PlanItem] = []
     offsets = pattern.offsets if pattern.kind == "accum" else np.zeros((1, 2))
-    if pattern.kind != "none":
-        check_unit_passes(params, len(offsets), 1, scale)
     draws = tris = 0
     fmt = config.raster_format()
     for p, off in enumerate(offsets):
@@ -624,14 +664,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         }
         if light_cfgs:
             clear.update(_lighting_regs(light_cfgs[0]))
-        items.append(PlanItem("regs", regs=clear, pass_index=p))
-        cmds = _clear_draw(fmt, pw, ph)
-        # the background colour goes in as the flat base colour of the clear quad
-        for c, ch in enumerate("rgb"):
-            ci = [a.name for a in fmt.attrs].index(ch)
-            cmds.attr[:, ci, 0] = int(bg[c]) << fmt.attrs[ci].fmt.frac_bits
-            cmds.attr[:, ci, 1:] = 0
-        items.append(PlanItem("draw", cmds=cmds, pass_index=p))
+        items += _clear_items(fmt, layout, scene.background, clear, p)
         for g in groups:
             mat = scene.materials[g.material]
             t0 = slots[f"{mat.name}.texture"] if mat.texture is not None else slots["__white"]
@@ -654,24 +687,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
             items.append(PlanItem("draw", cmds=g.cmds, group=g, pass_index=p))
             draws += 1
             tris += len(g.cmds)
-        if pattern.kind != "none":
-            aregs = AccumRegs(
-                width=scene.width,
-                height=scene.height,
-                src_base=color_base,
-                src_stride=pw,
-                scale=scale,
-                accum_base=accum_base,
-                dst_base=final_base,
-                dst_stride=scene.width,
-            )
-            areg_vals = {f"accum.{k}": int(v) for k, v in aregs.fields().items()}
-            items.append(PlanItem("regs", regs=areg_vals, pass_index=p))
-            op = OP_LOAD if p == 0 else OP_ACCUMULATE
-            items.append(PlanItem("accum", accum=AccumCommand(op, weight=1), pass_index=p))
-    if pattern.kind != "none":
-        n = len(offsets) * scale * scale
-        items.append(PlanItem("accum", accum=AccumCommand(OP_RESOLVE, divisor=n), pass_index=p))
+        items += _accum_items(layout, pattern, p, p == len(offsets) - 1)
     plan = ScenePlan(
         name,
         config,
@@ -763,17 +779,13 @@ def run_fixed_scene(plan: ScenePlan):
 
 def _run_fixed_items(plan: ScenePlan, items):
     from hdl.top import CONTROL_FIELDS
-    from model import lighting_int as li
     from model.accum_int import unit_run
     from model.combine_int import CombineMode, combine
     from model.pixel_int import PixelConfig, process_fragments, read_color
     from model.raster_int import rasterize_commands
-    from model.texcoord_int import TmuLodConfig, texcoord
-    from model.tmu_int import TmuConfig, sample
 
     memory = plan.memory_init.copy()
     regs: dict = {}
-    lights = plan.config.lights
     counters = {"fragments": 0, "depth_passed": 0, "written": 0, "draws": 0}
     for it in items:
         if it.kind == "regs":
@@ -807,76 +819,12 @@ def _run_fixed_items(plan: ScenePlan, items):
             stride=regs["top.stride"],
         )
         shade = np.stack([v[c] for c in "rgba"], axis=1)
-        if not plan.config.full:
-            zero4 = np.zeros((n, 4), np.int64)
-            zero3 = np.zeros((n, 3), np.int64)
-            rgb, alpha = combine(mode, shade, zero4, zero3, zero3)
-            pix = process_fragments(
-                {
-                    "x": frags.x,
-                    "y": frags.y,
-                    "z": v["z"],
-                    "r": rgb[:, 0],
-                    "g": rgb[:, 1],
-                    "b": rgb[:, 2],
-                    "a": alpha,
-                },
-                pixel,
-                memory,
-                z_bits=16,
-            )
-            counters["fragments"] += n
-            counters["depth_passed"] += pix.depth_passed
-            counters["written"] += pix.written
-            counters["draws"] += 1
-            continue
-        lod_cfgs = [TmuLodConfig(**_reg_block(regs, f"texcoord.{k}")) for k in range(2)]
-        tc = texcoord(v["q"], v["uq"], v["vq"], v["nux"], v["nvx"], v["nuy"], v["nvy"], lod_cfgs)
-        texels = []
-        for k in range(2):
-            cfg = TmuConfig(**_reg_block(regs, f"tmu{k}"))
-            texels.append(
-                sample(
-                    memory,
-                    cfg,
-                    tc["u"],
-                    tc["v"],
-                    tc["level"][:, k],
-                    tc["frac"][:, k],
-                    mode=plan.config.dxt1_mode,
-                ).astype(np.int64)
-            )
-        spec = np.stack([v[c] for c in ("sr", "sg", "sb")], axis=1)
-        diffuse = np.zeros((n, 3), np.int64)
-        if lights:
-            lc = _reg_block(regs, "lighting")
-            cfg = li.LightingConfig(
-                ambient=[lc[f"ambient.{c}"] for c in range(3)],
-                light_rgb=[[lc[f"light_rgb.{k}.{c}"] for c in range(3)] for k in range(lights)],
-                mat_ambient=[lc[f"mat_ambient.{c}"] for c in range(3)],
-                mat_diffuse=[lc[f"mat_diffuse.{c}"] for c in range(3)],
-                mat_specular=[lc[f"mat_specular.{c}"] for c in range(3)],
-                shininess=lc["shininess"],
-                strength=lc["strength"],
-            )
-            # signed 2.26 iterators -> signed 2.16 (floor), as the top takes their top bits
-            vec = {
-                f"{w}{c}": v[f"{w}{c}"] >> 10
-                for w in [f"l{k}" for k in range(lights)] + ["v"]
-                for c in "xyz"
-            }
-            light = np.stack(
-                [np.stack([vec[f"l{k}{c}"] for c in "xyz"], axis=1) for k in range(lights)],
-                axis=1,
-            )
-            view = np.stack([vec[f"v{c}"] for c in "xyz"], axis=1)
-            res = li.light_fragments(
-                cfg, light, view, specular=plan.config.specular, texel=texels[1][:, :3]
-            )
-            diffuse = np.asarray(res.diffuse, np.int64)
-            if mode.shading >= 2:
-                spec = np.asarray(res.specular, np.int64)
-        rgb, alpha = combine(mode, shade, texels[0], diffuse, spec)
+        if plan.config.full:
+            texel, diffuse, spec = _texture_and_light(plan, regs, v, n, mode, memory)
+        else:  # the Gouraud path: no texel, no lighting
+            texel = np.zeros((n, 4), np.int64)
+            diffuse = spec = np.zeros((n, 3), np.int64)
+        rgb, alpha = combine(mode, shade, texel, diffuse, spec)
         pix = process_fragments(
             {
                 "x": frags.x,
@@ -899,6 +847,64 @@ def _run_fixed_items(plan: ScenePlan, items):
     out_cfg = PixelConfig(color_base=lay.frame_base, stride=lay.frame_stride)
     frame = read_color(memory, out_cfg, lay.width, lay.height)
     return frame, memory, counters
+
+
+def _texture_and_light(plan, regs, v, n, mode, memory):
+    """The full path's models for one draw's fragments ``v``: texture coordinates, both
+    texture units (from ``memory``), the lighting unit; returns the combine unit's texel,
+    diffuse and specular inputs."""
+    from model import lighting_int as li
+    from model.texcoord_int import TmuLodConfig, texcoord
+    from model.tmu_int import TmuConfig, sample
+
+    lights = plan.config.lights
+    lod_cfgs = [TmuLodConfig(**_reg_block(regs, f"texcoord.{k}")) for k in range(2)]
+    tc = texcoord(v["q"], v["uq"], v["vq"], v["nux"], v["nvx"], v["nuy"], v["nvy"], lod_cfgs)
+    texels = []
+    for k in range(2):
+        cfg = TmuConfig(**_reg_block(regs, f"tmu{k}"))
+        texels.append(
+            sample(
+                memory,
+                cfg,
+                tc["u"],
+                tc["v"],
+                tc["level"][:, k],
+                tc["frac"][:, k],
+                mode=plan.config.dxt1_mode,
+            ).astype(np.int64)
+        )
+    spec = np.stack([v[c] for c in ("sr", "sg", "sb")], axis=1)
+    diffuse = np.zeros((n, 3), np.int64)
+    if lights:
+        lc = _reg_block(regs, "lighting")
+        cfg = li.LightingConfig(
+            ambient=[lc[f"ambient.{c}"] for c in range(3)],
+            light_rgb=[[lc[f"light_rgb.{k}.{c}"] for c in range(3)] for k in range(lights)],
+            mat_ambient=[lc[f"mat_ambient.{c}"] for c in range(3)],
+            mat_diffuse=[lc[f"mat_diffuse.{c}"] for c in range(3)],
+            mat_specular=[lc[f"mat_specular.{c}"] for c in range(3)],
+            shininess=lc["shininess"],
+            strength=lc["strength"],
+        )
+        # signed 2.26 iterators -> signed 2.16 (floor), as the top takes their top bits
+        vec = {
+            f"{w}{c}": v[f"{w}{c}"] >> 10
+            for w in [f"l{k}" for k in range(lights)] + ["v"]
+            for c in "xyz"
+        }
+        light = np.stack(
+            [np.stack([vec[f"l{k}{c}"] for c in "xyz"], axis=1) for k in range(lights)],
+            axis=1,
+        )
+        view = np.stack([vec[f"v{c}"] for c in "xyz"], axis=1)
+        res = li.light_fragments(
+            cfg, light, view, specular=plan.config.specular, texel=texels[1][:, :3]
+        )
+        diffuse = np.asarray(res.diffuse, np.int64)
+        if mode.shading >= 2:
+            spec = np.asarray(res.specular, np.int64)
+    return texels[0], diffuse, spec
 
 
 def split_items(plan: ScenePlan, pipes: int, band_rows: int | None = None) -> list[list]:
@@ -955,18 +961,8 @@ def plan_hw_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     Gouraud top (``tmus=0``), with its AA passes through the accumulation unit."""
     from hdl.top import TopConfig, control_word, register_map
     from model.aa import aa_pattern
-    from model.accum_int import (
-        OP_ACCUMULATE,
-        OP_LOAD,
-        OP_RESOLVE,
-        AccumCommand,
-        AccumRegs,
-        AccumUnitParams,
-        check_unit_passes,
-    )
     from model.combine_int import CombineMode
     from model.hwscene import HwScene
-    from model.pixel_int import PixelConfig
     from model.setup import setup_hw_scene
 
     name = getattr(scene, "name", "")
@@ -975,107 +971,35 @@ def plan_hw_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     if pipes not in (1, 2, 4):
         raise SceneError(f"scene {name!r}: --pipes {pipes}: allowed 1, 2 or 4")
     pattern = aa_pattern(scene.aa, seed)
-    weight = pattern.passes * pattern.scale**2
     config = TopConfig(accum=True, accum_max_weight=accum_weight(pattern))
     fmt = config.raster_format()
-    registers = register_map(config)
     scale = pattern.scale
     pw, ph = scene.width * scale, scene.height * scale
     if pw > fmt.max_pixel or ph > fmt.max_pixel:
         raise SceneError(
             f"scene {name!r}: pass {pw}x{ph} exceeds the rasterizer's {fmt.max_pixel}-pixel frame"
         )
-    depth_words = (pw * ph + 1) // 2
-    color_base = _align(depth_words)
-    top = color_base + pw * ph
-    accum_base = final_base = params = None
-    if pattern.kind != "none":
-        params = AccumUnitParams(24, config.accum_max_weight, 2)
-        check_unit_passes(params, pattern.passes, 1, scale)
-        wpp = 1 if config.accum_max_weight <= 4 else 2
-        accum_base = _align(top)
-        final_base = _align(accum_base + wpp * scene.width * scene.height)
-        top = final_base + scene.width * scene.height
-    words = _align(top)
+    color_base, accum_base, final_base, end, params = _frame_buffers(
+        scene.width, scene.height, pattern, config
+    )
+    words = _align(end)
     layout = SceneLayout(
         scene.width, scene.height, pw, ph, 0, color_base, accum_base, final_base, words, words
     )
-    depth = scene.z is not None
-    pixel = PixelConfig.named(
-        "less" if depth else "always",
-        "rgb888",
-        depth_write=depth,
-        color_write=True,
-        depth_base=0,
-        color_base=color_base,
-        stride=pw,
-    )
-    clear_pixel = PixelConfig.named(
-        "always",
-        "rgb888",
-        depth_write=True,
-        color_write=True,
-        depth_base=0,
-        color_base=color_base,
-        stride=pw,
-    )
-    bg = np.clip(np.floor(np.asarray(scene.background, np.float64) * 255 + 0.5), 0, 255)
+    pixel, clear_pixel = _pixel_configs(layout, depth=scene.z is not None)
     base_regs = {"top.depth_base": 0, "top.color_base": color_base, "top.stride": pw}
+    clear = {**base_regs, "top.control": control_word(CombineMode.named("flat"), clear_pixel)}
+    draw = {"top.control": control_word(CombineMode.named("gouraud"), pixel)}
     items = []
     offsets = pattern.offsets if pattern.kind == "accum" else np.zeros((1, 2))
     tris = 0
     for p, off in enumerate(offsets):
-        items.append(
-            PlanItem(
-                "regs",
-                regs={
-                    **base_regs,
-                    "top.control": control_word(CombineMode.named("flat"), clear_pixel),
-                },
-                pass_index=p,
-            )
-        )
-        cmds = _clear_draw(fmt, pw, ph)
-        for c, ch in enumerate("rgb"):
-            ci = [a.name for a in fmt.attrs].index(ch)
-            cmds.attr[:, ci, 0] = int(bg[c]) << fmt.attrs[ci].fmt.frac_bits
-            cmds.attr[:, ci, 1:] = 0
+        items += _clear_items(fmt, layout, scene.background, clear, p)
+        items.append(PlanItem("regs", regs=draw, pass_index=p))
+        cmds = setup_hw_scene(scene, fmt, offset=tuple(off), scale=scale)
+        tris += len(cmds)
         items.append(PlanItem("draw", cmds=cmds, pass_index=p))
-        items.append(
-            PlanItem(
-                "regs",
-                regs={"top.control": control_word(CombineMode.named("gouraud"), pixel)},
-                pass_index=p,
-            )
-        )
-        tri = setup_hw_scene(scene, fmt, offset=tuple(off), scale=scale)
-        tris += len(tri)
-        items.append(PlanItem("draw", cmds=tri, pass_index=p))
-        if pattern.kind != "none":
-            aregs = AccumRegs(
-                width=scene.width,
-                height=scene.height,
-                src_base=color_base,
-                src_stride=pw,
-                scale=scale,
-                accum_base=accum_base,
-                dst_base=final_base,
-                dst_stride=scene.width,
-            )
-            items.append(
-                PlanItem(
-                    "regs",
-                    regs={f"accum.{k}": int(v) for k, v in aregs.fields().items()},
-                    pass_index=p,
-                )
-            )
-            op = OP_LOAD if p == 0 else OP_ACCUMULATE
-            items.append(PlanItem("accum", accum=AccumCommand(op, weight=1), pass_index=p))
-    if pattern.kind != "none":
-        items.append(
-            PlanItem("accum", accum=AccumCommand(OP_RESOLVE, divisor=weight), pass_index=p)
-        )
-    memory = np.zeros(words, dtype=np.uint32)
+        items += _accum_items(layout, pattern, p, p == len(offsets) - 1)
     plan = ScenePlan(
         name,
         config,
@@ -1083,9 +1007,9 @@ def plan_hw_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         layout,
         pattern,
         items,
-        memory,
+        np.zeros(words, dtype=np.uint32),
         {},
-        registers,
+        register_map(config),
         params,
         pipes,
         1,
