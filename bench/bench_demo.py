@@ -37,8 +37,10 @@ def main() -> None:
     plan = plan_any(small)
     t0 = time.perf_counter()
     compile_component(rp.build_top(plan), rp.top_name(plan), progress=False)
-    print(f"compiled build of the full top (cached after the first run): "
-          f"{time.perf_counter() - t0:.1f} s")
+    print(
+        f"compiled build of the full top (cached after the first run): "
+        f"{time.perf_counter() - t0:.1f} s"
+    )
     fixed, _, _ = run_fixed_scene(plan)
     speeds = {}
     for engine in ("compiled", "pysim"):
@@ -46,8 +48,10 @@ def main() -> None:
         assert np.array_equal(run.frame, fixed), engine
         cyc = run.counters["active_cycles"]
         speeds[engine] = cyc / run.seconds
-        print(f"demo {args.small} {engine:8s}: {cyc} cycles in {run.seconds:.2f} s = "
-              f"{speeds[engine]:,.0f} cycles/s (frame == integer model)")
+        print(
+            f"demo {args.small} {engine:8s}: {cyc} cycles in {run.seconds:.2f} s = "
+            f"{speeds[engine]:,.0f} cycles/s (frame == integer model)"
+        )
     print(f"compiled / pysim: {speeds['compiled'] / speeds['pysim']:,.0f}x")
 
     if args.skip_big:
