@@ -161,33 +161,17 @@ def _unit_inputs(scene, frags, sel, mat):
 
 
 def scene_config(scene, mat, where: str = "") -> li.LightingConfig:
-    """The unit's registers for one material of ``scene`` (errors name the field)."""
-    for k, light in enumerate(scene.lights):
-        if light.attenuation is not None:
-            raise BumpSceneError(
-                f"{where}lights[{k}].attenuation: the lighting unit takes one colour per "
-                "light per draw; distance attenuation is not supported"
-            )
-    if mat.shininess != round(mat.shininess):
-        raise BumpSceneError(
-            f"{where}materials.{mat.name}.shininess: {mat.shininess:g}; "
-            "the lighting unit takes integer exponents 1..255"
-        )
+    """The unit's registers for one material of ``scene`` (errors name the field): the
+    accelerator driver's :func:`sim.scene_driver.lighting_registers` for the scene's own
+    light count."""
+    from model.errors import SceneError
+
+    from .scene_driver import lighting_registers
+
     try:
-        return li.LightingConfig.from_float(
-            ambient=scene.ambient,
-            light_rgb=np.array([light.color for light in scene.lights]),
-            mat_ambient=mat.ambient,
-            mat_diffuse=mat.diffuse,
-            mat_specular=mat.specular,
-            shininess=int(round(mat.shininess)),
-        )
-    except li.LightingConfigError as exc:
-        raise BumpSceneError(
-            f"{where}materials.{mat.name} / lights: {exc} (material reflectances must be "
-            f"in [0, {li.MATERIAL.max_value:.4f}], light colours and ambient in "
-            f"[0, {li.LIGHT.max_value:.4f}])"
-        ) from None
+        return lighting_registers(scene, mat, len(scene.lights))
+    except SceneError as exc:
+        raise BumpSceneError(str(exc)) from None
 
 
 def _run_unit(unit, words, n, cfg, engine, progress_bar, vcd):
