@@ -10,8 +10,9 @@ tops take tens of minutes on a shared 2-core machine). A run whose place-and-rou
 (or that is skipped with ``--reports-only`` and has only the Yosys step) is reported from
 Yosys's cell counts (``stat.json``) instead, marked ``yosys``.
 
-The table: fmax (nextpnr's estimate, speed grade 6), LUT4s (nextpnr TRELLIS_COMB: a
-CCU2C carry cell counts as 2, a 16x4 distributed RAM as its LUTs), FFs, DSPs
+The table: fmax (nextpnr's estimate, speed grade 6), LUT4s (nextpnr TRELLIS_COMB; from
+Yosys: ``sim.fpga.yosys_resources``, a CCU2C carry cell counts as 2, a 16x4 distributed
+RAM as its 6 LUTs), FFs, DSPs
 (MULT18X18D), BRAMs (DP16KD), whether it fits the device and meets the issue's 100 MHz
 for the top, and the critical path. The last lines estimate ``pipes=4``
 (:class:`hdl.top.MultiPipeTop`): four copies of one pipe (each with its own memory
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -30,38 +32,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-#: the ECP5 family (LUT4s, MULT18X18D, DP16KD; one FF per LUT4), for the fit column and the
-#: pipes=4 estimate
-ECP5_PARTS = {
-    "LFE5U-25F": (24_288, 28, 56),
-    "LFE5U-45F": (43_848, 72, 108),
-    "LFE5U-85F": (83_640, 156, 208),
-}
 #: the issue's target for the top with pipes=1
 TOP_FMAX_MHZ = 100.0
-#: the multi-pipe top's own logic beyond its pipes: a 32-bit active-cycle counter
-#: (16 CCU2C = 32 LUT4s, 32 FFs) and the AND of the pipes' idle bits
-MULTI_PIPE_LUTS, MULTI_PIPE_FFS = 34, 32
-
-
-def yosys_counts(stat_path: Path) -> dict:
-    """LUT4-equivalents, FFs, DSPs, BRAMs from Yosys ``stat -json`` (before packing)."""
-    from sim.fpga import _cell_counts
-
-    cells = _cell_counts(json.loads(stat_path.read_text() or "{}"))
-    luts = cells.get("LUT4", 0) + 2 * cells.get("CCU2C", 0) + 4 * cells.get("TRELLIS_DPR16X4", 0)
-    ffs = sum(n for k, n in cells.items() if k.startswith("TRELLIS_FF"))
-    return {
-        "luts": luts,
-        "ffs": ffs,
-        "dsps": cells.get("MULT18X18D", 0),
-        "brams": cells.get("DP16KD", 0),
-        "cells": cells,
-    }
 
 
 def load_result(out: Path, block: str, target: str) -> dict | None:
     """The report of an earlier run, or Yosys's counts if only synthesis finished."""
+    from sim.fpga import overused_resources, without_wrapper, yosys_resources
+
     rep = out / "report.json"
     if rep.exists():
         r = json.loads(rep.read_text())
@@ -70,20 +48,13 @@ def load_result(out: Path, block: str, target: str) -> dict | None:
     stat = out / "stat.json"
     if stat.exists() and stat.stat().st_size:
         r = {"block": block, "target": target, "fmax_mhz": None, "critical_path": None}
-        r.update(yosys_counts(stat))
+        r.update(yosys_resources(json.loads(stat.read_text())))
         # the wrapper's port registers and XOR tree, as synth_block subtracts them
-        from hdl.registry import get_block
-        from sim.fpga import RegisteredWrapper
-
-        w = RegisteredWrapper(get_block(block).build())
-        r["block_luts"] = r["luts"] - w.overhead_luts
-        r["block_ffs"] = r["ffs"] - w.in_bits - w.out_bits - w.overhead_ffs - 1
+        r = without_wrapper(r, out, block)
         r["source"] = "yosys"
         r["note"] = "place-and-route did not finish: Yosys cell counts"
         log = out / "nextpnr.log"
         if log.exists():
-            from sim.fpga import overused_resources
-
             over = overused_resources(log.read_text())
             if over:
                 r["note"] = "nextpnr: does not fit the device: " + ", ".join(over)
@@ -92,12 +63,9 @@ def load_result(out: Path, block: str, target: str) -> dict | None:
 
 
 def fits(r: dict, part: str) -> str:
-    luts, dsps, brams = ECP5_PARTS[part]
-    over = [
-        f"{k} {r[k]}/{cap}"
-        for k, cap in (("luts", luts), ("ffs", luts), ("dsps", dsps), ("brams", brams))
-        if r.get(k) is not None and r[k] > cap
-    ]
+    from sim.fpga import ecp5_fit
+
+    over = ecp5_fit(r, part)
     return "yes" if not over else "no (" + ", ".join(over) + ")"
 
 
@@ -131,22 +99,19 @@ def print_table(rows: list[dict]) -> None:
 
 def print_pipes4(one: dict) -> None:
     """pipes=4 from one pipe's figures (the wrapper's port registers taken out)."""
-    luts = one.get("block_luts", one["luts"])
-    ffs = one.get("block_ffs", one["ffs"])
-    est = {
-        "luts": 4 * luts + MULTI_PIPE_LUTS,
-        "ffs": 4 * ffs + MULTI_PIPE_FFS,
-        "dsps": 4 * one["dsps"],
-        "brams": 4 * one["brams"],
-    }
+    from sim.fpga import ECP5_PARTS, multi_pipe_estimate
+
+    est = multi_pipe_estimate(one, 4)
+    per = est["per_pipe"]
     print(
         f"\npipes=4 estimate from {one['block']} on {one['target']} ({one['source']}, port "
-        f"registers taken out): 4 x ({luts} LUT4, {ffs} FF, "
-        f"{one['dsps']} DSP, {one['brams']} BRAM) + multi-pipe logic = {est['luts']} LUT4, "
+        f"registers taken out): 4 x ({per['luts']} LUT4, {per['ffs']} FF, "
+        f"{per['dsps']} DSP, {per['brams']} BRAM) + multi-pipe logic = {est['luts']} LUT4, "
         f"{est['ffs']} FF, {est['dsps']} DSP, {est['brams']} BRAM; four memory channels"
     )
     for part in ECP5_PARTS:
-        print(f"  {part}: fits {fits(est, part)}")
+        over = est["fits"][part]
+        print(f"  {part}: fits {'yes' if not over else 'no (' + ', '.join(over) + ')'}")
 
 
 def main(argv=None) -> int:
@@ -156,6 +121,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "out" / "synth"), help="parent folder")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--reports-only", action="store_true", help="no synthesis: earlier runs")
+    ap.add_argument("--nextpnr-args", default="", help="extra nextpnr options, e.g. --no-tmdriv")
+    ap.add_argument(
+        "--reuse-netlist", action="store_true", help="place and route an earlier top.json again"
+    )
     args = ap.parse_args(argv)
 
     from model.errors import AkcelError
@@ -168,7 +137,16 @@ def main(argv=None) -> int:
             if not args.reports_only:
                 t0 = time.perf_counter()
                 try:
-                    synth_block(block, None, target, out, seed=args.seed, progress=True)
+                    synth_block(
+                        block,
+                        None,
+                        target,
+                        out,
+                        seed=args.seed,
+                        progress=True,
+                        pnr_args=tuple(shlex.split(args.nextpnr_args)),
+                        reuse_netlist=args.reuse_netlist,
+                    )
                 except AkcelError as exc:
                     print(f"{block} on {target}: {exc}", flush=True)
                 print(f"{block} on {target}: {time.perf_counter() - t0:.0f} s", flush=True)

@@ -27,7 +27,7 @@ from model.accum_int import (
 from model.fixed import bits_needed
 
 from .memport import MemPortSignature
-from .pipe import PipeCtrl, delay
+from .pipe import PipeCtrl, delay, twin_register
 
 #: an RGB888 pixel (also the resolved output; in RGB565 mode r, b hold 0..31 and g 0..63)
 RGB888 = data.StructLayout({"r": 8, "g": 8, "b": 8})
@@ -56,10 +56,13 @@ def command_layout(config: AccumConfig) -> data.StructLayout:
 
 
 class Reciprocal:
-    """The registered outputs of :func:`reciprocal_rom`: ``mult`` M, ``shift`` S, ``pow2``."""
+    """The registered outputs of :func:`reciprocal_rom`: ``mult`` M, ``shift`` S, ``pow2``;
+    ``mults``: three registers holding M (one per colour channel's multiplier; defaults to
+    ``mult`` three times)."""
 
-    def __init__(self, mult, shift, pow2):
+    def __init__(self, mult, shift, pow2, mults=None):
         self.mult, self.shift, self.pow2 = mult, shift, pow2
+        self.mults = list(mults) if mults is not None else [mult] * 3
 
 
 def reciprocal_rom(m: Module, max_weight: int, divisor, en) -> Reciprocal:
@@ -80,11 +83,17 @@ def reciprocal_rom(m: Module, max_weight: int, divisor, en) -> Reciprocal:
     )
     rom_rd = rom.read_port()
     m.d.comb += [rom_rd.addr.eq(divisor), rom_rd.en.eq(en)]
-    out = Reciprocal(
-        Signal(mbits, name="r_mult"), Signal(sbits, name="r_shift"), Signal(name="r_pow2")
-    )
+    # M once per channel: one register per DSP operand (one register fanned out to the
+    # three multipliers was the critical path: 7.63 ns, 3.18 of them routing)
+    mult = Signal(mbits, name="r_mult")
+    mults = [
+        mult,
+        twin_register(mbits, "r_mult_g"),
+        twin_register(mbits, "r_mult_b", no_reset=True),
+    ]
+    out = Reciprocal(mult, Signal(sbits, name="r_shift"), Signal(name="r_pow2"), mults)
     m.d.sync += [
-        out.mult.eq(rom_rd.data[:mbits]),
+        *[copy.eq(rom_rd.data[:mbits]) for copy in mults],
         out.shift.eq(rom_rd.data[mbits : mbits + sbits]),
         out.pow2.eq(rom_rd.data[mbits + sbits]),
     ]
@@ -111,6 +120,8 @@ def resolve_datapath(m: Module, ctl: PipeCtrl, sums, dpos, half, recip: Reciproc
     mbits = len(recip.mult)
     pbits = C + 1 + mbits
     t = [Signal(C + 1, name=f"t_{c}") for c in "rgb"]
+    # a copy of t for the power-of-two bypass, so t itself feeds only its multiplier
+    t_copy = [twin_register(C + 1, f"t_copy_{c}") for c in "rgb"]
     prod = [Signal(pbits, name=f"prod_{c}") for c in "rgb"]
     t_d = [Signal(C + 1, name=f"t_d_{c}") for c in "rgb"]
     coarse = [Signal(pbits, name=f"coarse_{c}") for c in "rgb"]
@@ -119,8 +130,8 @@ def resolve_datapath(m: Module, ctl: PipeCtrl, sums, dpos, half, recip: Reciproc
     r_shift = recip.shift
     with m.If(ctl.en):
         for k in range(3):
-            m.d.sync += t[k].eq(sums[k] + half)
-            m.d.sync += [prod[k].eq(t[k] * recip.mult), t_d[k].eq(t[k])]
+            m.d.sync += [t[k].eq(sums[k] + half), t_copy[k].eq(sums[k] + half)]
+            m.d.sync += [prod[k].eq(t[k] * recip.mults[k]), t_d[k].eq(t_copy[k])]
             scaled = Mux(recip.pow2, t_d[k], prod[k])
             m.d.sync += coarse[k].eq(scaled >> Cat(Const(0, 2), r_shift[2:]))
             fine = Signal(pbits, name=f"fine_{'rgb'[k]}")

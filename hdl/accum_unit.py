@@ -36,6 +36,7 @@ from .pipe import PipeCtrl
 UNIT_COUNTERS = ("busy_cycles", "stall_cycles", "idle_cycles", "reads", "writes")
 
 _SIZE_BITS = UNIT_MAX_SIZE.bit_length()  # 12: 1..2048
+PACKED_BITS = 10  #: channel bits of a packed (one-word) pixel: 3 x 10 bits, weight <= 4
 
 
 def unit_command_layout(params: AccumUnitParams) -> data.StructLayout:
@@ -57,7 +58,9 @@ def unit_config_layout(addr_bits: int = 24) -> data.StructLayout:
     """The runtime registers (see :class:`model.accum_int.AccumRegs`): word addresses
     ``src_base``, ``accum_base``, ``dst_base`` (``addr_bits``), ``src_stride`` (14 bits) and
     ``dst_stride`` (12 bits) in pixels, ``scale`` (3 bits, 1..max_scale), ``width``,
-    ``height`` (12 bits, 1..2048 output pixels)."""
+    ``height`` (12 bits, 1..2048 output pixels), ``packed`` (1 bit: a two-word build keeps
+    one word a pixel with 10-bit channels, for a total weight <= 4; ignored by one-word
+    builds)."""
     return data.StructLayout(
         {
             "src_base": addr_bits,
@@ -68,6 +71,7 @@ def unit_config_layout(addr_bits: int = 24) -> data.StructLayout:
             "dst_stride": UNIT_DST_STRIDE_BITS,
             "width": _SIZE_BITS,
             "height": _SIZE_BITS,
+            "packed": 1,
         }
     )
 
@@ -201,6 +205,12 @@ class AccumUnit(wiring.Component):
         # scale * src_stride by shift-and-add (scale is 3 bits): no multiplier for it
         k_times = sum(Mux(cfg.scale[b], cfg.src_stride << b, 0) for b in range(UNIT_SCALE_BITS))
         done = Signal()
+        # one word a pixel (10-bit channels) in a two-word build: the register's value at
+        # command accept (a one-word build is packed already)
+        packed = Signal()
+        if WPP > 1:
+            with m.If(cmd_fire):
+                m.d.sync += packed.eq(cfg.packed)
         with m.If(cmd_fire):
             m.d.sync += [
                 busy.eq(1),
@@ -238,7 +248,7 @@ class AccumUnit(wiring.Component):
 
         is_src = ~phase_acc
         src_last = (sx == k_m1) & (sy == k_m1)
-        acc_last = aw == WPP - 1
+        acc_last = (aw == WPP - 1) | packed
         pixel_end = Mux(is_src, src_last & ~in_acc, acc_last)
         last_px = (ox == w_m1) & (oy == h_m1)
 
@@ -353,6 +363,12 @@ class AccumUnit(wiring.Component):
         box_final = [b + Mux(tag.src, v, 0) for b, v in zip(box_acc, px)]
         old_word = d if WPP == 1 else Cat(old_lo, d)
         old_final = [old_word[i * C : (i + 1) * C] for i in range(3)]
+        if WPP > 1:
+            # packed: R | G << 10 | B << 20 in the one word just read
+            old_final = [
+                Mux(packed, d[i * PACKED_BITS : (i + 1) * PACKED_BITS], v)
+                for i, v in enumerate(old_final)
+            ]
 
         # ---- LOAD / ACCUMULATE: gather, weight multiply, add --------------------------
         a_box = [Signal(B, name=f"a_box_{c}") for c in "rgb"]
@@ -376,8 +392,14 @@ class AccumUnit(wiring.Component):
                 a_last[2].eq(a_last[1]),
             ]
         a_word = Signal(32 * WPP)
-        m.d.comb += a_word.eq(Cat(*a_new))
+        if WPP > 1:
+            # packed: the sums wrap at 10 bits, as the model's (one-word) channels
+            a_packed = Cat(*[v[:PACKED_BITS] for v in a_new])
+            m.d.comb += a_word.eq(Mux(packed, a_packed, Cat(*a_new)))
+        else:
+            m.d.comb += a_word.eq(Cat(*a_new))
         wword = Signal(range(max(WPP, 2)))  # which word of the pixel goes out next
+        word_last = (wword == WPP - 1) | packed  # the pixel's last word goes out
         awp = Signal(A)  # next accumulation word written
         a_valid = Signal()  # a pixel's words are ready to write
         a_last_w = Signal()  # ... and it is the command's last pixel
@@ -394,7 +416,7 @@ class AccumUnit(wiring.Component):
             # the limit: a stall there costs a clock per pixel)
             wbuf = Signal(32 * WPP)
             wbuf_valid = Signal()
-            last_word_out = in_rmw & wbuf_valid & mem.write_req.ready & (wword == WPP - 1)
+            last_word_out = in_rmw & wbuf_valid & mem.write_req.ready & word_last
             m.d.comb += [
                 a_valid.eq(in_rmw & wbuf_valid),
                 out_a.ready.eq(~wbuf_valid | last_word_out),
@@ -410,7 +432,7 @@ class AccumUnit(wiring.Component):
         with m.Elif(a_write_fire):
             m.d.sync += awp.eq(awp + 1)
             if WPP > 1:
-                m.d.sync += wword.eq(Mux(wword == WPP - 1, 0, wword + 1))
+                m.d.sync += wword.eq(Mux(word_last, 0, wword + 1))
 
         # ---- RESOLVE: gather, then the blender's divider -------------------------------
         r_sum = [Signal(C, name=f"r_sum_{c}") for c in "rgb"]
@@ -457,7 +479,7 @@ class AccumUnit(wiring.Component):
         ]
         m.d.comb += done.eq(
             (clear_fire & pixel_end & last_px)
-            | (a_write_fire & a_last_w & (wword == WPP - 1))
+            | (a_write_fire & a_last_w & word_last)
             | (r_write_fire & r_last)
         )
 

@@ -139,6 +139,11 @@ class _Stages:
         return _Staged(port.data, addr.stage + 1)
 
 
+def _at(x: _Staged, value) -> _Staged:
+    """``value`` (a slice of ``x``'s register) at ``x``'s stage."""
+    return _Staged(value, x.stage)
+
+
 def _clip(x, lo: int, hi: int):
     return Mux(x > hi, hi, Mux(x < lo, lo, x))
 
@@ -214,15 +219,38 @@ class LightingUnit(wiring.Component):
         self.latency = self._depth
         #: 18x18 multipliers (MULT18X18D on ECP5), the per-draw coefficient products included
         self.multipliers = self._mults
+        #: clocks after a ``regs`` change until the per-draw products are fresh; they are
+        #: first used later than this after a fragment is accepted, so ``regs`` need only
+        #: be stable from the draw's first fragment on
+        self.coefficient_refresh = self._refresh
 
     # -- building blocks (each mirrors one function of model.lighting_int) ---------------
 
     def _mul(self, st: _Stages, shape, a, b, name):
+        """``a * b`` on one MULT18X18D with a register level before and after it: each
+        staged operand gets a register of its own that feeds only this multiplier, so
+        the placer can put it beside the DSP (a shared operand register fanning out to
+        several DSPs was the critical path). Sibling operand registers of one source are
+        taken at different delays (distinct inputs) and are reset-less (unlike the
+        delay chains), so Yosys' ``opt_merge`` cannot fold them back into one."""
         self._mults += 1
-        return st.reg(shape, lambda x, y: x * y, a, b, name=name)
+        staged = [x for x in {id(a): a, id(b): b}.values() if isinstance(x, _Staged)]
+        stage = max((x.stage for x in staged), default=0)
+        while any((stage - x.stage) in self._taps.get(id(x), ()) for x in staged):
+            stage += 1
+        regs = {}
+        for x in staged:
+            self._taps.setdefault(id(x), set()).add(stage - x.stage)
+            src = st.at(x, stage)
+            r = Signal(src.shape(), name=f"{name}_op{len(regs)}", reset_less=True)
+            with st.m.If(st.en):
+                st.m.d.sync += r.eq(src)
+            regs[id(x)] = _Staged(r, stage + 1)
+        return st.reg(shape, lambda x, y: x * y, regs.get(id(a), a), regs.get(id(b), b), name=name)
 
     def _renormalize(self, st: _Stages, v, name: str):
-        """:func:`model.lighting_int.renormalize`: 9 multipliers, two tables (block RAMs)."""
+        """:func:`model.lighting_int.renormalize`: 7 multipliers, one table (rsqrt base and
+        step, two block RAMs)."""
         sq = [self._mul(st, unsigned(35), c, c, f"{name}_sq{i}") for i, c in enumerate(v)]
         s = st.sum(sq, f"{name}_s")  # < 3 * 2**34: 36 bits
         # k = the smallest j with s >= 2**(34 - 2j), capped at 17: a thermometer code
@@ -249,31 +277,32 @@ class LightingUnit(wiring.Component):
             k,
             name=f"{name}_sn",
         )
-        t_hi = _Staged(sn.value[18:36], sn.stage)
-        t_lo = _Staged(sn.value[1:18], sn.stage)
-        index = _Staged(sn.value[36 - li.RSQRT_INDEX_BITS : 36], sn.stage)
-        table = li.rsqrt_table()
-        g0 = st.rom(f"{name}_rsqrt", table, 17, index)
-        # a = round(g0^2 / 2**16) is a function of the table index too: a second table
-        # (one more block RAM) instead of a multiplier and two stages
-        a = st.rom(f"{name}_rsqa", (table * table + (1 << 15)) >> 16, 18, index)
-        # the block RAM's clock-to-out is slow: register its data before the multipliers
-        g0 = st.reg(unsigned(17), lambda x: x, g0, name=f"{name}_g0")
-        a = st.reg(unsigned(18), lambda x: x, a, name=f"{name}_a")
-        bh = self._mul(st, unsigned(36), t_hi, a, f"{name}_bh")
-        bl = self._mul(st, unsigned(35), t_lo, a, f"{name}_bl")
-        b2 = st.reg(unsigned(55), lambda h, lo: (h << 18) + (lo << 1), bh, bl, name=f"{name}_b2")
-        # 3/2 - 2tb + rounding: the two constants folded into one (one subtractor)
-        c = st.reg(
-            unsigned(18),
-            lambda b: (Const((3 << 52) + (1 << 35), 56) - b) >> 36,
-            b2,
-            name=f"{name}_c",
+        ib, rb = li.RSQRT_INDEX_BITS, li.RSQRT_INTERP_BITS
+        base, step = li.rsqrt_table()
+        # base and step side by side in one 36-bit table (two block RAMs)
+        grom = st.rom(
+            f"{name}_rsqrt",
+            base | (step << li.RSQRT_FRAC),
+            li.RSQRT_FRAC + 14,
+            _at(sn, sn.value[36 - ib : 36]),
         )
-        gc = self._mul(st, unsigned(35), g0, c, f"{name}_gc")
-        # g - 1/2 rounded (one subtractor), then clipped: two stages
-        gq = st.reg(None, lambda p: (p - ((1 << 33) - (1 << 15))) >> 16, gc, name=f"{name}_gq")
-        gm = st.reg(unsigned(17), lambda x: _clip(x, 0, li.UNIT_MAX), gq, name=f"{name}_gm")
+        # the block RAM's clock-to-out is slow: register its data before the multiplier
+        grom = st.reg(None, lambda d: d, grom, name=f"{name}_rsqd")
+        gs = self._mul(
+            st,
+            unsigned(14 + rb),
+            _at(grom, grom.value[li.RSQRT_FRAC :]),
+            _at(sn, sn.value[36 - ib - rb : 36 - ib]),
+            f"{name}_gs",
+        )
+        gd = st.reg(unsigned(14), lambda p: (p + (1 << (rb - 1))) >> rb, gs, name=f"{name}_gd")
+        gq = st.reg(
+            None, lambda b_, d: b_ - d, _at(grom, grom.value[: li.RSQRT_FRAC]), gd, name=f"{name}_gq"
+        )
+        # g - 1/2 rounded to 0.18, then clipped: two stages
+        sh = li.RSQRT_FRAC - 18
+        gr = st.reg(None, lambda x: (x + (1 << (sh - 1))) >> sh, gq, name=f"{name}_gr")
+        gm = st.reg(unsigned(17), lambda x: _clip(x, 0, li.UNIT_MAX), gr, name=f"{name}_gm")
         out = []
         for i, comp in enumerate(v):
             pv = self._mul(st, signed(36), comp, gm, f"{name}_pv{i}")
@@ -309,52 +338,146 @@ class LightingUnit(wiring.Component):
         rounded = st.reg(None, lambda t: (t + (1 << 16)) >> 17, total, name=f"{name}_rnd")
         return st.reg(signed(18), lambda t: _clip(t, -li.UNIT_MAX, li.UNIT_MAX), rounded, name=name)
 
-    def _power(self, st: _Stages, x, name: str):
-        """:func:`model.lighting_int.power`: 16 stages, 14 multipliers."""
-        h = self.regs.shininess
-        a = st.reg(unsigned(18), lambda x_: Mux(h[0], x_, li.ONE), x, name=f"{name}_a0")
-        p = x
-        for j in range(1, 8):
-            pp = self._mul(st, unsigned(34), p, p, f"{name}_pp{j}")
-            p = st.reg(unsigned(17), lambda q: (q + (1 << 16)) >> 17, pp, name=f"{name}_p{j}")
-            ap = self._mul(st, unsigned(35), a, p, f"{name}_ap{j}")
-            a = st.reg(
-                unsigned(18),
-                lambda q, a_, j=j: Mux(h[j], (q + (1 << 16)) >> 17, a_),
-                ap,
-                a,
-                name=f"{name}_a{j}",
-            )
-        return a
+    def _power(self, st: _Stages, x, h, name: str):
+        """:func:`model.lighting_int.power`: ``2**-(h * -log2 x)``, 4 multipliers, two
+        tables (log2 and exp2 base and step side by side: two block RAMs each)."""
+        # leading zeros e of the 17-bit x: a registered thermometer code, then its sum
+        therm = st.reg(
+            unsigned(17),
+            lambda x_: Cat(*((x_[16 - j :] == 0) for j in range(17))),
+            x,
+            name=f"{name}_therm",
+        )
+        e = st.reg(unsigned(5), lambda t: sum(t[j] for j in range(17)), therm, name=f"{name}_e")
+        e1 = st.reg(unsigned(5), lambda e_: e_ + 1, e, name=f"{name}_e1")
+        # the mantissa m - 1 = (x << e) mod 2**16, as two registered barrel-shifter halves
+        m1 = st.reg(unsigned(17), lambda x_, e_: (x_ << e_[:2])[:17], x, e, name=f"{name}_m1")
+        mant = st.reg(
+            unsigned(16),
+            lambda v, e_: (v << Cat(Const(0, 2), e_[2:]))[:16],
+            m1,
+            e,
+            name=f"{name}_mant",
+        )
+        lb, ls = li.log2_table()
+        lrom = st.rom(
+            f"{name}_log2", lb | (ls << li.LOG_FRAC), li.LOG_FRAC + 13, _at(mant, mant.value[6:16])
+        )
+        lrom = st.reg(None, lambda d: d, lrom, name=f"{name}_logd")  # block RAM out register
+        lstep = self._mul(
+            st, unsigned(19), _at(lrom, lrom.value[li.LOG_FRAC :]), _at(mant, mant.value[:6]),
+            f"{name}_lstep",
+        )
+        lfrac = st.reg(unsigned(13), lambda p: (p + 32) >> 6, lstep, name=f"{name}_lfrac")
+        lg = st.reg(
+            unsigned(li.LOG_FRAC + 1),
+            lambda base, d: base + d,
+            _at(lrom, lrom.value[: li.LOG_FRAC]),
+            lfrac,
+            name=f"{name}_lg",
+        )
+        # L = -log2 x = (1 + e) - log2 m, unsigned 5.22 (at most 18 * 2**22: 27 bits)
+        L = st.reg(
+            unsigned(27),
+            lambda e_, g: Cat(Const(0, li.LOG_FRAC), e_) - g,
+            e1,
+            lg,
+            name=f"{name}_L",
+        )
+        # y = h * L exactly: L's top 18 and low 9 bits on one multiplier each
+        yh = self._mul(st, unsigned(26), h, _at(L, L.value[9:27]), f"{name}_yh")
+        yl = self._mul(st, unsigned(17), h, _at(L, L.value[:9]), f"{name}_yl")
+        y = st.reg(unsigned(35), lambda a_, b_: (a_ << 9) + b_, yh, yl, name=f"{name}_y")
+        big = st.reg(1, lambda y_: y_[li.LOG_FRAC :] >= 18, y, name=f"{name}_big")
+        eb, es = li.exp2_table()
+        one = 1 << li.EXP_FRAC
+        # the exp2 base is stored as 2**23 - base (22 bits) so base and step fit 36 bits
+        erom = st.rom(
+            f"{name}_exp2", (one - eb) | (es << 22), 22 + 13, _at(y, y.value[12 : li.LOG_FRAC])
+        )
+        erom = st.reg(None, lambda d: d, erom, name=f"{name}_expd")
+        ebase = st.reg(
+            unsigned(li.EXP_FRAC + 1), lambda d: one - d[:22], erom, name=f"{name}_ebase"
+        )
+        estep = self._mul(
+            st, unsigned(25), _at(erom, erom.value[22:]), _at(y, y.value[:12]), f"{name}_estep"
+        )
+        efrac = st.reg(unsigned(13), lambda p: (p + 2048) >> 12, estep, name=f"{name}_efrac")
+        E = st.reg(
+            unsigned(li.EXP_FRAC + 1), lambda a_, b_: a_ - b_, ebase, efrac, name=f"{name}_E"
+        )
+        # round(E / 2**(6 + int(y))): E >> (5 + int(y)) in two registered halves, + 1, >> 1
+        yi = _at(y, y.value[li.LOG_FRAC : li.LOG_FRAC + 5])
+        sh1 = st.reg(unsigned(19), lambda v, s_: (v >> 5) >> s_[:2], E, yi, name=f"{name}_sh1")
+        sh = st.reg(
+            unsigned(19), lambda v, s_: v >> Cat(Const(0, 2), s_[2:]), sh1, yi, name=f"{name}_sh"
+        )
+        rnd = st.reg(unsigned(18), lambda v: (v + 1) >> 1, sh, name=f"{name}_rnd")
+        xz = st.reg(1, lambda x_: x_ == 0, x, name=f"{name}_xz")
+        return st.reg(
+            unsigned(18),
+            lambda v, big_, xz_, h_: Mux(
+                h_ == 0, li.ONE, Mux(big_ | xz_, 0, Mux(v > li.UNIT_MAX, li.UNIT_MAX, v))
+            ),
+            rnd,
+            big,
+            xz,
+            h,
+            name=f"{name}_out",
+        )
 
     def _coefficients(self, m: Module):
-        """rA*Iamb, rd*IL_k, rs*IL_k, unsigned 3.15, two free-running register stages."""
+        """rA*Iamb, rd*IL_k, rs*IL_k, unsigned 3.15, on one time-shared multiplier.
+
+        The 3 + 6K per-draw products are formed in turn by a free-running sequencer
+        (operand select, product, rounding: one register each), one product per clock,
+        and written into their coefficient registers; every coefficient is fresh at most
+        :attr:`coefficient_refresh` clocks after a register change. Returns the
+        coefficient registers and that bound."""
         cfg = self.regs
         shift = li.MATERIAL.frac_bits + li.LIGHT.frac_bits - li.COEF.frac_bits
-
-        def coef(rho, light, name):
-            prod = Signal(unsigned(li.MATERIAL.width + li.LIGHT.width), name=f"{name}_p")
-            out = Signal(unsigned(li.COEF.width), name=name)
-            m.d.sync += [prod.eq(rho * light), out.eq((prod + (1 << (shift - 1))) >> shift)]
-            self._mults += 1
-            return out
-
-        ka = [coef(cfg.mat_ambient[c], cfg.ambient[c], f"ka_{ch}") for c, ch in enumerate(CHANNELS)]
-        kd = [
-            [
-                coef(cfg.mat_diffuse[c], cfg.light_rgb[k][c], f"kd{k}_{ch}")
+        pairs = [(cfg.mat_ambient[c], cfg.ambient[c], f"ka_{ch}") for c, ch in enumerate(CHANNELS)]
+        for rho, tag in ((cfg.mat_diffuse, "kd"), (cfg.mat_specular, "ks")):
+            pairs += [
+                (rho[c], cfg.light_rgb[k][c], f"{tag}{k}_{ch}")
+                for k in range(self.n_lights)
                 for c, ch in enumerate(CHANNELS)
             ]
-            for k in range(self.n_lights)
+        n = len(pairs)
+        outs = [Signal(unsigned(li.COEF.width), name=name) for _, _, name in pairs]
+        sel = [Signal(range(n), name=f"coef_sel{j}") for j in range(4)]
+        op_rho = Signal(unsigned(li.MATERIAL.width), name="coef_rho")
+        op_light = Signal(unsigned(li.LIGHT.width), name="coef_light")
+        prod = Signal(unsigned(li.MATERIAL.width + li.LIGHT.width), name="coef_p")
+        rounded = Signal(unsigned(li.COEF.width), name="coef_r")
+        m.d.sync += [
+            sel[0].eq(Mux(sel[0] == n - 1, 0, sel[0] + 1)),
+            sel[1].eq(sel[0]),
+            sel[2].eq(sel[1]),
+            sel[3].eq(sel[2]),
+            prod.eq(op_rho * op_light),
+            rounded.eq((prod + (1 << (shift - 1))) >> shift),
         ]
-        ks = [
-            [
-                coef(cfg.mat_specular[c], cfg.light_rgb[k][c], f"ks{k}_{ch}")
-                for c, ch in enumerate(CHANNELS)
-            ]
-            for k in range(self.n_lights)
-        ]
-        return ka, kd, ks
+        with m.Switch(sel[0]):
+            for j, (rho, light, _) in enumerate(pairs):
+                with m.Case(j):
+                    m.d.sync += [op_rho.eq(rho), op_light.eq(light)]
+        with m.Switch(sel[3]):
+            for j, out in enumerate(outs):
+                with m.Case(j):
+                    m.d.sync += out.eq(rounded)
+        self._mults += 1
+        # a product whose operands were sampled just before a change is redone n clocks
+        # later; select, product, rounding and the write take 5 more
+        refresh = n + 5
+        K = self.n_lights
+        ka, kd, ks = outs[:3], outs[3 : 3 + 3 * K], outs[3 + 3 * K :]
+        return (
+            ka,
+            [kd[3 * k : 3 * k + 3] for k in range(K)],
+            [ks[3 * k : 3 * k + 3] for k in range(K)],
+            refresh,
+        )
 
     # -- the unit --------------------------------------------------------------------------
 
@@ -364,8 +487,12 @@ class LightingUnit(wiring.Component):
         en = Signal(name="lighting_en")
         st = _Stages(m, en, self._built)
         self._mults = 0
+        self._taps = {}
         frag = self.i.payload
         K = self.n_lights
+        # the shininess travels with the fragment: its delayed copies feed the power's
+        # multipliers (each its own register), not one register fanned out to all
+        shininess = _Staged(self.regs.shininess, 0)
 
         def vec(view):
             return [_Staged(view.x, 0), _Staged(view.y, 0), _Staged(view.z, 0)]
@@ -466,12 +593,17 @@ class LightingUnit(wiring.Component):
                     other, partner = L, V
                 d = self._dot(st, partner, other, f"xd{k}")
                 x = st.reg(unsigned(17), lambda d_: Mux(d_ < 0, 0, d_), d, name=f"x{k}")
-            pw = self._power(st, x, f"pow{k}")
+            pw = self._power(st, x, shininess, f"pow{k}")
             spec.append(
                 st.reg(unsigned(18), lambda a, lv_: Mux(lv_, a, 0), pw, live, name=f"spec{k}")
             )
 
-        ka, kd, ks = self._coefficients(m)
+        ka, kd, ks, refresh = self._coefficients(m)
+        # the coefficients are first used here: later than they can go stale
+        first_use = min(x.stage for x in ndotl + spec)
+        if first_use <= refresh:
+            raise AssertionError(f"coefficients used at stage {first_use} <= {refresh}")
+        self._refresh = refresh
         sh = li.UNIT_FRAC + li.COEF.frac_bits - li.TERM_FRAC
         colours = {"color": [], "diffuse": [], "specular": []}
         for c, ch in enumerate(CHANNELS):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from amaranth.hdl import Array, Module, Signal
+from amaranth.hdl import Array, Cat, Module, Mux, Signal
 from amaranth.lib import fifo, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -92,23 +92,41 @@ class MemoryArbiter(wiring.Component):
         super().__init__(ports)
 
     def _round_robin(self, m: Module, enable, reqs, last, name: str):
-        """Grant the first valid request after ``last``; return (any valid, grant index).
-        ``reqs``: the clients' request streams; the grant is only looked at under
-        ``enable`` (the caller loads its register then)."""
+        """Grant the first valid request after ``last``; return (any valid, one-hot grant,
+        binary grant). ``reqs``: the clients' request streams; the grant is only looked at
+        under ``enable`` (the caller loads its register then).
+
+        The grant is one-hot so that the clients' ``ready`` and the payload select are
+        one AND (and an OR tree) behind it, with no binary encode/decode in between: the
+        path from a client's ``valid`` to another client's ``ready`` is the longest in the
+        memory system."""
         n = len(reqs)
-        grant = Signal(range(max(2, n)), name=f"{name}_grant")
-        anyv = Signal(name=f"{name}_any")
-        m.d.comb += anyv.eq(0)
+        onehot = Signal(n, name=f"{name}_onehot")
         with m.Switch(last):
             for p in range(n):
                 with m.Case(p):
                     order = [(p + 1 + k) % n for k in range(n)]
-                    for k in reversed(order):  # the last assignment wins: first in order
-                        with m.If(reqs[k].valid):
-                            m.d.comb += [grant.eq(k), anyv.eq(1)]
+                    for pos, k in enumerate(order):
+                        earlier = [reqs[j].valid for j in order[:pos]]
+                        none_before = ~Cat(*earlier).any() if earlier else 1
+                        m.d.comb += onehot[k].eq(reqs[k].valid & none_before)
+        anyv = Signal(name=f"{name}_any")
+        m.d.comb += anyv.eq(Cat(*(r.valid for r in reqs)).any())
+        grant = Signal(range(max(2, n)), name=f"{name}_grant")
+        for b in range(len(grant)):
+            bits = [onehot[k] for k in range(n) if (k >> b) & 1]
+            m.d.comb += grant[b].eq(Cat(*bits).any() if bits else 0)
         for k in range(n):
-            m.d.comb += reqs[k].ready.eq(enable & anyv & (grant == k))
-        return anyv, grant
+            m.d.comb += reqs[k].ready.eq(enable & onehot[k])
+        return anyv, onehot, grant
+
+    @staticmethod
+    def _select(onehot, values):
+        """AND-OR multiplexer: the value whose one-hot bit is set (0 if none)."""
+        acc = 0
+        for k, v in enumerate(values):
+            acc = acc | Mux(onehot[k], v, 0)
+        return acc
 
     def elaborate(self, platform):
         m = Module()
@@ -123,12 +141,14 @@ class MemoryArbiter(wiring.Component):
         no_older_read = ~rq.valid | rq.ready  # the held read (if any) leaves on this edge
         m.d.comb += w_load.eq((~wq.valid | wq.ready) & no_older_read)
         w_last = Signal(range(max(2, n)))
-        w_any, w_grant = self._round_robin(m, w_load, [p.write_req for p in ports], w_last, "w")
-        w_pay = Array(p.write_req.payload.as_value() for p in ports)
+        w_any, w_onehot, w_grant = self._round_robin(
+            m, w_load, [p.write_req for p in ports], w_last, "w"
+        )
+        w_pay = self._select(w_onehot, [p.write_req.payload.as_value() for p in ports])
         with m.If(w_load):
             m.d.sync += wq.valid.eq(w_any)
             with m.If(w_any):
-                m.d.sync += [wq.payload.eq(w_pay[w_grant]), w_last.eq(w_grant)]
+                m.d.sync += [wq.payload.eq(w_pay), w_last.eq(w_grant)]
         with m.Elif(wq.ready):
             m.d.sync += wq.valid.eq(0)  # taken while a new load was held back
 
@@ -140,12 +160,14 @@ class MemoryArbiter(wiring.Component):
         no_older_write = ~wq.valid | wq.ready  # the held write (if any) leaves on this edge
         m.d.comb += r_load.eq((~rq.valid | rq.ready) & no_older_write & tags.w_rdy)
         r_last = Signal(range(max(2, n)))
-        r_any, r_grant = self._round_robin(m, r_load, [p.read_req for p in ports], r_last, "r")
-        r_pay = Array(p.read_req.payload.as_value() for p in ports)
+        r_any, r_onehot, r_grant = self._round_robin(
+            m, r_load, [p.read_req for p in ports], r_last, "r"
+        )
+        r_pay = self._select(r_onehot, [p.read_req.payload.as_value() for p in ports])
         with m.If(r_load):
             m.d.sync += rq.valid.eq(r_any)
             with m.If(r_any):
-                m.d.sync += [rq.payload.eq(r_pay[r_grant]), r_last.eq(r_grant)]
+                m.d.sync += [rq.payload.eq(r_pay), r_last.eq(r_grant)]
         with m.Elif(rq.ready):
             m.d.sync += rq.valid.eq(0)  # taken while a new load was held back
         m.d.comb += [tags.w_data.eq(r_grant), tags.w_en.eq(r_load & r_any)]

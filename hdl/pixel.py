@@ -10,7 +10,7 @@ modelled bit-exactly, by :mod:`model.pixel_int`.
 from __future__ import annotations
 
 from amaranth.hdl import Array, Cat, Const, Module, Mux, Signal
-from amaranth.lib import data, fifo, stream, wiring
+from amaranth.lib import data, stream, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
@@ -105,6 +105,54 @@ class _SkidRegister:
         with m.If(~self.held):  # load while empty: a value taken at once is simply unused
             m.d.sync += [self.regs[k].eq(v) for k, v in src.items()]
         m.d.sync += self.held.eq(self.valid & ~self.take)
+
+
+class _ResponseFifo(wiring.Component):
+    """A first-word-fall-through FIFO like ``amaranth.lib.fifo.SyncFIFO`` (same ports,
+    same behaviour cycle for cycle) whose ``r_rdy`` and ``w_rdy`` are registers: the
+    pixel engine's pop decision depends on ``r_rdy`` and fans out to the read pointer,
+    so a level compare in front of it was two LUT levels on a critical path."""
+
+    def __init__(self, width: int, depth: int):
+        self.width, self.depth = width, depth
+        super().__init__(
+            {
+                "w_data": In(width),
+                "w_en": In(1),
+                "w_rdy": Out(1, init=1),
+                "r_data": Out(width),
+                "r_en": In(1),
+                "r_rdy": Out(1),
+            }
+        )
+
+    def elaborate(self, platform):
+        m = Module()
+        n = self.depth
+        storage = m.submodules.storage = Memory(shape=self.width, depth=n, init=[])
+        w_port = storage.write_port()
+        r_port = storage.read_port(domain="comb")
+        produce = Signal(range(n))
+        consume = Signal(range(n))
+        level = Signal(range(n + 1))
+        do_read = self.r_rdy & self.r_en
+        do_write = self.w_rdy & self.w_en
+        m.d.comb += [
+            w_port.addr.eq(produce),
+            w_port.data.eq(self.w_data),
+            w_port.en.eq(do_write),
+            r_port.addr.eq(consume),
+            self.r_data.eq(r_port.data),
+        ]
+        with m.If(do_write):
+            m.d.sync += produce.eq(produce + 1)
+        with m.If(do_read):
+            m.d.sync += consume.eq(consume + 1)
+        with m.If(do_write & ~do_read):
+            m.d.sync += [level.eq(level + 1), self.r_rdy.eq(1), self.w_rdy.eq(level != n - 1)]
+        with m.If(do_read & ~do_write):
+            m.d.sync += [level.eq(level - 1), self.r_rdy.eq(level != 1), self.w_rdy.eq(1)]
+        return m
 
 
 class PixelEngine(wiring.Component):
@@ -301,11 +349,13 @@ class PixelEngine(wiring.Component):
         q_wptr = Signal(range(n))
         q_rptr = Signal(range(n))
         q_level = Signal(range(n + 1))
-        q_room = Signal()
+        # level != n and level != 0 as registers of their own (updated with the level):
+        # both sit at the start of the issue and pop decisions
+        q_room = Signal(init=1)
         q_any = Signal()
-        m.d.comb += [q_room.eq(q_level != n), q_any.eq(q_level != 0), q_r.addr.eq(q_rptr)]
-        zresp = m.submodules.zresp = fifo.SyncFIFO(width=WORD_BITS, depth=n)
-        cresp = m.submodules.cresp = fifo.SyncFIFO(width=WORD_BITS, depth=n)
+        m.d.comb += q_r.addr.eq(q_rptr)
+        zresp = m.submodules.zresp = _ResponseFifo(WORD_BITS, n)
+        cresp = m.submodules.cresp = _ResponseFifo(WORD_BITS, n)
 
         # Hazard tracking: every fragment from issue until its writes are accepted holds a
         # slot of a ring (allocated in issue order, freed in retire order) with its (x, y).
@@ -317,9 +367,12 @@ class PixelEngine(wiring.Component):
         hx, hy = self.hazard_x_bits, self.hazard_y_bits
         cam_x = Array(Signal(hx, name=f"cam_x{k}") for k in range(c))
         cam_y = Array(Signal(hy, name=f"cam_y{k}") for k in range(c))
-        cam_tail = Signal(range(c))
-        cam_head = Signal(range(c))
         cam_used = Signal(range(c + 1))  # a count, not a mux of cam_valid, on the issue path
+        cam_room = Signal(init=1)  # cam_used != c, a register updated with the count
+        # the tail and head slots one-hot (rotated on issue / retire): no decoder between
+        # the issue / retire decisions and the slot registers they update
+        tail_hot = Signal(c, init=1)
+        head_hot = Signal(c, init=1)
         e2_match = Signal(c)
         e3_match = Signal(c)
 
@@ -356,8 +409,6 @@ class PixelEngine(wiring.Component):
 
         zr_sent = Signal()
         cr_sent = Signal()
-        cam_room = Signal()
-        m.d.comb += cam_room.eq(cam_used != c)
         can_issue = c_valid & ~hazard & q_room & cam_room
         zr_req = self.depth_mem.read_req
         cr_req = self.color_mem.read_req
@@ -418,27 +469,28 @@ class PixelEngine(wiring.Component):
         with m.If(pop):
             m.d.sync += q_rptr.eq(q_rptr + 1)
         with m.If(issue & ~pop):
-            m.d.sync += q_level.eq(q_level + 1)
+            m.d.sync += [q_level.eq(q_level + 1), q_room.eq(q_level != n - 1), q_any.eq(1)]
         with m.Elif(pop & ~issue):
-            m.d.sync += q_level.eq(q_level - 1)
+            m.d.sync += [q_level.eq(q_level - 1), q_room.eq(1), q_any.eq(q_level != 1)]
 
         # ---- hazard ring: allocate at issue, free at retire (writes accepted) ----------
         retire = Signal()
-        set_mask = Mux(issue, Const(1, c) << cam_tail, 0)
-        clr_mask = Mux(retire, Const(1, c) << cam_head, 0)
+        set_mask = Mux(issue, tail_hot, 0)
+        clr_mask = Mux(retire, head_hot, 0)
         m.d.sync += cam_valid.eq((cam_valid | set_mask) & ~clr_mask)
         # the tail slot is free unless the ring is full: write the candidate's (x, y) into
         # it every clock, so the slot registers' enables do not wait for the issue decision
-        with m.If(cam_room):
-            m.d.sync += [cam_x[cam_tail].eq(c_frag.x[:hx]), cam_y[cam_tail].eq(c_frag.y[:hy])]
+        for k in range(c):
+            with m.If(cam_room & tail_hot[k]):
+                m.d.sync += [cam_x[k].eq(c_frag.x[:hx]), cam_y[k].eq(c_frag.y[:hy])]
         with m.If(issue):
-            m.d.sync += cam_tail.eq(cam_tail + 1)
+            m.d.sync += tail_hot.eq(tail_hot.rotate_left(1))
         with m.If(retire):
-            m.d.sync += cam_head.eq(cam_head + 1)
+            m.d.sync += head_hot.eq(head_hot.rotate_left(1))
         with m.If(issue & ~retire):
-            m.d.sync += cam_used.eq(cam_used + 1)
+            m.d.sync += [cam_used.eq(cam_used + 1), cam_room.eq(cam_used != c - 1)]
         with m.Elif(retire & ~issue):
-            m.d.sync += cam_used.eq(cam_used - 1)
+            m.d.sync += [cam_used.eq(cam_used - 1), cam_room.eq(1)]
 
         # E1's fragment against every slot as it moves into E2; the slot the candidate takes
         # on this very edge holds its (x, y) from the next cycle on, so compare with the
@@ -461,15 +513,19 @@ class PixelEngine(wiring.Component):
         cand_same_e1 = Mux(skid.held, same(held_frag, e1_frag), same(e3_frag, e1_frag))
         cand_same_e2 = Mux(skid.held, held_same_e2, same(e3_frag, e2_frag))
         e1_match = Signal(c)  # E1's fragment against every slot (valid or not)
+        # The free tail slot is rewritten with the candidate's (x, y) on every edge, whether
+        # or not the candidate issues; so is each waiting stage's bit for it. Without an
+        # issue the bit is meaningless but masked (the slot stays free); with one it is
+        # right. The vectors therefore never wait for the (late, wide) issue decision.
         for k in range(c):
             m.d.comb += e1_match[k].eq((cam_x[k] == e1_frag.x[:hx]) & (cam_y[k] == e1_frag.y[:hy]))
-            alloc = issue & (cam_tail == k)
+            at_tail = cam_room & tail_hot[k]  # slot k is the one an issue would take
             with m.If(ectl.en):
                 m.d.sync += [
-                    e2_match[k].eq(Mux(alloc, cand_same_e1, e1_match[k])),
-                    e3_match[k].eq(Mux(alloc, cand_same_e2, e2_match[k])),
+                    e2_match[k].eq(Mux(at_tail, cand_same_e1, e1_match[k])),
+                    e3_match[k].eq(Mux(at_tail, cand_same_e2, e2_match[k])),
                 ]
-            with m.Elif(alloc):  # the entry pipeline holds only while the skid is full
+            with m.Elif(at_tail):  # the entry pipeline holds only while the skid is full
                 m.d.sync += [e2_match[k].eq(held_same_e2), e3_match[k].eq(held_same_e3)]
         # hazard_match and the candidate's control bits for the next clock, both ways, the
         # issue decision picking last. No issue: the candidate stays, or with none, E2's

@@ -32,6 +32,44 @@ def _times(value, d: int):
     return acc
 
 
+def _greater(value, const: int):
+    """``value > const`` (unsigned ``value``, small ``const``) without a carry chain: the
+    bits above those of ``const`` OR-ed, and a compare of the low bits (one LUT)."""
+    low = max(1, (const + 1).bit_length())
+    if low >= len(value):
+        return value > const
+    return (value[low:] != 0) | (value[:low] > const)
+
+
+#: Thresholds t of the registered flags ``remain > t``: a candidate step by 2**s asks
+#: whether x + 2**s + 2**k lies in the box, i.e. remain > 2**k + 2**s.
+THRESHOLDS = tuple(
+    sorted({(1 << k) + (1 << s) for k in range(len(LOOKAHEAD)) for s in range(len(LOOKAHEAD))})
+)
+
+
+def _naf_digits(d: int) -> int:
+    """Non-zero digits of ``d`` in non-adjacent form: the adds/subtracts of :func:`_times`
+    plus one."""
+    n = 0
+    while d:
+        if d & 1:
+            d -= 2 - (d & 3)
+            n += 1
+        d >>= 1
+    return n
+
+
+def _offset_plan(d: int) -> tuple[int, int]:
+    """(b, k) with ``d = b + k``, ``b`` in {0, 1} and ``k * e_dx`` one shift and at most one
+    add, so ``E + d e_dx`` is one add of two registers (``E`` or ``E + e_dx``, ``k e_dx``)."""
+    if _naf_digits(d) <= 2:
+        return 0, d
+    if _naf_digits(d - 1) <= 2:
+        return 1, d - 1
+    raise ValueError(f"look-ahead offset {d} needs more than two adds")
+
+
 def _layout(fields) -> data.StructLayout:
     return data.StructLayout({n: (signed(w) if s else unsigned(w)) for n, s, w in fields})
 
@@ -124,35 +162,62 @@ class Rasterizer(wiring.Component):
         en = Signal()  # the whole block advances together (one global stall)
         m.d.comb += en.eq(~self.frag.valid | self.frag.ready)
 
+        # ---- command input register: the command, its box width and last-row flag, and
+        # per edge the multiples d*e_dx that take one add (3 = 4 - 1, 5, 7, 9, 15; 11 is
+        # (E + e_dx) + 10 e_dx), so that every edge value of the buffer below takes a
+        # single add. It loads whenever the buffer is empty or it is: cmd.ready is
+        # ~a_valid | ~p_valid, registered bits only.
+        a_valid = Signal()
+        a_cmd = Signal(command_layout(fmt))
+        a_width = Signal(pb + 1)
+        a_last_row = Signal()
+        plan = {d: _offset_plan(d) for d in OFFSETS}
+        mults = sorted({k for _b, k in plan.values() if _naf_digits(k) > 1})
+        a_mul = [{k: Signal(signed(sw + 5), name=f"a_e{e}_x{k}") for k in mults} for e in range(3)]
+        a_start1 = [Signal(signed(ew), name=f"a_e{e}_plus_dx") for e in range(3)]
+
         # ---- command buffer: the next command, its first row's edge values at every
-        # offset (E + d*e_dx by shift-and-add), which edges grow with x, its box width and
-        # the flags "width > 2**k", its last-row flag. cmd.ready is the registered "empty"
-        # bit alone, so no walker decision reaches the buffer's load enable; a one-clock
-        # bubble follows commands that take a single walker clock.
+        # offset, which edges grow with x, its box width and the flags "width > t", its
+        # last-row flag. It loads when empty (p_valid is a register), so no walker decision
+        # reaches a load enable; a one-clock bubble follows commands that take a single
+        # walker clock.
         p_valid = Signal()
         p_cmd = Signal(command_layout(fmt))
         p_look = [{d: Signal(signed(ew), name=f"p_e{e}_at{d}") for d in OFFSETS} for e in range(3)]
         p_grows = [Signal(name=f"p_e{e}_grows") for e in range(3)]
         p_width = Signal(pb + 1)
         p_fits = [Signal(name=f"p_fits{1 << k}") for k in range(nk)]
+        p_gt = {t: Signal(name=f"p_width_gt{t}") for t in THRESHOLDS}  # width > t
         p_last_row = Signal()
         take = Signal()
-        m.d.comb += self.cmd.ready.eq(~p_valid)
+        m.d.comb += self.cmd.ready.eq(~a_valid | ~p_valid)
         with m.If(self.cmd.ready):
-            width = Signal(pb + 1)
-            m.d.comb += width.eq(cmd.x1 - cmd.x0)
             m.d.sync += [
-                p_valid.eq(self.cmd.valid),
-                p_cmd.eq(cmd),
-                p_width.eq(width),
-                p_last_row.eq(cmd.y0 + 1 == cmd.y1),
+                a_valid.eq(self.cmd.valid),
+                a_cmd.eq(cmd),
+                a_width.eq(cmd.x1 - cmd.x0),
+                a_last_row.eq(cmd.y0 + 1 == cmd.y1),
             ]
-            m.d.sync += [p_fits[k].eq(width > (1 << k)) for k in range(nk)]
             for e in range(3):
                 start, step_x = cmd[f"e{e}"], cmd[f"e{e}_dx"]
+                m.d.sync += a_start1[e].eq(start + step_x)
+                m.d.sync += [a_mul[e][k].eq(_times(step_x, k)) for k in mults]
+        with m.If(~p_valid):
+            m.d.sync += [
+                p_valid.eq(a_valid),
+                p_cmd.eq(a_cmd),
+                p_width.eq(a_width),
+                p_last_row.eq(a_last_row),
+            ]
+            m.d.sync += [p_fits[k].eq(a_width > (1 << k)) for k in range(nk)]
+            m.d.sync += [p_gt[t].eq(a_width > t) for t in THRESHOLDS]
+            for e in range(3):
+                start, step_x = a_cmd[f"e{e}"], a_cmd[f"e{e}_dx"]
                 m.d.sync += p_grows[e].eq(step_x > 0)
                 for d in OFFSETS:
-                    m.d.sync += p_look[e][d].eq(start + _times(step_x, d))
+                    base, k = plan[d]
+                    inc = a_mul[e][k] if k in a_mul[e] else _times(step_x, k)  # a shift
+                    m.d.sync += p_look[e][d].eq((a_start1[e] if base else start) + inc)
         with m.Elif(take):
             m.d.sync += p_valid.eq(0)
 
@@ -165,6 +230,9 @@ class Rasterizer(wiring.Component):
         width = Signal(pb + 1)  # x1 - x0
         wfits = [Signal(name=f"width_fits{1 << k}") for k in range(nk)]  # width > 2**k
         remain = Signal(pb + 1)  # x1 - x: pixels of the box row from x on
+        # remain > t as registers, so that no comparator feeds a decision
+        rgt = {t: Signal(name=f"remain_gt{t}") for t in THRESHOLDS}
+        wgt = {t: Signal(name=f"width_gt{t}") for t in THRESHOLDS}  # width > t
         last_row = Signal()  # y + 1 == y1
         ea = [Signal(signed(sw), name=f"e{e}_dx") for e in range(3)]
         eb = [Signal(signed(sw), name=f"e{e}_dy") for e in range(3)]
@@ -204,7 +272,7 @@ class Rasterizer(wiring.Component):
         cand_step = []
         for s in range(nk):
             neg = [[val[e][(1 << s) + c][-1] for c in LOOKAHEAD] for e in range(3)]
-            fits = [remain > (1 << k) + (1 << s) for k in range(nk)]
+            fits = [rgt[(1 << k) + (1 << s)] for k in range(nk)]
             cand_step.append(decide(neg, grows, fits))
         cand_row = decide([[nrow[e][c][-1] for c in LOOKAHEAD] for e in range(3)], grows, wfits)
         neg = [[p_look[e][c][-1] for c in LOOKAHEAD] for e in range(3)]
@@ -256,6 +324,15 @@ class Rasterizer(wiring.Component):
                     )
                 ),
             ]
+            # the flags of the next remain: after a step by 2**s, remain - 2**s > t is
+            # remain > t + 2**s (a compare of a register with a constant, no carry chain)
+            for t in THRESHOLDS:
+                m.d.sync += rgt[t].eq(
+                    pick(
+                        [(sl, _greater(remain, t + (1 << s))) for sl, s in steps]
+                        + [(sel_row, wgt[t]), (sel_load, p_gt[t])]
+                    )
+                )
             for e in range(3):
                 for d in OFFSETS:
                     cands = []
@@ -293,6 +370,7 @@ class Rasterizer(wiring.Component):
                 width.eq(p_width),
             ]
             m.d.sync += [wfits[k].eq(p_fits[k]) for k in range(nk)]
+            m.d.sync += [wgt[t].eq(p_gt[t]) for t in THRESHOLDS]
             for e in range(3):
                 m.d.sync += [
                     ea[e].eq(p_cmd[f"e{e}_dx"]),
@@ -363,7 +441,7 @@ class Rasterizer(wiring.Component):
                 )
 
         # idle: nothing buffered, walked or offered (registers only)
-        m.d.comb += self.idle.eq(~p_valid & ~active & ~e_valid & ~self.frag.valid)
+        m.d.comb += self.idle.eq(~a_valid & ~p_valid & ~active & ~e_valid & ~self.frag.valid)
 
         if self.counters:
             with m.If(active & en):

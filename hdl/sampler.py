@@ -8,7 +8,7 @@ replaced by a port to the system memory model without touching the sampler's dat
 
 from __future__ import annotations
 
-from amaranth.hdl import Cat, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
@@ -63,6 +63,28 @@ class BlockMemory(wiring.Component):
         return m
 
 
+def _tree_levels(terms: int) -> int:
+    """Levels of a pairwise adder tree over ``terms`` values."""
+    return max(1, (terms - 1).bit_length())
+
+
+def _sum_tree(m: Module, ctl: PipeCtrl, terms, width: int, name: str):
+    """The sum of unsigned ``terms`` mod ``2**width`` through a pairwise adder tree, a
+    register (advancing on ``ctl.en``) after each of its :func:`_tree_levels` levels."""
+    level = 0
+    cur = list(terms)
+    while True:
+        nxt = []
+        for k in range(0, len(cur), 2):
+            r = Signal(width, name=f"{name}_s{level}_{k // 2}")
+            with m.If(ctl.en):
+                m.d.sync += r.eq(sum(cur[k : k + 2]))
+            nxt.append(r)
+        cur, level = nxt, level + 1
+        if len(cur) == 1:
+            return cur[0]
+
+
 class TextureSampler(wiring.Component):
     """Samples a power-of-two DXT1 texture at ``(u, v)``, one sample per clock.
 
@@ -75,12 +97,15 @@ class TextureSampler(wiring.Component):
     ``i``: stream of ``{u, v}``, each ``signed 16.F`` in texel units (texel centres at +0.5).
     ``o``: stream of ``RGBA8888`` (``r``, ``g``, ``b``, ``a`` unsigned 8).
 
-    Latency :attr:`latency`: bilinear 10 clocks = 1 (coordinates, wrap/clamp) + 1 (block
-    read) + 4 (DXT1 decode, 4 lanes for the 4 taps; 5 in ``exact`` mode) + 4 (blend: the
-    horizontal products, their sums, the vertical products, the rounded sum); nearest 6
-    (one lane, no blend). Throughput one sample per clock, globally stalled by
-    ``o.ready``. Blend: ``top = t00*(2^F-fu) + t10*fu`` (unsigned 8+F), then
-    ``(top*(2^F-fv) + bot*fv + 2^(2F-1)) >> 2F``: 8 small variable multiplies per channel.
+    Latency :attr:`latency`: bilinear ``2 + D + Lh + Lv`` clocks = 1 (coordinates,
+    wrap/clamp) + 1 (block read) + D (DXT1 decode, 4 lanes for the 4 taps,
+    ``decoder_latency(mode)``) + Lh + Lv (the blend's adder-tree levels,
+    :attr:`blend_levels`: ``ceil(log2(F + 1))`` and ``ceil(log2(F + 2))``, 3 + 3 at F = 4);
+    nearest ``2 + D`` (one lane, no blend). Throughput one sample per clock, globally
+    stalled by ``o.ready``. Blend (exactly :mod:`model.sampler_int`): ``top = t00*(2^F-fu)
+    + t10*fu`` (unsigned 8+F), ``out = (top*(2^F-fv) + bot*fv + 2^(2F-1)) >> 2F``, each
+    product as shift-and-add: ``top = t00 + sum_i (fu_i ? t10 : t00) << i``, likewise
+    the vertical blend; no DSPs.
     """
 
     def __init__(
@@ -112,7 +137,10 @@ class TextureSampler(wiring.Component):
         self.filter, self.address, self.frac_bits = filter, address, frac_bits
         self.mode, self.alpha = mode, alpha
         self.taps = 4 if filter == "bilinear" else 1
-        self.latency = 2 + decoder_latency(mode) + (4 if filter == "bilinear" else 0)
+        #: adder-tree levels of the horizontal and the vertical blend (bilinear)
+        self.blend_levels = (_tree_levels(frac_bits + 1), _tree_levels(frac_bits + 2))
+        blend = sum(self.blend_levels) if filter == "bilinear" else 0
+        self.latency = 2 + decoder_latency(mode) + blend
         super().__init__(
             {
                 "i": In(stream.Signature(sample_request_layout(frac_bits))),
@@ -154,12 +182,9 @@ class TextureSampler(wiring.Component):
         with m.If(ctl.en):
             m.d.sync += [r.eq(c) for r, c in zip(tx + ty, tx_now + ty_now)]
         if self.filter == "bilinear":
-            # the weights and their complements 2^F - w, registered so that the blend's
-            # multipliers start from flip-flops
             fu, fv = Signal(f, name="fu"), Signal(f, name="fv")
-            gu, gv = Signal(f + 1, name="gu"), Signal(f + 1, name="gv")
             with m.If(ctl.en):
-                m.d.sync += [fu.eq(su[:f]), fv.eq(sv[:f]), gu.eq(one - su[:f]), gv.eq(one - sv[:f])]
+                m.d.sync += [fu.eq(su[:f]), fv.eq(sv[:f])]
 
         # stage 2: block fetch, tap order 00, 10, 01, 11
         taps = [(0, 0), (1, 0), (0, 1), (1, 1)][: self.taps]
@@ -186,30 +211,23 @@ class TextureSampler(wiring.Component):
             ]
             return m
 
-        # stages 7-10: blend, a register after every multiply and every add
+        # the blend: top = t00 + sum_i (fu_i ? t10 : t00) << i (= t00*(2^F - fu) + t10*fu),
+        # then out = (top + sum_i (fv_i ? bot : top) << i + 2^(2F-1)) >> 2F: shift-and-add
+        # in LUTs, one adder per term pair and a register after each level (no DSP: a
+        # multiplier's routing alone took 9.6 ns on the ECP5)
         dl = decoder_latency(self.mode)
+        lh, lv = self.blend_levels
         fu_d = delay(m, ctl, fu, 1 + dl, "fu")
-        gu_d = delay(m, ctl, gu, 1 + dl, "gu")
-        fv_d = delay(m, ctl, fv, 3 + dl, "fv")
-        gv_d = delay(m, ctl, gv, 3 + dl, "gv")
+        fv_d = delay(m, ctl, fv, 1 + dl + lh, "fv")
         for ch in range(4):
             t00, t10, t01, t11 = (t[ch] for t in texels)
-            prods = [Signal(8 + f, name=f"h{k}_{ch}") for k in range(4)]
-            top = Signal(8 + f, name=f"top{ch}")
-            bot = Signal(8 + f, name=f"bot{ch}")
-            vert = [Signal(8 + 2 * f, name=f"v{k}_{ch}") for k in range(2)]
-            out = Signal(8, name=f"out{ch}")
-            with m.If(ctl.en):
-                m.d.sync += [
-                    prods[0].eq(t00 * gu_d),
-                    prods[1].eq(t10 * fu_d),
-                    prods[2].eq(t01 * gu_d),
-                    prods[3].eq(t11 * fu_d),
-                    top.eq(prods[0] + prods[1]),
-                    bot.eq(prods[2] + prods[3]),
-                    vert[0].eq(top * gv_d),
-                    vert[1].eq(bot * fv_d),
-                    out.eq((vert[0] + vert[1] + (1 << (2 * f - 1))) >> (2 * f)),
-                ]
-            m.d.comb += self.o.payload.as_value()[8 * ch : 8 * ch + 8].eq(out)
+            rows = []
+            for name, lo, hi in (("top", t00, t10), ("bot", t01, t11)):
+                terms = [lo] + [Mux(fu_d[i], hi, lo) << i for i in range(f)]
+                rows.append(_sum_tree(m, ctl, terms, 8 + f, f"{name}{ch}"))
+            top, bot = rows
+            terms = [top, Const(1 << (2 * f - 1))]
+            terms += [Mux(fv_d[i], bot, top) << i for i in range(f)]
+            out = _sum_tree(m, ctl, terms, 8 + 2 * f, f"vert{ch}")
+            m.d.comb += self.o.payload.as_value()[8 * ch : 8 * ch + 8].eq(out[2 * f :])
         return m

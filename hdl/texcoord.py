@@ -13,7 +13,7 @@ from amaranth.lib.wiring import In, Out
 
 from model import texcoord_int as ti
 
-from .pipe import PipeCtrl, delay
+from .pipe import PipeCtrl, delay, twin_register
 
 #: one TMU's per-draw LOD registers (see :class:`model.texcoord_int.TmuLodConfig`)
 TmuCfgLayout = data.StructLayout({"lw": 4, "lh": 4, "max_level": 4, "mip": 1})
@@ -215,7 +215,13 @@ class TexCoordUnit(wiring.Component):
             recip_rd.addr.eq(normalized[38 - ti.RECIP_SEG_BITS : 38]),
             log_q_rd.addr.eq(normalized[38 - ti.LOG_Q_BITS : 38]),
         ]
-        load += [s2_mfrac.eq(normalized[:38]), s2_s.eq(s1_s)]
+        # d's top bits once more, for d**2 alone (one register per multiplier operand)
+        s2_dsq_op = twin_register(17, "s2_dsq_op")
+        load += [
+            s2_mfrac.eq(normalized[:38]),
+            s2_dsq_op.eq(normalized[12:29]),
+            s2_s.eq(s1_s),
+        ]
         for c in "uv":
             load += [
                 # U = (uq << s) >> 8, signed 9.24 (U = u*m needs a bit more than u)
@@ -240,16 +246,25 @@ class TexCoordUnit(wiring.Component):
             s3_c2.eq(recip_rd.data[60:77]),
             s3_tq.eq(log_q_rd.data),
         ]
-        s3_dh = reg(17, "s3_dh")
+        s3_dh = reg(17, "s3_dh")  # operand of a1_hi * d_hi
+        s3_dh2 = twin_register(17, "s3_dh2")  # operand of a1_lo * d_hi
         s3_dl = reg(8, "s3_dl")
         s3_dsq = reg(34, "s3_dsq")
+        # a1's bits 15..25 also feed a1 * d_lo: a register copy of their own
+        s3_a1_p3 = twin_register(11, "s3_a1_p3")
         s3_sq = {n: reg(2 * ti.MANT_BITS, f"s3_sq_{n}") for n in names}
         pairs = (("nux", "nvx"), ("nuy", "nvy"))
         tmus = range(self.n_tmus)
         s3_g = {}  # (tmu, name) -> exponent + log2 size
         s3_diff = {}  # (tmu, pair) -> (g_a - g_b, g_b - g_a)
         dh = s2_mfrac[12:29]
-        load += [s3_dh.eq(dh), s3_dl.eq(s2_mfrac[4:12]), s3_dsq.eq(dh * dh)]
+        load += [
+            s3_dh.eq(dh),
+            s3_dh2.eq(dh),
+            s3_dl.eq(s2_mfrac[4:12]),
+            s3_a1_p3.eq(recip_rd.data[34 + 15 : 60]),
+            s3_dsq.eq(s2_dsq_op * s2_dsq_op),
+        ]
         for n in names:
             load += s3_sq[n].eq(s2_mant[n] * s2_mant[n])
         for t in tmus:
@@ -276,8 +291,8 @@ class TexCoordUnit(wiring.Component):
         s4_pair = {}  # (tmu, pair) -> (big, small_shifted, g_big, zero)
         load += [
             s4_p1.eq(s3_a1[17:26] * s3_dh),
-            s4_p2.eq(s3_a1[:17] * s3_dh),
-            s4_p3.eq(s3_a1[15:26] * s3_dl),
+            s4_p2.eq(s3_a1[:17] * s3_dh2),
+            s4_p3.eq(s3_a1_p3 * s3_dl),
             s4_p4.eq(s3_c2 * s3_dsq[17:34]),
             s4_c0.eq(s3_c0),
             s4_qy.eq(
@@ -342,16 +357,17 @@ class TexCoordUnit(wiring.Component):
         # ---- stage 6: the reciprocal; per TMU the larger footprint and its log2 ROM read
         # one copy of r per coordinate halves the fan-out to the multipliers (the two clamp
         # expressions are equivalent but differ in form, so synthesis keeps both copies)
+        # and a second copy of each (``twin_register``), so every r register feeds one multiplier
         s6_r = {c: reg(34, f"s6_r_{c}") for c in "uv"}
+        s6_r2 = {c: twin_register(34, f"s6_r2_{c}") for c in "uv"}
         s6_lod = {}  # tmu -> (key, zero, log2 ROM data)
         r = Signal(signed(37), name="s5_r")
         m.d.comb += r.eq(s5_sa - s5_sb)
         # clamp to [0, 2**34 - 1] from the top bits alone (no comparator behind the adder)
         r_high = ~r[36] & (r[34] | r[35])
-        load += [
-            s6_r["u"].eq(Mux(r[36], 0, Mux(r_high, (1 << 34) - 1, r[:34]))),
-            s6_r["v"].eq(Mux(r_high, (1 << 34) - 1, Mux(r[36], 0, r[:34]))),
-        ]
+        r_u = Mux(r[36], 0, Mux(r_high, (1 << 34) - 1, r[:34]))
+        r_v = Mux(r_high, (1 << 34) - 1, Mux(r[36], 0, r[:34]))
+        load += [s6_r["u"].eq(r_u), s6_r2["u"].eq(r_u), s6_r["v"].eq(r_v), s6_r2["v"].eq(r_v)]
         for t in tmus:
             rom = Memory(
                 shape=unsigned(ti.LOG_FRAC),
@@ -369,20 +385,28 @@ class TexCoordUnit(wiring.Component):
         s6_qy = delay(m, ctl, s4_qy, 2, "qy")
 
         # ---- stage 7: U*r partial products; the log2 ROM output registered
-        s6_ut = {c: delay(m, ctl, s2_ut[c], 4, f"{c}t") for c in "uv"}
+        s5_ut = {c: delay(m, ctl, s2_ut[c], 3, f"{c}t") for c in "uv"}
+        s6_ut = {c: reg(signed(33), f"s6_{c}t") for c in "uv"}
+        s6_ut2 = {c: twin_register(signed(33), f"s6_{c}t2") for c in "uv"}
+        for c in "uv":
+            load += [s6_ut[c].eq(s5_ut[c]), s6_ut2[c].eq(s5_ut[c])]
         s6_ok = delay(m, ctl, s2_ok, 4, "ok2")
         s7_prod = {}
         s7_lod = {}
         for c in "uv":
-            r_hi, r_lo = s6_r[c][17:34], s6_r[c][:17]
-            u_hi, u_lo = s6_ut[c][17:33].as_signed(), s6_ut[c][:17]
+            # every operand bit feeds one multiplier: the first copies of U and r go to
+            # (a, b2) and (a, b1), the second copies to (b1, c) and (b2, c)
+            u_hi, u2_hi = s6_ut[c][17:33].as_signed(), s6_ut2[c][17:33].as_signed()
+            u_lo, u2_lo = s6_ut[c][:17], s6_ut2[c][:17]
+            r_hi, r2_hi = s6_r[c][17:34], s6_r2[c][17:34]
+            r_lo, r2_lo = s6_r[c][:17], s6_r2[c][:17]
             a, b1 = reg(signed(34), f"s7_a_{c}"), reg(signed(34), f"s7_b1_{c}")
             b2, cc = reg(34, f"s7_b2_{c}"), reg(34, f"s7_c_{c}")
             load += [
                 a.eq(u_hi * r_hi),
-                b1.eq(u_hi * r_lo),
-                b2.eq(u_lo * r_hi),
-                cc.eq(u_lo * r_lo),
+                b1.eq(u2_hi * r_lo),
+                b2.eq(u_lo * r2_hi),
+                cc.eq(u2_lo * r2_lo),
             ]
             s7_prod[c] = (a, b1, b2, cc)
         for t in tmus:

@@ -81,14 +81,22 @@ def response_layout(tag_width: int = 0) -> data.StructLayout:
 
 class _LevelOffset:
     """Word offset of level ``k`` (:func:`model.tmu_int.level_offsets`) without an adder
-    chain, as combinational logic in ``m``.
+    chain, as logic in ``m`` split into a cfg-only part and three short per-lookup steps.
 
     The level sizes are powers of two: while both sides shrink, level ``j`` has
-    ``2**(n - 2j)`` words (``n = lw + lh``), once one side is 1 it has ``2**(M - j)``
-    (``M = max``), so the sum of the first ``k`` is a bit pattern: every other bit from
-    ``n`` down to ``n - 2*min(k, m) + 2``, and the run of bits ``M - k + 1 .. M - m``
-    (``m = min``). DXT1 counts blocks the same way on ``max(l - 2, 0)``, adds one block per
-    level of a single block, and doubles (2 words per block).
+    ``2**(n - 2j)`` words (``n = a + b``, the sides' log2), once one side is 1 it has
+    ``2**(M - j)`` (``M = max``, ``m = min``), so the sum of the first ``k`` is a bit
+    pattern: every other bit from ``n`` down to ``n - 2*min(k, m) + 2``, and the run of bits
+    ``M - k + 1 .. M - m``. DXT1 counts blocks the same way on ``max(l - 2, 0)``, adds one
+    block per level of a single block, and doubles (2 words per block).
+
+    Both bit sets are written as masks, so no stage holds more than one short adder:
+    ``alt = ALT(n) & ~ALT(n - 2*min(k, m))`` with ``ALT(x)`` the bits ``p <= x`` of ``x``'s
+    parity, and ``run = LE(M - m) & GE(M + 1 - k)``. ``ALT(n)``, ``LE(M - m)`` and the
+    sides' sums, minima and maxima depend only on ``cfg``: :meth:`cfg_terms` (registered by
+    the caller); :meth:`prepare` (one subtract per term, the level clamps in parallel),
+    :meth:`patterns` (two table look-ups of a 5-bit value per format) and :meth:`finish`
+    are one pipeline stage each.
     """
 
     def __init__(self, m: Module, width: int, name: str = "off"):
@@ -101,51 +109,67 @@ class _LevelOffset:
         self.m.d.comb += sig.eq(value)
         return sig
 
-    def _sides(self, lw, lh):
-        """(a, b) of both formats: RGBA the sides, DXT1 the block counts' log2."""
-        bw = self._sig(Mux(lw > 2, lw - 2, 0), 4, "bw")
-        bh = self._sig(Mux(lh > 2, lh - 2, 0), 4, "bh")
-        return (lw, lh), (bw, bh)
+    def _table(self, index, fn, tag):
+        """``fn(x)`` for the ``index`` value x, a constant table (LUTs, no carry chain)."""
+        rows = [Const(fn(x) & ((1 << self.width) - 1), self.width) for x in range(32)]
+        return self._sig(Array(rows)[index], self.width, tag)
 
-    def _minmax(self, a, b, tag):
-        mn = self._sig(Mux(a < b, a, b), 4, f"{tag}_min")
-        mx = self._sig(Mux(a < b, b, a), 4, f"{tag}_max")
-        return mn, mx
+    @staticmethod
+    def _alt(x):  # bits p <= x with p = x (mod 2)
+        return sum(1 << p for p in range(x % 2, x + 1, 2))
 
-    def prepare(self, lw, lh, k):
-        """First stage: the level clamps (``min(k, m)``; DXT1 ``min(k, M2)``, single-block
-        levels before ``k``)."""
-        (a, b), (bw, bh) = self._sides(lw, lh)
-        mn, _ = self._minmax(a, b, "rgba")
-        mn2, mx2 = self._minmax(bw, bh, "dxt1")
-        k1 = self._sig(Mux(k < mn, k, mn), 4, "k1")
-        kb = self._sig(Mux(k < mx2, k, mx2), 4, "kb")
-        k1b = self._sig(Mux(kb < mn2, kb, mn2), 4, "k1b")
-        single = self._sig(Mux(k > mx2, k - mx2, 0), 2, "single")
-        return [k, k1, kb, k1b, single]
+    def cfg_terms(self, lw, lh) -> dict:
+        """The cfg-only terms (both formats): a dict of values for the caller to register."""
+        bw = Mux(lw > 2, lw - 2, 0)
+        bh = Mux(lh > 2, lh - 2, 0)
+        t = {}
+        for tag, a, b in (("rgba", lw, lh), ("dxt1", bw, bh)):
+            mn = self._sig(Mux(a < b, a, b), 4, f"{tag}_min")
+            mx = self._sig(Mux(a < b, b, a), 4, f"{tag}_max")
+            n = self._sig(a + b, 5, f"{tag}_n")
+            t[f"{tag}_n"] = n
+            t[f"{tag}_min"] = mn
+            t[f"{tag}_max"] = mx
+            t[f"{tag}_diff"] = self._sig(mx - mn, 4, f"{tag}_diff")  # n - 2*min
+            t[f"{tag}_alt_n"] = self._table(n, self._alt, f"{tag}_alt_n")
+            t[f"{tag}_le"] = self._table(t[f"{tag}_diff"], lambda x: (2 << x) - 1, f"{tag}_le")
+        return t
 
-    def _pattern(self, a, b, k, k1, tag):
-        n = self._sig(a + b, 5, f"{tag}_n")
-        mn, mx = self._minmax(a, b, tag)
-        bits = []
-        for p in range(self.width):
-            alt = (p <= n) & (p + 2 * k1 >= n + 2) & (n[0] == (p & 1))
-            run = (p + k >= mx + 1) & (p + mn <= mx)
-            bits.append(alt | run)
-        return self._sig(Cat(*bits), self.width, f"{tag}_pat")
+    def prepare(self, k, t) -> list:
+        """Step 1 from level ``k`` and the registered terms: per format ``e = n - 2*min(k, m)``
+        and ``lo = max(M + 1 - k, 0)`` (DXT1 on ``min(k, M)``), and the single-block levels
+        before ``k``."""
+        out = []
+        for tag in ("rgba", "dxt1"):
+            n, mn, mx = t[f"{tag}_n"], t[f"{tag}_min"], t[f"{tag}_max"]
+            # compare and subtract side by side, then pick (no adder after a compare)
+            e = Mux(k < mn, n - (k << 1), t[f"{tag}_diff"])
+            if tag == "rgba":
+                lo = Mux(k > mx, 0, mx + 1 - k)
+            else:  # DXT1's k is min(k, M): M + 1 - min(k, M) >= 1
+                lo = Mux(k > mx, 1, mx + 1 - k)
+            out += [self._sig(e, 5, f"{tag}_e"), self._sig(lo, 4, f"{tag}_lo")]
+        mx2 = t["dxt1_max"]
+        out.append(self._sig(Mux(k > mx2, k - mx2, 0), 2, "single"))
+        return out
 
-    def patterns(self, lw, lh, k, k1, kb, k1b, single):
-        """Second stage: the two bit patterns (RGBA words, DXT1 blocks)."""
-        (a, b), (bw, bh) = self._sides(lw, lh)
-        return [self._pattern(a, b, k, k1, "rgba"), self._pattern(bw, bh, kb, k1b, "dxt1"), single]
+    def patterns(self, e_rgba, lo_rgba, e_dxt1, lo_dxt1, single, t) -> list:
+        """Step 2: the two bit patterns (RGBA words, DXT1 blocks)."""
+        pats = []
+        for tag, e, lo in (("rgba", e_rgba, lo_rgba), ("dxt1", e_dxt1, lo_dxt1)):
+            alt = t[f"{tag}_alt_n"] & ~self._table(e, self._alt, f"{tag}_alt_e")
+            ge = self._table(lo, lambda x: -(1 << x), f"{tag}_ge")  # bits p >= lo
+            pats.append(self._sig(alt | (t[f"{tag}_le"] & ge), self.width, f"{tag}_pat"))
+        return [*pats, single]
 
     def finish(self, fmt, rgba, blocks, single):
-        """Third stage: the offset in words."""
+        """Step 3: the offset in words."""
         return self._sig(Mux(fmt, rgba, (blocks + single) << 1), self.width, "words")
 
     def __call__(self, lw, lh, k, fmt):
-        """All three stages combinationally."""
-        return self.finish(fmt, *self.patterns(lw, lh, *self.prepare(lw, lh, k)))
+        """All steps combinationally."""
+        t = self.cfg_terms(lw, lh)
+        return self.finish(fmt, *self.patterns(*self.prepare(k, t), t))
 
 
 class TextureUnit(wiring.Component):
@@ -317,7 +341,13 @@ class TextureUnit(wiring.Component):
         offs = _LevelOffset(m, ab, "off")
         lwk2 = reg(Mux(cfg.lw > lvl1, cfg.lw - lvl1, 0), "lwk2", 4)
         lhk2 = reg(Mux(cfg.lh > lvl1, cfg.lh - lvl1, 0), "lhk2", 4)
-        kmins2 = [reg(x, f"off_k{j}_2") for j, x in enumerate(offs.prepare(cfg.lw, cfg.lh, lvl1))]
+        # the offsets' cfg-only terms, registered every clock: a lookup reaches P2 a clock
+        # after it entered with cfg already set, and cfg is held while lookups are inside
+        off_cfg = {}
+        for key, value in offs.cfg_terms(cfg.lw, cfg.lh).items():
+            off_cfg[key] = Signal(value.shape(), name=f"off_cfg_{key}")
+            m.d.sync += off_cfg[key].eq(value)
+        prep2 = [reg(x, f"off_k{j}_2") for j, x in enumerate(offs.prepare(lvl1, off_cfg))]
         lvl2 = reg(lvl1, "lvl2")
         c2 = step(c1, 2)
 
@@ -327,9 +357,7 @@ class TextureUnit(wiring.Component):
         su3 = reg(c2["u"] << lwk2, "su3", signed(sw))
         sv3 = reg(c2["v"] << lhk2, "sv3", signed(sw))
         lwk3, lhk3, lvl3 = reg(lwk2, "lwk3"), reg(lhk2, "lhk3"), reg(lvl2, "lvl3")
-        pats3 = [
-            reg(x, f"off_pat{j}_3") for j, x in enumerate(offs.patterns(cfg.lw, cfg.lh, *kmins2))
-        ]
+        pats3 = [reg(x, f"off_pat{j}_3") for j, x in enumerate(offs.patterns(*prep2, off_cfg))]
         c3 = step(c2, 3)
 
         # ---------------------------------------------------------------- P4: texel indices
@@ -348,7 +376,10 @@ class TextureUnit(wiring.Component):
             outs = []
             for x, tag in ((x0, "0"), (x1, "1")):
                 wrapped = x[:MAX_LOG2] & mask
-                clamped = Mux(x < 0, 0, Mux(x > mask, mask, x[:MAX_LOG2]))
+                # x > w - 1 for x >= 0 is "a bit at or above lk is set": LUTs, not a second
+                # carry chain after the one that made x
+                over = (x[:MAX_LOG2] & ~mask).any() | x[MAX_LOG2:-1].any()
+                clamped = Mux(x[-1], 0, Mux(over, mask, x[:MAX_LOG2]))
                 outs.append(reg(Mux(clamp, clamped, wrapped), f"{name}{tag}_4", MAX_LOG2))
             weight = Cat(s[COORD_FRAC - wb : COORD_FRAC - 1], ~half_bit)
             frac = reg(Mux(bil, weight, 0), f"{name}_w4", wb)

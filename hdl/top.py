@@ -57,12 +57,16 @@ CONTROL_FIELDS = (
 OP_DRAW = 0
 OP_REG = 1
 OP_ACCUM = 2
+OP_FILL = 3
 OP_BITS = 2
 
 #: the top's counters: ``Out(32)`` ports (wrap at 2**32)
 TOP_COUNTERS = (
     "active_cycles",  # clocks with anything inside the top
-    "flush_cycles",  # clocks a register write / accumulation command waited for draws
+    # clocks a register write / accumulation or fill command waited (for the fragment
+    # path to drain, or for the unit it goes to to finish its previous command)
+    "flush_cycles",
+    "draw_wait_cycles",  # clocks a draw waited for a fill (or the accumulation of its buffer)
     "fragments",  # fragments out of the rasterizer
     "raster_busy",
     "raster_stall",
@@ -107,6 +111,9 @@ class TopConfig:
     #: lines (4 words each) of each texture unit's cache: 256 = 4 KiB (the demo's normal
     #: maps miss 9.3 % of lookups with 64 lines, 6.2 % with 256; colour textures 2.7 / 1.2 %)
     cache_lines: int = 256
+    #: a fill unit (:class:`FillUnit`, command op 3): clears write whole words, one a clock,
+    #: beside the fragment path
+    fill: bool = True
 
     def __post_init__(self):
         if self.tmus not in (0, 2):
@@ -132,6 +139,8 @@ class TopConfig:
             c += ["tex0", "tex1"]
         if self.accum:
             c.append("accum")
+        if self.fill:
+            c.append("fill")
         return tuple(c)
 
     @property
@@ -183,13 +192,22 @@ def register_write_layout() -> data.StructLayout:
     return data.StructLayout({"addr": REG_ADDR_BITS, "data": 32})
 
 
+def fill_command_layout(addr_bits: int = 24) -> data.StructLayout:
+    """A fill: ``words`` 32-bit words of ``value`` from word address ``base`` (byte mask
+    0b1111); ``words`` 0 writes nothing."""
+    return data.StructLayout({"base": addr_bits, "words": addr_bits, "value": 32})
+
+
 def top_command_layout(
     fmt: RasterFormat, config: TopConfig | None = None, addr_bits: int = 24
 ) -> data.StructLayout:
-    """``op`` (2 bits: 0 draw, 1 register write, 2 accumulation command) and ``arg``: the
-    rasterizer command (:func:`hdl.raster.command_layout`), a register write ``{addr 8,
-    data 32}`` or an accumulation-unit command (sharing the low bits)."""
+    """``op`` (2 bits: 0 draw, 1 register write, 2 accumulation command, 3 fill) and
+    ``arg``: the rasterizer command (:func:`hdl.raster.command_layout`), a register write
+    ``{addr 8, data 32}``, an accumulation-unit command or a fill
+    (:func:`fill_command_layout`), sharing the low bits."""
     arg = {"tri": command_layout(fmt), "reg": register_write_layout()}
+    if config is not None and config.fill:
+        arg["fill"] = fill_command_layout(addr_bits)
     if config is not None and config.accum:
         from model.accum_int import AccumUnitParams
 
@@ -213,6 +231,61 @@ def control_word(mode: CombineMode, pixel: PixelConfig) -> int:
 
 def _vec_fields(lights: int) -> list[str]:
     return [f"l{k}" for k in range(lights)] + (["v"] if lights else [])
+
+
+class FillUnit(wiring.Component):
+    """Writes a run of words of one value: the top's clears (Z16 far: two pixels a word;
+    the background colour) without sending every pixel through the fragment path.
+
+    Parameters: ``addr_bits`` (word address width). Ports: ``cmd``
+    (``In(stream.Signature(fill_command_layout(addr_bits)))``, accepted when idle),
+    ``mem`` (``Out(MemPortSignature(addr_bits, 32))``: writes only, byte mask 0b1111),
+    ``busy`` (``Out(1)``: a fill has writes not yet accepted by the memory port).
+    Throughput: one word a clock while the memory takes it; latency: the first write is
+    offered the clock after the command is accepted.
+    """
+
+    def __init__(self, addr_bits: int = 24):
+        self.addr_bits = addr_bits
+        super().__init__(
+            {
+                "cmd": In(stream.Signature(fill_command_layout(addr_bits))),
+                "mem": Out(MemPortSignature(addr_bits, WORD_BITS)),
+                "busy": Out(1),
+            }
+        )
+
+    def elaborate(self, platform):
+        m = Module()
+        A = self.addr_bits
+        ptr = Signal(A)
+        left = Signal(A)  # words still to write
+        value = Signal(WORD_BITS)
+        busy = Signal()
+        wr = self.mem.write_req
+        p = self.cmd.payload
+        m.d.comb += [
+            self.cmd.ready.eq(~busy),
+            self.busy.eq(busy),
+            wr.valid.eq(busy),
+            wr.payload.addr.eq(ptr),
+            wr.payload.data.eq(value),
+            wr.payload.mask.eq(0b1111),
+            self.mem.read_req.valid.eq(0),
+            self.mem.read_resp.ready.eq(1),
+        ]
+        with m.If(self.cmd.valid & ~busy):
+            m.d.sync += [
+                ptr.eq(p.base),
+                left.eq(p.words),
+                value.eq(p.value),
+                busy.eq(p.words != 0),
+            ]
+        with m.Elif(wr.valid & wr.ready):
+            m.d.sync += [ptr.eq(ptr + 1), left.eq(left - 1)]
+            with m.If(left == 1):
+                m.d.sync += busy.eq(0)
+        return m
 
 
 class AcceleratorTop(wiring.Component):
@@ -309,6 +382,8 @@ class AcceleratorTop(wiring.Component):
             names += [f"tmu{t}_{k}" for t in range(cfg.tmus) for k in TMU_COUNTERS]
         if cfg.accum:
             names += ["accum_busy"]
+        if cfg.fill:
+            names += ["fill_busy"]
         names += [f"mem_{c}_{k}" for c in cfg.clients for k in CLIENT_COUNTERS]
         return names
 
@@ -361,6 +436,8 @@ class AcceleratorTop(wiring.Component):
                 addr_bits=self.addr_bits, max_weight=cfg.accum_max_weight
             )
             units["accum"] = acc.cfg
+        if cfg.fill:
+            m.submodules.fill = fill = FillUnit(self.addr_bits)
 
         # ---- register file: one register per configuration field (hdl.regmap)
         regs = register_blocks(cfg, self.addr_bits)
@@ -422,35 +499,75 @@ class AcceleratorTop(wiring.Component):
         frag_out = rast.frag.valid & rast.frag.ready
         chain_inflight = Signal(range(4096))
         m.d.sync += chain_inflight.eq(chain_inflight + frag_out - comb_in)
-        accum_idle = ~acc.busy if cfg.accum else 1
-        drained = Signal()
-        m.d.comb += drained.eq(
-            rast_quiet & (chain_inflight == 0) & (comb_inflight == 0) & pix.idle & accum_idle
+        # the fragment path holds nothing (every write of earlier draws handed to the arbiter)
+        frags_drained = Signal()
+        m.d.comb += frags_drained.eq(
+            rast_quiet & (chain_inflight == 0) & (comb_inflight == 0) & pix.idle
         )
+        accum_idle = ~acc.busy if cfg.accum else 1
+        fill_idle = ~fill.busy if cfg.fill else 1
+        drained = Signal()  # nothing runs at all
+        m.d.comb += drained.eq(frags_drained & accum_idle & fill_idle)
 
-        # ---- front end: draws to the rasterizer, register writes / accumulation once drained
+        # ---- front end
+        # register writes wait for the fragment path only: the accumulation unit samples
+        # its registers when it takes a command and the fill unit takes its values in the
+        # command, so neither needs to be idle. An accumulation command waits for the
+        # fragment path (it reads what the pass wrote) and any fill; a fill waits for the
+        # fragment path (and, if it starts at the buffer the accumulation unit reads, for
+        # that unit). Draws wait for a running fill (it clears what they test) and,
+        # while the accumulation unit runs, for it only if they write the very colour
+        # buffer it reads (the driver alternates two buffers, so pass k+1 draws beside the
+        # accumulation of pass k; pass k+2 cannot start before it ends, as its accumulation
+        # command waits for the unit).
         cmd = self.cmd.payload
         is_draw = cmd.op == OP_DRAW
         is_reg = cmd.op == OP_REG
         is_acc = cmd.op == OP_ACCUM
-        draw_ok = accum_idle
+        is_fill = cmd.op == OP_FILL
+        acc_src = Signal(self.addr_bits)  # the running accumulation command's source buffer
+        acc_reads_ours = Signal()  # ... which is the colour buffer draws write now
+        if cfg.accum:
+            m.d.comb += acc_reads_ours.eq(acc.busy & (acc_src == top_regs.color_base))
+            with m.If(acc.cmd.valid & acc.cmd.ready):
+                m.d.sync += acc_src.eq(acc.cfg.src_base)
+        draw_ok = Signal()
+        m.d.comb += draw_ok.eq(fill_idle & ~acc_reads_ours)
         m.d.comb += [
             rast.cmd.valid.eq(self.cmd.valid & is_draw & draw_ok),
             rast.cmd.payload.eq(cmd.arg.tri),
         ]
         if cfg.accum:
+            acc_go = frags_drained & fill_idle
             m.d.comb += [
-                acc.cmd.valid.eq(self.cmd.valid & is_acc & drained),
+                acc.cmd.valid.eq(self.cmd.valid & is_acc & acc_go),
                 acc.cmd.payload.eq(cmd.arg.accum),
             ]
-            acc_ready = acc.cmd.ready & drained
+            acc_ready = acc.cmd.ready & acc_go
         else:
             acc_ready = 1  # an unknown op is consumed and ignored
+        if cfg.fill:
+            # a fill of the buffer the running accumulation reads waits for it too
+            acc_reads_fill = Signal()
+            if cfg.accum:
+                m.d.comb += acc_reads_fill.eq(acc.busy & (acc_src == cmd.arg.fill.base))
+            fill_go = frags_drained & ~acc_reads_fill
+            m.d.comb += [
+                fill.cmd.valid.eq(self.cmd.valid & is_fill & fill_go),
+                fill.cmd.payload.eq(cmd.arg.fill),
+            ]
+            fill_ready = fill.cmd.ready & fill_go
+        else:
+            fill_ready = 1
         m.d.comb += self.cmd.ready.eq(
-            Mux(is_draw, rast.cmd.ready & draw_ok, Mux(is_reg, drained, acc_ready))
+            Mux(
+                is_draw,
+                rast.cmd.ready & draw_ok,
+                Mux(is_reg, frags_drained, Mux(is_acc, acc_ready, fill_ready)),
+            )
         )
         reg = cmd.arg.reg
-        with m.If(self.cmd.valid & is_reg & drained):
+        with m.If(self.cmd.valid & is_reg & frags_drained):
             with m.Switch(reg.addr):
                 for addr, target in enumerate(block_regs):
                     with m.Case(addr):
@@ -484,6 +601,8 @@ class AcceleratorTop(wiring.Component):
             connect(m, tmu1.mem, mem.tex1)
         if cfg.accum:
             connect(m, acc.mem, mem.accum)
+        if cfg.fill:
+            connect(m, fill.mem, mem.fill)
         connect(m, mem.ext, wiring.flipped(self.ext))
 
         idle = Signal()
@@ -496,7 +615,8 @@ class AcceleratorTop(wiring.Component):
                 m.d.sync += sig.eq(sig + 1)
 
         count("active_cycles", ~(drained & mem.idle))
-        count("flush_cycles", self.cmd.valid & ~is_draw & ~drained)
+        count("flush_cycles", self.cmd.valid & ~is_draw & ~self.cmd.ready)
+        count("draw_wait_cycles", self.cmd.valid & is_draw & ~draw_ok)
         count("fragments", frag_out)
         count("combine_busy", comb_inflight != 0)
         count("combine_stall", comb.o.valid & ~comb.o.ready)
@@ -505,6 +625,8 @@ class AcceleratorTop(wiring.Component):
             count(f"{st}_stall", stall)
         if cfg.accum:
             count("accum_busy", acc.busy)
+        if cfg.fill:
+            count("fill_busy", fill.busy)
         if cfg.full:
             for t, unit in enumerate((tmu0, tmu1)):
                 for k in TMU_COUNTERS:

@@ -28,7 +28,7 @@ channels that do not fit a word.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cache
 
 import numpy as np
@@ -476,7 +476,10 @@ class AccumRegs:
     ``scale*height`` pixels, ``src_stride`` pixels a row); ``scale``: k x k box downsample,
     1..max_scale; ``accum_base``: the accumulation buffer (``words_per_pixel * width *
     height`` words, raster order); ``dst_base``/``dst_stride``: the resolved colour buffer;
-    ``width`` x ``height``: output pixels, 1..2048 each.
+    ``width`` x ``height``: output pixels, 1..2048 each; ``packed``: 1 makes a two-word
+    build (max_weight > 4) keep one word a pixel with 10-bit channels (``R | G << 10 | B <<
+    20``, the one-word build's format) for a total weight up to 4: a third fewer memory
+    accesses per ACCUMULATE (:func:`effective_params`); one-word builds ignore it.
     """
 
     width: int
@@ -487,6 +490,7 @@ class AccumRegs:
     accum_base: int = 0
     dst_base: int = 0
     dst_stride: int = 0  #: 0: width
+    packed: int = 0  #: 1: one word a pixel (10-bit channels) in a two-word build
 
     def __post_init__(self):
         if not self.src_stride:
@@ -504,6 +508,7 @@ class AccumRegs:
             "dst_stride": int(self.dst_stride),
             "width": int(self.width),
             "height": int(self.height),
+            "packed": int(bool(self.packed)),
         }
 
     # address ranges [lo, hi) of the three buffers
@@ -513,13 +518,27 @@ class AccumRegs:
         return self.src_base, self.src_base + last_row + k * self.width
 
     def accum_range(self, params: AccumUnitParams) -> tuple[int, int]:
-        return self.accum_base, self.accum_base + params.words_per_pixel * self.width * self.height
+        wpp = effective_params(params, self).words_per_pixel
+        return self.accum_base, self.accum_base + wpp * self.width * self.height
 
     def dst_range(self, rgb565: bool) -> tuple[int, int]:
         last = (self.height - 1) * self.dst_stride + self.width  # pixels up to the last + 1
         if rgb565:
             return self.dst_base, self.dst_base + (last + 1) // 2
         return self.dst_base, self.dst_base + last
+
+
+#: the max_weight whose channels a packed (one-word) pixel has: 3 x 10 bits
+PACKED_MAX_WEIGHT = 4
+
+
+def effective_params(params: AccumUnitParams, regs: AccumRegs) -> AccumUnitParams:
+    """The parameters a command runs with: a two-word build with ``regs.packed`` set
+    stores pixels as a ``max_weight`` 4 build does (one word, 10-bit channels), so its
+    total weight is limited to 4; otherwise ``params``."""
+    if regs.packed and params.words_per_pixel == 2:
+        return replace(params, max_weight=PACKED_MAX_WEIGHT)
+    return params
 
 
 def check_unit_regs(params: AccumUnitParams, regs: AccumRegs, memory_words: int | None = None):
@@ -541,6 +560,7 @@ def check_unit_regs(params: AccumUnitParams, regs: AccumRegs, memory_words: int 
         "dst_base": (0, addr_max),
         "src_stride": (int(regs.scale) * int(regs.width), (1 << UNIT_SRC_STRIDE_BITS) - 1),
         "dst_stride": (int(regs.width), (1 << UNIT_DST_STRIDE_BITS) - 1),
+        "packed": (0, 1),
     }
     for name, (lo, hi) in ranges.items():
         v = getattr(regs, name)
@@ -599,6 +619,7 @@ def check_unit_commands(
     a weight outside 1..min(255, max_weight), a pass that brings the total weight since the
     last CLEAR/LOAD above max_weight (the channels would overflow), a divisor outside
     1..max_weight, an unknown op. Returns the total weight after the last command."""
+    params = effective_params(params, regs)
     total = int(weight_so_far)
     k2 = int(regs.scale) ** 2
     for n, c in enumerate(commands):
@@ -659,6 +680,7 @@ def _unit_memory(memory) -> np.ndarray:
 
 def _accum_index(params: AccumUnitParams, regs: AccumRegs) -> np.ndarray:
     """Word index of each pixel's (first) accumulation word, (H, W)."""
+    params = effective_params(params, regs)
     n = regs.width * regs.height
     return (regs.accum_base + params.words_per_pixel * np.arange(n)).reshape(
         regs.height, regs.width
@@ -668,6 +690,7 @@ def _accum_index(params: AccumUnitParams, regs: AccumRegs) -> np.ndarray:
 def unit_read_sums(memory, params: AccumUnitParams, regs: AccumRegs) -> np.ndarray:
     """The accumulation buffer's channel sums, (H, W, 3) int64 (unused high bits ignored)."""
     mem = _unit_memory(memory)
+    params = effective_params(params, regs)
     c = params.channel_bits
     idx = _accum_index(params, regs)
     v = mem[idx].astype(np.uint64)
@@ -680,6 +703,7 @@ def unit_read_sums(memory, params: AccumUnitParams, regs: AccumRegs) -> np.ndarr
 def unit_write_sums(memory, params: AccumUnitParams, regs: AccumRegs, sums) -> None:
     """Write (H, W, 3) channel sums (wrapped to C bits, as the RTL's registers) in place."""
     mem = _unit_memory(memory)
+    params = effective_params(params, regs)
     c = params.channel_bits
     s = np.asarray(sums, dtype=np.int64) & ((1 << c) - 1)
     s = s.astype(np.uint64)

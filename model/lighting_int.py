@@ -32,14 +32,14 @@ shininess h            unsigned 8            1..255 (0 allowed: X^0 = 1)
 =====================  ====================  ==============================================
 
 Renormalization (:func:`renormalize`): squared length (36 bits), an even normalizing
-shift ``2k`` (k = 0..17) so the mantissa ``t`` is in [1/4, 1), a 1024-entry table of
-``rsqrt(t)/2`` indexed by the top 10 bits, one Newton step ``g = g0*(3/2 - 2*t*g0^2)``,
-then ``u = v * g * 2**(k-1)``. Every multiply has operands of at most 18 bits (signed
+shift ``2k`` (k = 0..17) so the mantissa ``t`` is in [1/4, 1), ``rsqrt(t)/2`` by a
+1024-entry table (top 10 bits) and linear interpolation (the next 14 bits), then
+``u = v * g * 2**(k-1)``. Every multiply has operands of at most 18 bits (signed
 with signed, unsigned with unsigned; an unsigned operand against a signed one has at
 most 17 bits), so each maps onto one ECP5 MULT18X18D.
 
-The power ``X^h`` is square-and-multiply from the least significant bit of ``h``: 7
-squarings and 7 multiplies, each rounded to 17 fraction bits.
+The power ``X^h`` is ``2**-(h * -log2 X)`` (:func:`power`): log2 and exp2 by 1024-entry
+tables with linear interpolation, the product ``h * -log2 X`` exact; 4 multipliers.
 """
 
 from __future__ import annotations
@@ -74,6 +74,13 @@ TERM_FRAC = 24
 SHININESS_RANGE = (1, 255)
 
 RSQRT_INDEX_BITS = 10
+#: bits of t below the index that interpolate, and fraction bits of the rsqrt table
+RSQRT_INTERP_BITS = 14
+RSQRT_FRAC = 22
+#: the power's log2 / exp2 tables: index bits, fraction bits of log2 and of 2**-f
+POW_INDEX_BITS = 10
+LOG_FRAC = 22
+EXP_FRAC = 23
 #: z of the unnormalized height-map normal: 2 * 255 (central difference over 2 texels of
 #: heights in 1/255 units) times the strength scale 2**8
 HEIGHT_NZ = 2 * 255 * (1 << STRENGTH.frac_bits)
@@ -256,16 +263,22 @@ def height_normal(h_left, h_right, h_up, h_down, strength: int) -> np.ndarray:
     return np.stack([rshift(nx), rshift(ny), rshift(nz)], axis=-1)
 
 
-def rsqrt_table() -> np.ndarray:
-    """``rsqrt(t)/2`` in unsigned 0.17 at the centre of each of the 1024 bins of the
-    top 10 mantissa bits; entries below 256 (t < 1/4) are never used by a non-zero
+def rsqrt_table() -> tuple[np.ndarray, np.ndarray]:
+    """``g(t) - 1/2`` with ``g = rsqrt(t)/2``, t in [1/4, 1), at the 1024 bins of t's top
+    10 bits, unsigned 0.22: (``base``, ``step``) of the linear interpolation
+    ``base - step * r / 2**14`` (``step`` = the drop to the next bin's start). g is
+    convex, so the chord lies above it; ``base`` is lowered by half the chord's largest
+    excess (at the bin centre). Entries below 256 (t < 1/4) are never used by a non-zero
     vector and are 0, which makes a zero vector come out as zero."""
-    idx = np.arange(1 << RSQRT_INDEX_BITS, dtype=np.float64)
-    t = (idx + 0.5) / (1 << RSQRT_INDEX_BITS)
-    g = np.floor(0.5 / np.sqrt(t) * ONE + 0.5)
-    g = np.minimum(g, UNIT_MAX)
-    g[: 1 << (RSQRT_INDEX_BITS - 2)] = 0
-    return g.astype(np.int64)
+    n = 1 << RSQRT_INDEX_BITS
+    i = np.arange(n // 4, n + 1, dtype=np.float64)
+    g = 0.5 / np.sqrt(i / n) - 0.5
+    excess = (g[:-1] + g[1:]) / 2 - (0.5 / np.sqrt((i[:-1] + 0.5) / n) - 0.5)
+    base = np.zeros(n, np.int64)
+    step = np.zeros(n, np.int64)
+    base[n // 4 :] = np.floor((g[:-1] - excess / 2) * (1 << RSQRT_FRAC) + 0.5)
+    step[n // 4 :] = np.floor((g[:-1] - g[1:]) * (1 << RSQRT_FRAC) + 0.5)
+    return base, step
 
 
 _RSQRT = rsqrt_table()
@@ -279,27 +292,25 @@ def renorm_shift(s) -> np.ndarray:
 def renormalize(v, detail: bool = False):
     """Unit vectors signed 1.17 from vectors signed 2.16 (..., 3); zero stays zero.
 
-    ``s = |v|^2`` (36 bits), ``t = s * 4**k / 2**36`` in [1/4, 1) split into an 18-bit
-    high part and a 17-bit low part (so the Newton step sees 35 bits of t), table
-    estimate ``g0 ~ rsqrt(t)/2`` (unsigned 0.17), ``a = g0^2`` (0.18),
-    ``c = 3/2 - 2*t*a`` (1.17), ``g = g0*c``; the scale multiply uses ``g - 1/2``
-    (unsigned 0.18, 17 bits) and adds ``v/2`` exactly, which buys one bit of ``g``.
+    ``s = |v|^2`` (36 bits), ``t = s * 4**k / 2**36`` in [1/4, 1); ``g - 1/2`` with
+    ``g = rsqrt(t)/2`` by table (top 10 bits of t) and linear interpolation (the next 14
+    bits), rounded to unsigned 0.18 (17 bits); the scale multiply uses ``g - 1/2`` and
+    adds ``v/2`` exactly, which buys one bit of ``g``; ``u = v * g * 2**(k-1)``.
     """
     v = np.asarray(v, dtype=np.int64)
     s = np.sum(v * v, axis=-1)  # unsigned 4.32, < 3 * 2**34
     k = renorm_shift(s)
     sn = s << (2 * k)  # in [2**34, 2**36) unless s == 0
-    t_hi = sn >> 18  # unsigned 0.18: t in [1/4, 1)
-    t_lo = (sn >> 1) & ((1 << 17) - 1)  # the next 17 bits of t (0.35 with t_hi)
-    g0 = _RSQRT[t_hi >> (18 - RSQRT_INDEX_BITS)]
-    a = (g0 * g0 + (1 << 15)) >> 16  # g0^2, unsigned 0.18 (< 1)
-    b = ((t_hi * a) << 17) + t_lo * a  # t*g0^2 at 53 fraction bits, ~1/4
-    c = ((3 << 52) - 2 * b + (1 << 35)) >> 36  # 3/2 - 2*t*g0^2, unsigned 1.17, ~1
-    gm = np.clip((g0 * c - (1 << 33) + (1 << 15)) >> 16, 0, UNIT_MAX)  # g - 1/2, 0.18
+    idx = sn >> (36 - RSQRT_INDEX_BITS)
+    r = (sn >> (36 - RSQRT_INDEX_BITS - RSQRT_INTERP_BITS)) & ((1 << RSQRT_INTERP_BITS) - 1)
+    base, step = _RSQRT
+    gq = base[idx] - ((step[idx] * r + (1 << (RSQRT_INTERP_BITS - 1))) >> RSQRT_INTERP_BITS)
+    sh = RSQRT_FRAC - 18
+    gm = np.clip((gq + (1 << (sh - 1))) >> sh, 0, UNIT_MAX)  # g - 1/2, 0.18
     p = (v << 17) + v * gm[..., None]  # v*g at 34 fraction bits
     u = np.clip(((p << k[..., None]) + (1 << 17)) >> 18, -UNIT_MAX, UNIT_MAX)
     if detail:
-        return u, {"s": s, "k": k, "t_hi": t_hi, "t_lo": t_lo, "g0": g0, "gm": gm}
+        return u, {"s": s, "k": k, "idx": idx, "r": r, "gm": gm}
     return u
 
 
@@ -320,18 +331,67 @@ def phong_x(nl, nv, lv) -> np.ndarray:
     return np.clip((p + (1 << 16)) >> 17, 0, UNIT_MAX)
 
 
-def power(x, h: int) -> np.ndarray:
-    """``x^h``, x unsigned 0.17, h 0..255: square-and-multiply from the LSB of h, every
-    product rounded to 17 fraction bits (what the 8-stage RTL chain does)."""
+def log2_table() -> tuple[np.ndarray, np.ndarray]:
+    """``log2(m)`` for m in [1, 2) at the 1024 bins of the top 10 fraction bits, unsigned
+    0.22: (``base``, ``step``) of the linear interpolation ``base + step * r / 64``. The
+    chord between bin ends lies below the concave log; ``base`` is raised by half its
+    largest shortfall (at the bin centre), which halves the worst interpolation error."""
+    n = 1 << POW_INDEX_BITS
+    i = np.arange(n + 1, dtype=np.float64)
+    f = np.log2(1 + i / n)
+    sag = np.log2(1 + (i[:-1] + 0.5) / n) - (f[:-1] + f[1:]) / 2
+    base = np.floor((f[:-1] + sag / 2) * (1 << LOG_FRAC) + 0.5).astype(np.int64)
+    step = np.floor((f[1:] - f[:-1]) * (1 << LOG_FRAC) + 0.5).astype(np.int64)
+    return base, step
+
+
+def exp2_table() -> tuple[np.ndarray, np.ndarray]:
+    """``2**-f`` for f in [0, 1) at the 1024 bins of the top 10 bits, unsigned 1.23:
+    (``base``, ``step``) of ``base - step * r / 4096`` (``step`` = the drop to the next
+    bin's base)."""
+    n = 1 << POW_INDEX_BITS
+    j = np.arange(n + 1, dtype=np.float64)
+    e = np.floor(2.0 ** (-j / n) * (1 << EXP_FRAC) + 0.5).astype(np.int64)
+    return e[:-1], e[:-1] - e[1:]
+
+
+_LOG2 = log2_table()
+_EXP2 = exp2_table()
+
+
+def power(x, h: int, detail: bool = False):
+    """``x^h``, x unsigned 0.17, h 0..255, as ``2**-(h * -log2 x)``.
+
+    ``x = (m/2) * 2**-e`` (e leading zeros of 17 bits, m in [1, 2) with 16 fraction
+    bits); ``log2 m`` by table and linear interpolation (unsigned 0.22, top 10 bits
+    index, 6 bits interpolate); ``L = -log2 x = 1 + e - log2 m`` (unsigned 5.22, exact
+    difference); ``y = h * L`` exact (unsigned 13.22: two products, L's top 18 and low
+    9 bits); ``2**-frac(y)`` by table and interpolation (unsigned 1.23, 10 + 12 bits),
+    shifted right by ``int(y)`` and rounded to 0.17. ``y >= 18`` gives 0 (below half an
+    LSB), so does ``x = 0``; ``h = 0`` gives 1.0 (2**17). The result is at most
+    2**17 - 1 for h >= 1.
+    """
     x = np.asarray(x, dtype=np.int64)
     h = int(h)
-    a = x.copy() if h & 1 else np.full_like(x, ONE)
-    p = x
-    for j in range(1, 8):
-        p = (p * p + (1 << 16)) >> 17
-        if (h >> j) & 1:
-            a = (a * p + (1 << 16)) >> 17
-    return a
+    e = UNIT_FRAC - bit_length(x)  # leading zeros, 17 for x = 0
+    mant = (x << e) & ((1 << 16) - 1)  # m - 1, 16 fraction bits
+    idx, r = mant >> 6, mant & 63
+    lb, ls = _LOG2
+    lg = lb[idx] + ((ls[idx] * r + 32) >> 6)
+    L = ((1 + e) << LOG_FRAC) - lg
+    y = h * L
+    yi, yf = y >> LOG_FRAC, y & ((1 << LOG_FRAC) - 1)
+    j, r2 = yf >> 12, yf & 4095
+    eb, es = _EXP2
+    E = eb[j] - ((es[j] * r2 + 2048) >> 12)  # 2**-frac(y), unsigned 1.23
+    sh = np.minimum(yi, 17)
+    res = np.minimum(((E >> (EXP_FRAC - UNIT_FRAC - 1 + sh)) + 1) >> 1, UNIT_MAX)
+    res = np.where((yi >= 18) | (x == 0), 0, res)
+    if h == 0:
+        res = np.full_like(x, ONE)
+    if detail:
+        return res, {"e": e, "lg": lg, "L": L, "y": y, "E": E}
+    return res
 
 
 def to_colour(acc) -> np.ndarray:

@@ -105,11 +105,13 @@ def rasterize_commands(cmds: RasterCommands) -> RasterFragments:
     )
 
 
-#: Clocks from a command offered to its first fragment taken: command buffer, walker,
-#: attribute iterators (one clock behind the walker), output register.
-LATENCY = 4
-#: Clocks from the walker's clock that emits a fragment to that fragment taken at ``frag``.
-_EMIT_TO_OUT = LATENCY - 2
+#: Clocks from a command offered to its first fragment taken: command input register,
+#: command buffer, walker, attribute iterators (one clock behind the walker), output
+#: register.
+LATENCY = 5
+#: Clocks from the walker's clock that emits a fragment to that fragment taken at ``frag``
+#: (attribute iterators, output register).
+_EMIT_TO_OUT = 2
 _INF = np.int64(1) << np.int64(62)
 #: The walker's largest jump (pixels) while left of a row's span (``hdl.raster.LOOKAHEAD``).
 MAX_JUMP = 8

@@ -1,12 +1,18 @@
-"""Synthesize every block on every target and write docs/fpga.md (the FPGA table).
+"""Synthesize the blocks and the top and write docs/fpga.md (the FPGA table).
 
-    .venv/bin/python scripts/fpga_table.py                    # all blocks, all targets
+    .venv/bin/python scripts/fpga_table.py                    # every block, every target
     .venv/bin/python scripts/fpga_table.py --blocks dxt1,combine --targets ecp5-25k
+    .venv/bin/python scripts/fpga_table.py --blocks top_gouraud --targets ecp5-85k
+    .venv/bin/python scripts/fpga_table.py --lint             # Verilator lint record too
     .venv/bin/python scripts/fpga_table.py --from-results     # rewrite the page only
 
 Each run's report (``sim.fpga.synth_block``) is kept in ``build/fpga/<block>-<target>/``
 and merged into ``build/fpga/results.json``, so a partial rerun updates only its rows.
-Blocks that do not exist yet are listed as missing, with the reason.
+The tops (``top``, ``top_gouraud``, ...) take tens of minutes to hours each and are only
+synthesized when named with ``--blocks``; their runs by ``bench/bench_synth_top.py``
+(``out/synth/<block>-<target>/``) are read too. A run whose place-and-route did not
+finish is shown from Yosys's cell counts. The page also holds the issue's targets, the
+``pipes=4`` estimate and the lint record (``build/fpga/lint.json``, from ``--lint``).
 """
 
 from __future__ import annotations
@@ -21,18 +27,28 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-RESULTS = ROOT / "build" / "fpga" / "results.json"
+BUILD = ROOT / "build" / "fpga"
+RESULTS = BUILD / "results.json"
+LINT = BUILD / "lint.json"
 PAGE = ROOT / "docs" / "fpga.md"
+#: folders holding ``<block>-<target>/`` run directories (the table's and the top bench's)
+RUN_DIRS = (BUILD, ROOT / "out" / "synth")
 
-#: the issue's targets: every block >= 125 MHz on the LFE5U-25F; DXT1 lane <= 250 LUTs, no DSP
-FMAX_TARGET_MHZ = {"ecp5-25k": 125.0}  # the top's target (100 MHz, 85F) is in write_page
+#: the issue's targets: every block >= 125 MHz on the LFE5U-25F; the top (pipes=1) >= 100
+#: MHz and fitting an LFE5U-85F; DXT1 lane <= 250 LUTs and no DSP
+BLOCK_TARGET, BLOCK_FMAX_MHZ = "ecp5-25k", 125.0
+TOP_TARGET, TOP_PART, TOP_FMAX_MHZ = "ecp5-85k", "LFE5U-85F", 100.0
 DXT1_LUT_LIMIT = 250
+#: registry names of the accelerator tops (rows of their own table, never run by default)
+TOPS = ("top", "top_gouraud", "top4", "top4_gouraud")
+#: the one-pipe tops whose rows give the pipes=4 estimate
+ONE_PIPE_TOPS = ("top", "top_gouraud")
 
 
 def _one(block: str, target: str) -> dict:
     from sim.fpga import synth_block
 
-    out = ROOT / "build" / "fpga" / f"{block}-{target}"
+    out = BUILD / f"{block}-{target}"
     t0 = time.perf_counter()
     try:
         rep = synth_block(block, None, target, out, progress=False)
@@ -54,16 +70,14 @@ def _utc(t: float | None = None) -> str:
     return time.strftime("%Y-%m-%d %H:%M", time.gmtime(time.time() if t is None else t))
 
 
-def run(blocks: list[str], targets: list[str], jobs: int) -> dict:
-    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+def run(blocks: list[str], targets: list[str], jobs: int) -> None:
     todo = [(b, t) for b in blocks for t in targets]
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         futures = {pool.submit(_one, b, t): (b, t) for b, t in todo}
         for k, fut in enumerate(as_completed(futures), 1):
             b, t = futures[fut]
             rep = fut.result()
-            results[f"{b}/{t}"] = rep
-            results = _merge_results(f"{b}/{t}", rep)
+            _merge(RESULTS, f"{b}/{t}", rep)
             if "error" in rep:
                 line = f"FAILED: {rep['error'][:160]}"
             else:
@@ -74,40 +88,109 @@ def run(blocks: list[str], targets: list[str], jobs: int) -> dict:
             print(
                 f"[{k}/{len(todo)}] {b:8s} {t:10s} {line}  ({rep['seconds_total']} s)", flush=True
             )
-    return results
 
 
-def _merge_results(key: str, rep: dict) -> dict:
-    """Add one row to results.json under a lock (several table runs may share it)."""
+def run_lint(blocks: list[str]) -> None:
+    """Export and lint each block (``sim.fpga.export_block``) into build/fpga/lint.json."""
+    from sim.fpga import export_block
+
+    for b in blocks:
+        t0 = time.perf_counter()
+        try:
+            desc = export_block(b, None, BUILD / "export" / b)
+            rec = dict(desc["lint"])
+            rec["verilog_bytes"] = (BUILD / "export" / b / f"{b}.v").stat().st_size
+        except Exception as exc:  # recorded, the other blocks go on
+            rec = {"error": f"{type(exc).__name__}: {exc}"[:300]}
+        rec["measured_utc"] = _utc()
+        rec["seconds"] = round(time.perf_counter() - t0, 1)
+        _merge(LINT, b, rec)
+        warns = ", ".join(f"{k} {v}" for k, v in rec.get("warnings", {}).items())
+        print(f"lint {b:12s} {rec.get('error') or warns}  ({rec['seconds']} s)", flush=True)
+
+
+def _merge(path: Path, key: str, rep: dict) -> dict:
+    """Add one entry to a results file under a lock (several runs may share it)."""
     import fcntl
 
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    with open(RESULTS.with_suffix(".lock"), "w") as lock:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(BUILD / "results.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+        results = json.loads(path.read_text()) if path.exists() else {}
         results[key] = rep
-        RESULTS.write_text(json.dumps(results, indent=2) + "\n")
+        path.write_text(json.dumps(results, indent=2) + "\n")
     return results
+
+
+def _split_run_name(folder: str) -> tuple[str, str] | None:
+    from sim.fpga import TARGETS
+
+    for t in TARGETS:
+        if folder.endswith("-" + t):
+            return folder[: -len(t) - 1], t
+    return None
+
+
+def _yosys_row(folder: Path, block: str, target: str) -> dict:
+    """A run with Yosys's ``stat.json`` but no nextpnr report: its cell counts and why."""
+    from sim.fpga import overused_resources, yosys_resources
+
+    r = {"block": block, "target": target, "source": "yosys", "fmax_mhz": None}
+    r.update(yosys_resources(json.loads((folder / "stat.json").read_text() or "{}")))
+    r["measured_utc"] = _utc((folder / "stat.json").stat().st_mtime)
+    r["run_dir"] = str(folder)
+    state = "place and route not finished"
+    log = folder / "nextpnr.log"
+    if log.exists():
+        text = log.read_text()
+        over = overused_resources(text)
+        if over:
+            state = f"does not fit the device: {', '.join(over)}"
+        elif time.time() - log.stat().st_mtime < 300:
+            state = "place and route running"
+        elif "Routing" in text:
+            state = "place and route stopped while routing"
+    r["state"] = state
+    return r
 
 
 def collect_results() -> dict:
-    """results.json, with every run folder's report.json (the authority for a row) and,
-    for failed rows, the resources nextpnr found over-used."""
+    """Every row: results.json, then each run folder's report.json (the authority for its
+    row; the newer of two folders for the same block and target wins), and Yosys-only rows
+    for runs without a nextpnr report."""
     from sim.fpga import _critical_path, overused_resources
 
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    for folder in sorted(RESULTS.parent.glob("*-*")):
-        rep_file = folder / "report.json"
-        if not rep_file.exists():
-            continue
-        rep = json.loads(rep_file.read_text())
-        rep.setdefault("measured_utc", _utc(rep_file.stat().st_mtime))
-        pnr = folder / "report_nextpnr.json"
-        if pnr.exists():  # today's rule for picking the path: clock to clock
-            rep["critical_path"] = _critical_path(json.loads(pnr.read_text()))
-        results[f"{rep['block']}/{rep['target']}"] = rep
+    stamp = {}
+    for base in RUN_DIRS:
+        for folder in sorted(base.glob("*-*")):
+            parsed = _split_run_name(folder.name)
+            if parsed is None or not folder.is_dir():
+                continue
+            key = "/".join(parsed)
+            rep_file, stat = folder / "report.json", folder / "stat.json"
+            if rep_file.exists():
+                rep = json.loads(rep_file.read_text())
+                rep.setdefault("measured_utc", _utc(rep_file.stat().st_mtime))
+                pnr = folder / "report_nextpnr.json"
+                if pnr.exists():  # today's rule for picking the path: clock to clock
+                    rep["critical_path"] = _critical_path(json.loads(pnr.read_text()))
+                rep["source"] = "nextpnr"
+                when = rep_file.stat().st_mtime
+            elif stat.exists() and stat.stat().st_size:
+                rep = _yosys_row(folder, *parsed)
+                when = stat.stat().st_mtime
+            else:
+                continue
+            if when >= stamp.get(key, 0):
+                old = results.get(key, {})
+                if rep["source"] == "yosys" and "error" in old and "running" not in rep["state"]:
+                    if "does not fit" not in rep["state"]:
+                        rep["state"] = old["error"]  # why nextpnr gave no report
+                stamp[key] = when
+                results[key] = rep
     for key, rep in results.items():
-        log = RESULTS.parent / key.replace("/", "-") / "nextpnr.log"
+        log = BUILD / key.replace("/", "-") / "nextpnr.log"
         if "error" in rep and log.exists() and "does not fit" not in rep["error"]:
             over = overused_resources(log.read_text())
             if over:
@@ -124,10 +207,237 @@ def _fmt_path(cp: dict | None) -> str:
     )
 
 
-def write_page(results: dict, missing: dict[str, str]) -> str:
+def _names(results: dict) -> list[str]:
+    """Registry blocks in registry order, then any other measured variant (by name)."""
     from hdl.registry import BLOCKS
+
+    seen = {k.split("/")[0] for k in results}
+    return list(BLOCKS) + sorted(seen - set(BLOCKS))
+
+
+def _block_rows(results: dict, names: list[str]) -> list[str]:
     from sim.fpga import TARGETS
 
+    rows = []
+    for name in names:
+        for tname in TARGETS:
+            rep = results.get(f"{name}/{tname}")
+            if rep is None:
+                continue
+            if rep.get("source") == "yosys":
+                rows.append(
+                    f"| {name} | {tname} | - | ({rep['luts']}) | | ({rep['ffs']}) | "
+                    f"({rep['dsps']}) | ({rep['brams']}) | {rep.get('state', '')[:120]}; "
+                    f"(Yosys counts) | {rep.get('measured_utc', '')} |"
+                )
+                continue
+            if "error" in rep:
+                rows.append(
+                    f"| {name} | {tname} | failed | | | | | | {rep['error'][:120]} | "
+                    f"{rep.get('measured_utc', '')} |"
+                )
+                continue
+            w = rep.get("wrapper", {})
+            rows.append(
+                f"| {name} | {tname} | {rep['fmax_mhz']} | {rep['luts']} | "
+                f"{w.get('overhead_luts', 0)} | {rep['ffs']} | {rep['dsps']} | {rep['brams']}"
+                f" | {_fmt_path(rep.get('critical_path'))} | {rep.get('measured_utc', '')} |"
+            )
+    return rows
+
+
+def _top_section(results: dict) -> list[str]:
+    """The tops on the ECP5s: nextpnr rows and Yosys-only rows, with the fit."""
+    from sim.fpga import ecp5_fit
+
+    rows = []
+    for key in sorted(results):
+        name, _, tname = key.partition("/")
+        rep = results[key]
+        if not name.startswith("top") or not tname.startswith("ecp5") or "error" in rep:
+            continue
+        part = "LFE5U-25F" if tname == "ecp5-25k" else "LFE5U-85F"
+        over = ecp5_fit(rep, part)
+        fit = "yes" if not over else "**no**: " + ", ".join(over)
+        fmax = rep.get("fmax_mhz")
+        if fmax is None:
+            fmax_txt = "-"
+        else:
+            fmax_txt = f"{fmax} ({'met' if fmax >= TOP_FMAX_MHZ else 'MISSED'})"
+        what = _fmt_path(rep.get("critical_path")) or rep.get("state", "")
+        rows.append(
+            f"| {name} | {tname} | {rep.get('source', 'nextpnr')} | {fmax_txt} | {rep['luts']} | "
+            f"{rep['ffs']} | {rep['dsps']} | {rep['brams']} | {fit} | {what} | "
+            f"{rep.get('measured_utc', '')} |"
+        )
+    if not rows:
+        return []
+    return [
+        "",
+        "## The accelerator top",
+        "",
+        f"Target: `pipes=1` at >= {TOP_FMAX_MHZ:g} MHz, fitting an {TOP_PART}. `source` "
+        "`nextpnr`: placed and routed (fmax, LUTs = TRELLIS_COMB after packing); `yosys`: "
+        "Yosys's cell counts only (LUT4 + 2 x CCU2C + 6 x TRELLIS_DPR16X4, the LUT4 slots "
+        "nextpnr will need before packing), because place-and-route did not finish or the "
+        "design does not fit. Counts include the wrapper's port registers and XOR tree.",
+        "",
+        "| top | target | source | fmax MHz | LUT4 | FFs | DSPs | BRAMs | fits | "
+        "critical path / state | measured |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def _pipes4_section(results: dict) -> list[str]:
+    from sim.fpga import ECP5_PARTS, multi_pipe_estimate, without_wrapper
+
+    out = []
+    for name in ONE_PIPE_TOPS:
+        rep = results.get(f"{name}/{TOP_TARGET}")
+        if rep is None or "error" in rep:
+            continue
+        if "block_luts" not in rep:  # a Yosys-only row: take the wrapper out here
+            try:
+                rep = without_wrapper(rep, rep["run_dir"], name)
+            except Exception:  # the block no longer builds: keep the wrapper in
+                pass
+        est = multi_pipe_estimate(rep, 4)
+        per = est["per_pipe"]
+        holds = [p for p, over in est["fits"].items() if not over]
+        verdict = (
+            f"fits an {holds[0]}"
+            if holds
+            else "no ECP5 holds it (largest: LFE5U-85F, "
+            + ", ".join(est["fits"]["LFE5U-85F"])
+            + ")"
+        )
+        out.append(
+            f"- `{name}` x 4 (from its {rep.get('source', 'nextpnr')} row of "
+            f"{rep.get('measured_utc', '?')}: {per['luts']} LUT4, {per['ffs']} FFs, "
+            f"{per['dsps']} DSPs, {per['brams']} BRAMs a pipe without the port registers): "
+            f"**{est['luts']} LUT4, {est['ffs']} FFs, {est['dsps']} DSPs, {est['brams']} "
+            f"BRAMs**: {verdict}."
+        )
+    if not out:
+        return []
+    parts = ", ".join(
+        f"{p} {c['luts']} LUT4 / {c['dsps']} DSP / {c['brams']} BRAM" for p, c in ECP5_PARTS.items()
+    )
+    return [
+        "",
+        "## What `pipes=4` needs",
+        "",
+        "`hdl.top.MultiPipeTop(pipes=4)` is four one-pipe tops, each with its own arbiter "
+        "and its own 32-bit memory channel (scan-line bands, as the Voodoo5's VSA-100s split "
+        "a frame), plus a 32-bit active-cycle counter: the estimate is 4 x one pipe + 34 "
+        f"LUT4 / 32 FFs. ECP5 parts: {parts}.",
+        "",
+        *out,
+        "- Either way it needs four independent memory channels (4 x 32-bit ports, or one "
+        "controller giving four clients 4x the bandwidth of one pipe's).",
+    ]
+
+
+def _targets_section(results: dict, names: list[str]) -> list[str]:
+    from hdl.registry import BLOCKS
+
+    checks = []
+    for name in names:
+        if name.startswith("top"):
+            continue
+        rep = results.get(f"{name}/{BLOCK_TARGET}")
+        if rep is None:
+            if name in BLOCKS:
+                checks.append(f"- {name} on {BLOCK_TARGET}: not measured")
+            continue
+        if "error" in rep or rep.get("source") == "yosys":
+            why = rep.get("error") or rep.get("state", "")
+            checks.append(f"- {name} on {BLOCK_TARGET}: **MISSED**: {why[:160]}")
+            continue
+        ok = rep["fmax_mhz"] is not None and rep["fmax_mhz"] >= BLOCK_FMAX_MHZ
+        checks.append(
+            f"- {name} on {rep['part']}: {rep['fmax_mhz']} MHz, target >= {BLOCK_FMAX_MHZ:g} "
+            f"MHz: **{'met' if ok else 'MISSED'}**"
+            + ("" if ok else f"; critical path {_fmt_path(rep.get('critical_path'))}")
+        )
+        if name == "dxt1":
+            block_luts = rep.get("block_luts", rep["luts"])
+            ok = block_luts <= DXT1_LUT_LIMIT and rep["dsps"] == 0
+            checks.append(
+                f"- dxt1 lane: {block_luts} LUTs without the wrapper, {rep['dsps']} DSPs; "
+                f"target <= {DXT1_LUT_LIMIT} LUTs and no DSP: **{'met' if ok else 'MISSED'}**"
+            )
+    from sim.fpga import ecp5_fit
+
+    for name in ONE_PIPE_TOPS:
+        rep = results.get(f"{name}/{TOP_TARGET}")
+        if rep is None:
+            checks.append(f"- {name} (pipes=1) on {TOP_PART}: not measured")
+            continue
+        if "error" in rep:
+            checks.append(f"- {name} on {TOP_PART}: **MISSED**: {rep['error'][:160]}")
+            continue
+        over = ecp5_fit(rep, TOP_PART)
+        fit = "fits" if not over else "does **not** fit (" + ", ".join(over) + ")"
+        fmax = rep.get("fmax_mhz")
+        if fmax is None:
+            speed = f"no fmax ({rep.get('state', 'not placed and routed')})"
+            ok = False
+        else:
+            ok = fmax >= TOP_FMAX_MHZ and not over
+            speed = f"{fmax} MHz"
+        checks.append(
+            f"- {name} (pipes=1) on {TOP_PART}: {speed}, {fit}; target >= {TOP_FMAX_MHZ:g} "
+            f"MHz and fitting: **{'met' if ok else 'MISSED'}**"
+            + ("" if ok or fmax is None else f"; critical path {_fmt_path(rep['critical_path'])}")
+        )
+    return ["", "## Targets of issue 8", "", *(checks or ["- no ECP5 results yet"])]
+
+
+def _lint_section(lint: dict) -> list[str]:
+    from sim.fpga import LINT_EXPLANATIONS
+
+    if not lint:
+        return []
+    codes = sorted({c for rec in lint.values() for c in rec.get("warnings", {})})
+    head = "| block | " + " | ".join(codes) + " | defects | errors | measured |"
+    rows = [head, "|" + "---|" * (len(codes) + 4)]
+    for b, rec in lint.items():
+        if "error" in rec:
+            rows.append(
+                f"| {b} | " + " | ".join("" for _ in codes) + f" | | {rec['error'][:100]} | "
+                f"{rec.get('measured_utc', '')} |"
+            )
+            continue
+        w = rec.get("warnings", {})
+        rows.append(
+            f"| {b} | "
+            + " | ".join(str(w.get(c, 0)) for c in codes)
+            + f" | {len(rec.get('defects', []))} | {len(rec.get('errors', []))} | "
+            f"{rec.get('measured_utc', '')} |"
+        )
+    why = [f"- `{c}`: {LINT_EXPLANATIONS.get(c, 'not yet explained')}" for c in codes]
+    return [
+        "",
+        "## Verilator lint of the exported Verilog",
+        "",
+        "`akcel export BLOCK` (default parameters) then `verilator --lint-only -Wall` "
+        "(`sim.fpga.lint_verilog`): warnings per code, and the defects (codes that would mean "
+        "a real RTL problem: LATCH, MULTIDRIVEN, COMBDLY, ...) and errors, which must be 0.",
+        "",
+        *rows,
+        "",
+        "Why each remaining warning is harmless:",
+        "",
+        *why,
+    ]
+
+
+def write_page(
+    results: dict, missing: dict[str, str], lint: dict | None = None, page: Path | None = None
+) -> str:
+    names = _names(results)
     lines = [
         "# FPGA results",
         "",
@@ -151,85 +461,25 @@ def write_page(results: dict, missing: dict[str, str]) -> str:
         "| block | target | fmax MHz | LUTs | wrapper LUTs | FFs | DSPs | BRAMs | "
         "critical path (start -> end) | measured |",
         "|---|---|---|---|---|---|---|---|---|---|",
+        *_block_rows(results, [n for n in names if not n.startswith("top")]),
     ]
-    checks = []
-    for name in BLOCKS:
-        for tname in TARGETS:
-            rep = results.get(f"{name}/{tname}")
-            if rep is None:
-                continue
-            if "error" in rep:
-                lines.append(
-                    f"| {name} | {tname} | failed | | | | | | {rep['error'][:120]} | "
-                    f"{rep.get('measured_utc', '')} |"
-                )
-                if tname in FMAX_TARGET_MHZ or (name == "top" and tname == "ecp5-85k"):
-                    checks.append(f"- {name} on {tname}: **MISSED**: {rep['error'][:160]}")
-                continue
-            w = rep.get("wrapper", {})
-            lines.append(
-                f"| {name} | {tname} | {rep['fmax_mhz']} | {rep['luts']} | "
-                f"{w.get('overhead_luts', 0)} | {rep['ffs']} | {rep['dsps']} | {rep['brams']}"
-                f" | {_fmt_path(rep.get('critical_path'))} | {rep.get('measured_utc', '')} |"
-            )
-            limit = FMAX_TARGET_MHZ.get(tname)
-            if name == "top":  # the top: >= 100 MHz with pipes=1, fitting an LFE5U-85F
-                limit = 100.0 if tname == "ecp5-85k" else None
-            if limit is not None:
-                ok = rep["fmax_mhz"] is not None and rep["fmax_mhz"] >= limit
-                checks.append(
-                    f"- {name} on {rep['part']}: {rep['fmax_mhz']} MHz, target "
-                    f">= {limit:g} MHz: **{'met' if ok else 'MISSED'}**"
-                    + ("" if ok else f"; critical path {_fmt_path(rep.get('critical_path'))}")
-                )
-            if name == "dxt1" and tname == "ecp5-25k":
-                block_luts = rep.get("block_luts", rep["luts"])
-                ok = block_luts <= DXT1_LUT_LIMIT and rep["dsps"] == 0
-                checks.append(
-                    f"- dxt1 lane: {block_luts} LUTs without the wrapper, "
-                    f"{rep['dsps']} DSPs; target <= {DXT1_LUT_LIMIT} LUTs and no "
-                    f"DSP: **{'met' if ok else 'MISSED'}**"
-                )
-    pending = []
-    unfinished = "place and route not finished"
-    for folder in sorted(RESULTS.parent.glob("*-*")):
-        stat = folder / "stat.json"
-        name, _, tname = folder.name.partition("-")
-        if stat.exists() and not (folder / "report.json").exists():
-            cells = (
-                json.loads(stat.read_text() or "{}").get("design", {}).get("num_cells_by_type", {})
-            )
-            comb = cells.get("LUT4", 0) + 2 * cells.get("CCU2C", 0)
-            pending.append(
-                f"| {name} | {tname} | {comb} | {cells.get('TRELLIS_FF', 0)} | "
-                f"{cells.get('MULT18X18D', 0)} | {cells.get('DP16KD', 0)} | "
-                f"{results.get(f'{name}/{tname}', {}).get('error', unfinished)[:90]} |"
-            )
-    if pending:
-        lines += [
-            "",
-            "## Synthesized, not (yet) placed and routed",
-            "",
-            "Yosys cell counts (LUT4 + 2 x CCU2C, TRELLIS_FF, MULT18X18D, DP16KD) of the "
-            "runs without a nextpnr result:",
-            "",
-            "| block | target | LUT slots | FFs | DSPs | BRAMs | state |",
-            "|---|---|---|---|---|---|---|",
-            *pending,
-        ]
-    lines += ["", "## Targets of issue 8", ""] + (checks or ["- no ECP5 results yet"])
+    lines += _top_section(results)
+    lines += _pipes4_section(results)
+    lines += _targets_section(results, names)
+    lines += _lint_section(lint or {})
     if missing:
         lines += ["", "## Blocks not in the table", ""]
         lines += [f"- {k}: {v}" for k, v in missing.items()]
     lines += [
         "",
-        "Regenerate: `.venv/bin/python scripts/fpga_table.py` (all blocks, all "
-        "targets; `--blocks`, `--targets` for a subset, `--from-results` to rewrite "
-        "this page from `build/fpga/results.json`).",
+        "Regenerate: `.venv/bin/python scripts/fpga_table.py` (every block on every target; "
+        "`--blocks`, `--targets` for a subset, the tops only when named: `--blocks "
+        "top_gouraud --targets ecp5-85k`; `--lint` for the lint record; `--from-results` to "
+        "rewrite this page from `build/fpga/` and `out/synth/`).",
         "",
     ]
     text = "\n".join(lines)
-    PAGE.write_text(text)
+    (page or PAGE).write_text(text)
     return text
 
 
@@ -238,25 +488,40 @@ def main(argv=None) -> int:
     from sim.fpga import TARGETS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--blocks", help="comma-separated block names (default: all that exist)")
+    ap.add_argument("--blocks", help="comma-separated block names (default: all but the tops)")
     ap.add_argument("--targets", help="comma-separated targets (default: all)")
     ap.add_argument("--jobs", type=int, default=1, help="parallel synthesis runs")
     ap.add_argument(
+        "--lint",
+        nargs="?",
+        const="",
+        metavar="BLOCKS",
+        help="export and lint BLOCKS (default: every block, top and top_gouraud included)",
+    )
+    ap.add_argument(
         "--from-results",
         action="store_true",
-        help="only rewrite docs/fpga.md from build/fpga/results.json",
+        help="only rewrite docs/fpga.md from the earlier runs",
     )
     args = ap.parse_args(argv)
     status = available_blocks()
     missing = {k: v for k, v in status.items() if v is not None}
-    blocks = args.blocks.split(",") if args.blocks else [b for b in BLOCKS if b not in missing]
+    default = [b for b in BLOCKS if b not in missing and b not in TOPS]
+    blocks = args.blocks.split(",") if args.blocks else default
+    for b in blocks:
+        if b not in BLOCKS:
+            ap.error(f"unknown block {b!r}; blocks: {', '.join(BLOCKS)}")
     targets = args.targets.split(",") if args.targets else list(TARGETS)
     for t in targets:
         if t not in TARGETS:
             ap.error(f"unknown target {t!r}; targets: {', '.join(TARGETS)}")
-    if not args.from_results:
+    if args.lint is not None:
+        lint_blocks = args.lint.split(",") if args.lint else default + ["top_gouraud", "top"]
+        run_lint(lint_blocks)
+    elif not args.from_results:
         run(blocks, targets, args.jobs)
-    write_page(collect_results(), missing)
+    lint = json.loads(LINT.read_text()) if LINT.exists() else {}
+    write_page(collect_results(), missing, lint)
     print(f"wrote {PAGE}")
     return 0
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 
 
 def cmd_blocks(args) -> int:
@@ -52,7 +53,17 @@ def cmd_synth(args) -> int:
         seed=args.seed,
         progress=not args.no_progress,
         freq_mhz=args.freq,
+        pnr_args=tuple(shlex.split(args.nextpnr_args or "")),
+        reuse_netlist=args.reuse_netlist,
+        yosys_only=args.yosys_only,
     )
+    if args.yosys_only:
+        print(
+            f"{rep['block']} for {rep['part']} (Yosys only): {rep['luts']} LUT4-equivalents, "
+            f"{rep['ffs']} FFs, {rep['dsps']} DSPs, {rep['brams']} BRAMs "
+            f"(without the wrapper: {rep['block_luts']} LUT4, {rep['block_ffs']} FFs)"
+        )
+        return 0
     cp = rep.get("critical_path") or {}
     print(
         f"{rep['block']} on {rep['part']}: fmax {rep['fmax_mhz']} MHz "
@@ -106,6 +117,21 @@ def add_parser(sub) -> None:
         type=float,
         metavar="MHZ",
         help="timing constraint (default: 125 MHz ECP5, 48 MHz iCE40)",
+    )
+    s.add_argument(
+        "--nextpnr-args",
+        metavar="ARGS",
+        help="extra nextpnr options, e.g. '--router router2' or '--no-tmdriv' (large tops)",
+    )
+    s.add_argument(
+        "--reuse-netlist",
+        action="store_true",
+        help="place and route DIR/top.json of an earlier run again (no Yosys)",
+    )
+    s.add_argument(
+        "--yosys-only",
+        action="store_true",
+        help="stop after Yosys: its cell counts (no fmax), for designs too big to route",
     )
     s.add_argument("--json", action="store_true", help="also print the report")
     s.add_argument("--no-progress", action="store_true", help="quiet")

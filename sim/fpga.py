@@ -389,6 +389,32 @@ class RegisteredWrapper(Elaboratable):
         return m
 
 
+def _wrapper_figures(wrapper: RegisteredWrapper) -> dict:
+    return {
+        "pins": wrapper.pins,
+        "in_bits": wrapper.in_bits,
+        "out_bits": wrapper.out_bits,
+        "overhead_luts": wrapper.overhead_luts,
+        "overhead_ffs": wrapper.overhead_ffs,
+    }
+
+
+def without_wrapper(res: dict, run_dir: str | Path, block: str) -> dict:
+    """``res`` (Yosys counts of a wrapped block) with ``block_luts`` / ``block_ffs``: the
+    wrapper's XOR tree and port registers taken out, from the run's ``wrapper.json`` (or,
+    for older runs, the wrapper of the block as it builds now)."""
+    f = Path(run_dir) / "wrapper.json"
+    if f.exists():
+        w = json.loads(f.read_text())
+    else:
+        w = _wrapper_figures(RegisteredWrapper(get_block(block).build()))
+    return {
+        **res,
+        "block_luts": res["luts"] - w["overhead_luts"],
+        "block_ffs": res["ffs"] - w["in_bits"] - w["out_bits"] - w["overhead_ffs"] - 1,
+    }
+
+
 def _tool(name: str) -> list[str]:
     """A yowasp entry point from this venv (or PATH), or ToolMissing with the fix."""
     beside = Path(sys.executable).parent / name
@@ -466,6 +492,58 @@ def _cell_counts(stat: dict) -> dict[str, int]:
     return {k: int(v) for k, v in cells.items()}
 
 
+#: ECP5 parts, for fit checks and the multi-pipe estimate: LUT4s (one FF each), MULT18X18D,
+#: DP16KD (Lattice ECP5 family data sheet: 24K/44K/84K LUTs, 28/72/156 multipliers,
+#: 56/108/208 EBR)
+ECP5_PARTS = {
+    "LFE5U-25F": {"luts": 24_288, "ffs": 24_288, "dsps": 28, "brams": 56},
+    "LFE5U-45F": {"luts": 43_848, "ffs": 43_848, "dsps": 72, "brams": 108},
+    "LFE5U-85F": {"luts": 83_640, "ffs": 83_640, "dsps": 156, "brams": 208},
+}
+
+
+def yosys_resources(stat: dict) -> dict:
+    """LUT4-equivalents, FFs, DSPs and BRAMs from Yosys ``stat -json`` of ``synth_ecp5``
+    (before nextpnr packs it): LUT4 + 2 per CCU2C (a carry cell is two LUT4 slots) + 6
+    per TRELLIS_DPR16X4 (4 RAM LUTs + 2 write-port LUTs, as nextpnr counts them)."""
+    cells = _cell_counts(stat)
+    luts = cells.get("LUT4", 0) + 2 * cells.get("CCU2C", 0) + 6 * cells.get("TRELLIS_DPR16X4", 0)
+    return {
+        "luts": luts,
+        "ffs": sum(n for k, n in cells.items() if k.startswith("TRELLIS_FF")),
+        "dsps": cells.get("MULT18X18D", 0),
+        "brams": cells.get("DP16KD", 0),
+        "cells": cells,
+    }
+
+
+def ecp5_fit(res: dict, part: str) -> list[str]:
+    """The resources ``res`` needs beyond ``part`` (``["dsps 183/156"]``; empty: it fits)."""
+    cap = ECP5_PARTS[part]
+    return [f"{k} {res[k]}/{cap[k]}" for k in cap if res.get(k) is not None and res[k] > cap[k]]
+
+
+#: the multi-pipe top's own logic beyond its pipes: a 32-bit active-cycle counter
+#: (16 CCU2C = 32 LUT4 slots, 32 FFs) and the AND of the pipes' idle bits
+MULTI_PIPE_OWN = {"luts": 34, "ffs": 32, "dsps": 0, "brams": 0}
+
+
+def multi_pipe_estimate(one: dict, pipes: int = 4) -> dict:
+    """Resources of :class:`hdl.top.MultiPipeTop` from one pipe's synthesis report:
+    ``pipes`` x the pipe without the wrapper's port registers and XOR tree
+    (``block_luts`` / ``block_ffs``) + the multi-pipe top's own logic. Each pipe keeps its
+    own arbiter and memory channel, so nothing shared is added."""
+    per = {
+        "luts": one.get("block_luts", one["luts"]),
+        "ffs": one.get("block_ffs", one["ffs"]),
+        "dsps": one["dsps"],
+        "brams": one["brams"],
+    }
+    total = {k: pipes * v + MULTI_PIPE_OWN[k] for k, v in per.items()}
+    fits = {part: ecp5_fit(total, part) for part in ECP5_PARTS}
+    return {"pipes": pipes, "per_pipe": per, **total, "fits": fits}
+
+
 def _critical_path(report: dict) -> dict | None:
     paths = report.get("critical_paths") or []
     # the clock-to-clock path sets fmax; pin paths ("<async>") are reported by nextpnr too
@@ -521,8 +599,19 @@ def synth_block(
     progress: bool = True,
     freq_mhz: float | None = None,
     pins: str = "serial",
+    pnr_args: tuple[str, ...] | list[str] = (),
+    reuse_netlist: bool = False,
+    yosys_only: bool = False,
 ) -> dict:
-    """Synthesize, place and route one block; return (and write) the report dict."""
+    """Synthesize, place and route one block; return (and write) the report dict.
+
+    ``pnr_args``: extra nextpnr options (e.g. ``("--router", "router2")`` or
+    ``("--no-tmdriv",)`` to make a large design finish sooner; recorded in the report).
+    ``reuse_netlist``: skip Amaranth and Yosys when ``DIR/top.json`` and ``stat.json`` of an
+    earlier run exist (place-and-route again with other options). ``yosys_only``: stop after
+    Yosys and return its cell counts (:func:`yosys_resources`, ``fmax_mhz`` None; no
+    ``report.json`` is written, the run folder holds ``stat.json``), for designs whose
+    place-and-route takes hours or that do not fit."""
     from amaranth.back import rtlil
 
     tgt = get_target(target)
@@ -536,21 +625,43 @@ def synth_block(
     out = Path(out_dir) if out_dir is not None else Path("out") / "synth" / f"{name}-{target}"
     out.mkdir(parents=True, exist_ok=True)
     wrapper = RegisteredWrapper(block.build(params), pins=pins)
-    il_text = rtlil.convert(wrapper, name="top", ports=wrapper.port_map())
-    (out / "top.il").write_text(il_text)
+    reuse = reuse_netlist and (out / "top.json").exists() and (out / "stat.json").exists()
+    if reuse:  # built only for its port figures
+        wrapper._MustUse__silence = wrapper.block._MustUse__silence = True
+    else:
+        il_text = rtlil.convert(wrapper, name="top", ports=wrapper.port_map())
+        (out / "top.il").write_text(il_text)
+        # the port registers of this netlist, for reports made from Yosys's counts alone
+        (out / "wrapper.json").write_text(json.dumps(_wrapper_figures(wrapper)) + "\n")
     if tgt.family == "ecp5":
         synth_cmd = "synth_ecp5 -top top -json top.json"
     else:
         dsp = " -dsp" if target == "ice40-up5k" else ""
         synth_cmd = f"synth_ice40 -top top{dsp} -json top.json"
     script = f"read_rtlil top.il; {synth_cmd}; tee -q -o stat.json stat -json"
-    t_yosys = _run_logged(
-        [*yosys, "-q", "-l", "yosys.log", "-p", script],
-        out,
-        out / "yosys.stdout.log",
-        f"yosys {synth_cmd.split()[0]} ({name})",
-        progress,
-    )
+    if reuse:
+        t_yosys = 0.0
+        if progress:
+            print(f"akcel synth: reusing {out / 'top.json'} (no Yosys run)", flush=True)
+    else:
+        t_yosys = _run_logged(
+            [*yosys, "-q", "-l", "yosys.log", "-p", script],
+            out,
+            out / "yosys.stdout.log",
+            f"yosys {synth_cmd.split()[0]} ({name})",
+            progress,
+        )
+    if yosys_only:
+        res = yosys_resources(json.loads((out / "stat.json").read_text() or "{}"))
+        return {
+            "block": name,
+            "target": target,
+            "part": tgt.part,
+            "source": "yosys",
+            "fmax_mhz": None,
+            **without_wrapper(res, out, name),
+            "seconds": {"yosys": round(t_yosys, 1)},
+        }
     freq = freq_mhz or tgt.freq_mhz
     pnr = [
         *nextpnr,
@@ -564,6 +675,7 @@ def synth_block(
         "--report",
         "report_nextpnr.json",
         "--timing-allow-fail",
+        *pnr_args,
     ]
     if tgt.family == "ecp5":
         pnr += ["--textcfg", "top.config", "--lpf-allow-unconstrained"]
@@ -638,6 +750,8 @@ def synth_block(
         "nextpnr_utilization": {k: v for k, v in util.items() if v},
         "seconds": {"yosys": round(t_yosys, 1), "nextpnr": round(t_pnr, 1)},
         "seed": seed,
+        "nextpnr_args": list(pnr_args),
+        "netlist_reused": reuse,
     }
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     return report

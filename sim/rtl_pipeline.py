@@ -12,6 +12,7 @@ hardware-level triangle scenes without AA.
 
 from __future__ import annotations
 
+import concurrent.futures
 import time
 from dataclasses import dataclass, field
 
@@ -565,6 +566,9 @@ def scene_report(plan, run: SceneRun, memory) -> dict:
         stall[st] = c[f"{st}_stall"]
     if cfg.accum:
         busy["accum"] = c["accum_busy"]
+    if cfg.fill:
+        busy["fill"] = c["fill_busy"]
+    stall["draw_wait"] = c["draw_wait_cycles"]
     idle = {k: max(0, cycles - v) for k, v in busy.items()}
     idle["rasterizer"] = max(0, cycles - c["raster_busy"] - c["raster_stall"])
     tmu = {}
@@ -636,13 +640,18 @@ def render(
 
     memory = memory or BoardMemoryConfig()
     plan = plan_any(scene, pipes=pipes)
-    run = run_scene(
-        plan, engine=engine, memory=memory, progress=progress, vcd=vcd, vcd_window=vcd_window
-    )
-    extra = scene_report(plan, run, memory)
+    # the float golden frame is computed beside the simulation (the compiled engine runs
+    # in a subprocess and NumPy releases the GIL): on two cores it costs no wall time
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        golden = pool.submit(lambda: render_golden(scene).frame)
+        run = run_scene(
+            plan, engine=engine, memory=memory, progress=progress, vcd=vcd, vcd_window=vcd_window
+        )
+        extra = scene_report(plan, run, memory)
+        golden_frame = golden.result()
     return RenderResult(
         frame=run.frame,
-        golden=render_golden(scene).frame,
+        golden=golden_frame,
         cycles=run.counters["active_cycles"],
         backend="rtl",
         engine=engine,

@@ -27,7 +27,7 @@ Everything here is vectorized NumPy over triangles; nothing depends on the engin
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -325,6 +325,14 @@ class SceneLayout:
     final_base: int | None  #: the resolved frame (AA), RGB888
     texture_base: int
     words: int
+    #: the second pass colour buffer (AA with 2+ passes): pass p draws into
+    #: ``pass_color_base(p)``, so pass p+1 draws while the accumulation unit reads pass p
+    color_base2: int | None = None
+    #: accumulation words a pixel (1: 10-bit channels, total weight <= 4; 2 above)
+    accum_wpp: int = 2
+
+    def pass_color_base(self, p: int) -> int:
+        return self.color_base2 if self.color_base2 is not None and p % 2 else self.color_base
 
     @property
     def frame_base(self) -> int:
@@ -347,8 +355,8 @@ def _align(n: int) -> int:
 @dataclass
 class PlanItem:
     """One step of the command stream: ``kind`` "regs" (``regs`` {name: value}), "draw"
-    (``cmds``, its ``group``), or "accum" (``accum`` command, with its ``accum_regs``
-    written just before)."""
+    (``cmds``, its ``group``), "accum" (``accum`` command, with its ``accum_regs``
+    written just before) or "fill" (``fill``: a :class:`Fill`)."""
 
     kind: str
     regs: dict | None = None
@@ -356,6 +364,30 @@ class PlanItem:
     group: DrawGroup | None = None
     accum: object = None
     pass_index: int = 0
+    fill: object = None
+
+
+@dataclass(frozen=True)
+class Fill:
+    """A fill unit command over a buffer of ``rows`` rows of ``row_pixels`` pixels,
+    ``per_word`` pixels a word (Z16: 2, RGB888: 1) from word ``base``: every word holding
+    a pixel of rows ``y0 <= y < y1`` (all rows by default; the band split of
+    :func:`split_items` takes row ranges) := ``value``."""
+
+    base: int
+    row_pixels: int
+    rows: int
+    per_word: int
+    value: int
+    y0: int = 0
+    y1: int | None = None
+
+    def words(self) -> tuple[int, int]:
+        """(first word, word count) of rows y0..y1-1."""
+        y1 = self.rows if self.y1 is None else self.y1
+        lo = (self.y0 * self.row_pixels) // self.per_word
+        hi = -(-(y1 * self.row_pixels) // self.per_word)
+        return self.base + lo, hi - lo
 
 
 @dataclass
@@ -508,31 +540,52 @@ def _clear_draw(fmt: RasterFormat, width: int, height: int) -> RasterCommands:
     return setup_triangles(xy, vals, fmt, scissor=(0, 0, width, height), source="clear")
 
 
-def _frame_buffers(width: int, height: int, pattern, config):
-    """The frame buffers of a plan: ``(color_base, accum_base, final_base, end, params)``
-    (Z16 depth at word 0; accumulation and final buffers only with AA passes)."""
-    from model.accum_int import AccumUnitParams, check_unit_passes
+def _frame_buffers(width: int, height: int, pattern, config, color_buffers: int = 2):
+    """The frame buffers of a plan: ``(color_base, accum_base, final_base, end, params,
+    color_base2, wpp)`` (Z16 depth at word 0; the second colour buffer with two or more
+    AA passes; accumulation and final buffers only with AA passes; ``wpp`` accumulation
+    words a pixel: 1 when the total weight fits 10-bit channels)."""
+    from model.accum_int import PACKED_MAX_WEIGHT, AccumUnitParams, check_unit_passes
 
     scale = pattern.scale
     pw, ph = width * scale, height * scale
     color_base = _align((pw * ph + 1) // 2)
     end = color_base + pw * ph
-    accum_base = final_base = params = None
+    accum_base = final_base = params = color_base2 = None
+    wpp = 2
     if pattern.kind != "none":
         params = AccumUnitParams(24, config.accum_max_weight, 2)
         passes = pattern.passes if pattern.kind == "accum" else 1
         check_unit_passes(params, passes, 1, scale)
-        wpp = 1 if config.accum_max_weight <= 4 else 2
+        if passes > 1 and color_buffers == 2:
+            color_base2 = _align(end)
+            end = color_base2 + pw * ph
+        total = passes * scale * scale
+        wpp = 1 if params.words_per_pixel == 1 or total <= PACKED_MAX_WEIGHT else 2
         accum_base = _align(end)
         final_base = _align(accum_base + wpp * width * height)
         end = final_base + width * height
-    return color_base, accum_base, final_base, end, params
+    return color_base, accum_base, final_base, end, params, color_base2, wpp
 
 
-def _clear_items(fmt, layout, background, regs: dict, p: int) -> list:
-    """A pass's clear: its registers, then a background-coloured quad over the pass with
-    depth always and Z far (the background goes in as the quad's flat base colour)."""
+#: Z16 far (what a clear quad at Z = 1.0 writes), both halves of a depth word
+Z16_FAR_WORD = 0xFFFFFFFF
+
+
+def _clear_items(fmt, layout, background, regs: dict, p: int, fill: bool = False) -> list:
+    """A pass's clear. With a fill unit (``fill``): two fills, the Z16 depth buffer to Z
+    far (two pixels a word) and the pass's colour buffer to the background (RGB888
+    ``0x00RRGGBB``), one word a clock beside the fragment path. Without: its registers,
+    then a background-coloured quad over the pass with depth always and Z far (the
+    background goes in as the quad's flat base colour)."""
     bg = np.clip(np.floor(np.asarray(background, np.float64) * 255 + 0.5), 0, 255)
+    if fill:
+        pw, ph = layout.pass_width, layout.pass_height
+        rgb = (int(bg[0]) << 16) | (int(bg[1]) << 8) | int(bg[2])
+        return [
+            PlanItem("fill", fill=Fill(layout.depth_base, pw, ph, 2, Z16_FAR_WORD), pass_index=p),
+            PlanItem("fill", fill=Fill(layout.pass_color_base(p), pw, ph, 1, rgb), pass_index=p),
+        ]
     cmds = _clear_draw(fmt, layout.pass_width, layout.pass_height)
     names = [a.name for a in fmt.attrs]
     for c, ch in enumerate("rgb"):
@@ -553,12 +606,13 @@ def _accum_items(layout, pattern, p: int, last: bool) -> list:
     aregs = AccumRegs(
         width=layout.width,
         height=layout.height,
-        src_base=layout.color_base,
+        src_base=layout.pass_color_base(p),
         src_stride=layout.pass_width,
         scale=scale,
         accum_base=layout.accum_base,
         dst_base=layout.final_base,
         dst_stride=layout.width,
+        packed=int(layout.accum_wpp == 1),
     )
     op = OP_LOAD if p == 0 else OP_ACCUMULATE
     out = [
@@ -573,12 +627,12 @@ def _accum_items(layout, pattern, p: int, last: bool) -> list:
     return out
 
 
-def _pixel_configs(layout, depth: bool = True):
-    """(draw, clear) pixel-engine registers of a pass: depth less-than with write (or
+def _pixel_configs(layout, depth: bool = True, p: int = 0):
+    """(draw, clear) pixel-engine registers of pass ``p``: depth less-than with write (or
     every fragment in draw order without a depth buffer), and the clear's depth always."""
     from model.pixel_int import PixelConfig
 
-    kw = {"depth_base": 0, "color_base": layout.color_base, "stride": layout.pass_width}
+    kw = {"depth_base": 0, "color_base": layout.pass_color_base(p), "stride": layout.pass_width}
     draw = PixelConfig.named(
         "less" if depth else "always", "rgb888", depth_write=depth, color_write=True, **kw
     )
@@ -607,7 +661,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     scale = pattern.scale
     pw, ph = scene.width * scale, scene.height * scale
     # ---- memory map
-    color_base, accum_base, final_base, top, params = _frame_buffers(
+    color_base, accum_base, final_base, top, params, color_base2, wpp = _frame_buffers(
         scene.width, scene.height, pattern, config
     )
     texture_base = _align(top)
@@ -641,10 +695,10 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         final_base,
         texture_base,
         cursor,
+        color_base2,
+        wpp,
     )
-    pixel, clear_pixel = _pixel_configs(layout)
     light_cfgs = [lighting_registers(scene, mat, config.lights) for mat in scene.materials]
-    base_regs = {"top.depth_base": 0, "top.color_base": color_base, "top.stride": pw}
     prep = prepare(scene)
     items: list[PlanItem] = []
     offsets = pattern.offsets if pattern.kind == "accum" else np.zeros((1, 2))
@@ -653,7 +707,13 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     for p, off in enumerate(offsets):
         fmt_p, groups = scene_draws(scene, tuple(off), scale, prep, lights=config.lights)
         assert fmt_p == fmt
-        # the clear: a flat background quad, depth always, Z far
+        pixel, clear_pixel = _pixel_configs(layout, p=p)
+        base_regs = {
+            "top.depth_base": 0,
+            "top.color_base": layout.pass_color_base(p),
+            "top.stride": pw,
+        }
+        # the clear: fills, or a flat background quad, depth always, Z far
         clear = {
             **base_regs,
             "top.control": control_word(CombineMode.named("flat"), clear_pixel),
@@ -664,7 +724,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         }
         if light_cfgs:
             clear.update(_lighting_regs(light_cfgs[0]))
-        items += _clear_items(fmt, layout, scene.background, clear, p)
+        items += _clear_items(fmt, layout, scene.background, clear, p, config.fill)
         for g in groups:
             mat = scene.materials[g.material]
             t0 = slots[f"{mat.name}.texture"] if mat.texture is not None else slots["__white"]
@@ -719,7 +779,7 @@ def command_stream(plan: ScenePlan, items=None, starts: list | None = None) -> l
     """The packed command words of ``plan``'s items (or of ``items``, one pipe's list);
     register writes only where a value changes. ``starts``: filled with the word index at
     which each pass begins."""
-    from hdl.top import OP_ACCUM, OP_BITS, top_command_layout
+    from hdl.top import OP_ACCUM, OP_BITS, OP_FILL, top_command_layout
 
     from .driver import draw_words, register_words
     from .streams import pack
@@ -746,6 +806,9 @@ def command_stream(plan: ScenePlan, items=None, starts: list | None = None) -> l
             words += register_words(changed)
         elif it.kind == "draw":
             words += draw_words(plan.fmt, it.cmds)
+        elif it.kind == "fill":
+            base, count = it.fill.words()
+            words.append(OP_FILL | (_fill_word(plan, base, count, it.fill.value) << OP_BITS))
         else:
             if acc_layout is None:
                 acc_layout = top_command_layout(plan.fmt, plan.config).members["arg"]
@@ -753,6 +816,13 @@ def command_stream(plan: ScenePlan, items=None, starts: list | None = None) -> l
             (w,) = pack(acc_layout, {k: np.array([v]) for k, v in it.accum.fields().items()})
             words.append(OP_ACCUM | (w << OP_BITS))
     return words
+
+
+def _fill_word(plan: ScenePlan, base: int, count: int, value: int) -> int:
+    from hdl.top import fill_command_layout
+
+    f = fill_command_layout().members  # base, words, value from the LSB
+    return base | (count << f["base"]) | (value << (f["base"] + f["words"]))
 
 
 # ----------------------------------------------------------------------------- the model
@@ -796,6 +866,10 @@ def _run_fixed_items(plan: ScenePlan, items):
 
             a = _reg_block(regs, "accum")
             unit_run(memory, plan.accum_params, AccumRegs(**a), [it.accum])
+            continue
+        if it.kind == "fill":  # the fill unit: whole words
+            base, count = it.fill.words()
+            memory[base : base + count] = np.uint32(it.fill.value)
             continue
         frags = rasterize_commands(it.cmds)
         n = len(frags)
@@ -933,6 +1007,12 @@ def split_items(plan: ScenePlan, pipes: int, band_rows: int | None = None) -> li
                     out[k].append(
                         PlanItem("draw", cmds=part, group=it.group, pass_index=it.pass_index)
                     )
+        elif it.kind == "fill":
+            # each pipe fills the words of its own bands (pass rows)
+            for b in range(-(-it.fill.rows // band_rows)):
+                y0, y1 = b * band_rows, min(it.fill.rows, (b + 1) * band_rows)
+                band = replace(it.fill, y0=y0, y1=y1)  # words shared with a band: filled too
+                out[b % pipes].append(PlanItem("fill", fill=band, pass_index=it.pass_index))
         else:
             rows = band_rows // scale  # final-frame rows per band
             nb = -(-lay.height // rows)
@@ -944,8 +1024,7 @@ def split_items(plan: ScenePlan, pipes: int, band_rows: int | None = None) -> li
                     "accum.src_base": regs["accum.src_base"]
                     + y0 * scale * regs["accum.src_stride"],
                     "accum.dst_base": regs["accum.dst_base"] + y0 * regs["accum.dst_stride"],
-                    "accum.accum_base": regs["accum.accum_base"]
-                    + y0 * lay.width * (1 if plan.config.accum_max_weight <= 4 else 2),
+                    "accum.accum_base": regs["accum.accum_base"] + y0 * lay.width * lay.accum_wpp,
                 }
                 out[k].append(PlanItem("regs", regs=band, pass_index=it.pass_index))
                 out[k].append(PlanItem("accum", accum=it.accum, pass_index=it.pass_index))
@@ -956,9 +1035,14 @@ def split_items(plan: ScenePlan, pipes: int, band_rows: int | None = None) -> li
     return out
 
 
-def plan_hw_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
+def plan_hw_scene(
+    scene, *, pipes: int = 1, seed: int = 0, color_buffers: int = 2, fill: bool = True
+) -> ScenePlan:
     """A hardware-level triangle scene (:class:`model.hwscene.HwScene`) as a plan for the
-    Gouraud top (``tmus=0``), with its AA passes through the accumulation unit."""
+    Gouraud top (``tmus=0``), with its AA passes through the accumulation unit.
+    ``color_buffers`` 1: every pass draws into one colour buffer (the top then holds each
+    pass's draws until the accumulation of the previous one has read it); ``fill`` False:
+    a top without the fill unit, clears as quads through the fragment path."""
     from hdl.top import TopConfig, control_word, register_map
     from model.aa import aa_pattern
     from model.combine_int import CombineMode
@@ -971,7 +1055,9 @@ def plan_hw_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     if pipes not in (1, 2, 4):
         raise SceneError(f"scene {name!r}: --pipes {pipes}: allowed 1, 2 or 4")
     pattern = aa_pattern(scene.aa, seed)
-    config = TopConfig(accum=True, accum_max_weight=accum_weight(pattern))
+    if color_buffers not in (1, 2):
+        raise SceneError(f"scene {name!r}: color_buffers={color_buffers}: allowed 1 or 2")
+    config = TopConfig(accum=True, accum_max_weight=accum_weight(pattern), fill=fill)
     fmt = config.raster_format()
     scale = pattern.scale
     pw, ph = scene.width * scale, scene.height * scale
@@ -979,22 +1065,37 @@ def plan_hw_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         raise SceneError(
             f"scene {name!r}: pass {pw}x{ph} exceeds the rasterizer's {fmt.max_pixel}-pixel frame"
         )
-    color_base, accum_base, final_base, end, params = _frame_buffers(
-        scene.width, scene.height, pattern, config
+    color_base, accum_base, final_base, end, params, color_base2, wpp = _frame_buffers(
+        scene.width, scene.height, pattern, config, color_buffers
     )
     words = _align(end)
     layout = SceneLayout(
-        scene.width, scene.height, pw, ph, 0, color_base, accum_base, final_base, words, words
+        scene.width,
+        scene.height,
+        pw,
+        ph,
+        0,
+        color_base,
+        accum_base,
+        final_base,
+        words,
+        words,
+        color_base2,
+        wpp,
     )
-    pixel, clear_pixel = _pixel_configs(layout, depth=scene.z is not None)
-    base_regs = {"top.depth_base": 0, "top.color_base": color_base, "top.stride": pw}
-    clear = {**base_regs, "top.control": control_word(CombineMode.named("flat"), clear_pixel)}
-    draw = {"top.control": control_word(CombineMode.named("gouraud"), pixel)}
     items = []
     offsets = pattern.offsets if pattern.kind == "accum" else np.zeros((1, 2))
     tris = 0
     for p, off in enumerate(offsets):
-        items += _clear_items(fmt, layout, scene.background, clear, p)
+        pixel, clear_pixel = _pixel_configs(layout, depth=scene.z is not None, p=p)
+        base_regs = {
+            "top.depth_base": 0,
+            "top.color_base": layout.pass_color_base(p),
+            "top.stride": pw,
+        }
+        clear = {**base_regs, "top.control": control_word(CombineMode.named("flat"), clear_pixel)}
+        draw = {**base_regs, "top.control": control_word(CombineMode.named("gouraud"), pixel)}
+        items += _clear_items(fmt, layout, scene.background, clear, p, config.fill)
         items.append(PlanItem("regs", regs=draw, pass_index=p))
         cmds = setup_hw_scene(scene, fmt, offset=tuple(off), scale=scale)
         tris += len(cmds)

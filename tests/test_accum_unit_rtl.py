@@ -14,6 +14,8 @@ from model.accum_int import (
     AccumCommand,
     AccumConfigError,
     AccumRegs,
+    effective_params,
+    unit_read_sums,
     unit_run,
 )
 from sim.memory import MemoryConfig
@@ -59,7 +61,7 @@ def _expected_requests(dut, regs, cmds):
     """Reads and writes the commands must make (from the documented access pattern)."""
     px = regs.width * regs.height
     k2 = regs.scale**2
-    wpp = dut.params.words_per_pixel
+    wpp = effective_params(dut.params, regs).words_per_pixel
     reads = writes = 0
     for c in cmds:
         if c.op == OP_CLEAR:
@@ -117,6 +119,45 @@ def test_two_word_sums(scale):
     cmds += [resolve(sum(weights) * k2 - 1, True, False), resolve(7, True, True)]
     run = _check(dut, regs, cmds, _image(rng, 4096), seed=scale)
     assert (run.counters["reads"], run.counters["writes"]) == _expected_requests(dut, regs, cmds)
+
+
+def test_packed_sums_in_a_two_word_build():
+    """max_weight 16 with the ``packed`` register: one word a pixel (10-bit channels, as a
+    max_weight 4 build), CLEAR over garbage, four passes, RESOLVE; the next command without
+    ``packed`` goes back to two words. Two memory accesses a pixel per ACCUMULATE."""
+    rng = np.random.default_rng(21)
+    w, h = 12, 8
+    dut = AccumUnit(12, max_weight=16, outstanding=8)
+    assert dut.params.words_per_pixel == 2
+    regs = AccumRegs(w, h, src_base=5, src_stride=w + 3, accum_base=400, dst_base=600, packed=1)
+    assert effective_params(dut.params, regs).words_per_pixel == 1
+    cmds = [clear(), load(1), acc(2), acc(1), resolve(4), resolve(3, True, True)]
+    image = _image(rng, 4096)
+    run = _check(dut, regs, cmds, image, seed=3)
+    assert (run.counters["reads"], run.counters["writes"]) == _expected_requests(dut, regs, cmds)
+    # one word a pixel: the words after the buffer's w*h keep the garbage
+    assert np.array_equal(run.memory[400 + w * h : 600], image[400 + w * h : 600])
+    sums = unit_read_sums(run.memory, dut.params, regs)
+    assert sums.max() <= 4 * 255 and (run.memory[400 : 400 + w * h] >> 30).max() == 0
+    # the same build, same registers but unpacked: two words a pixel again
+    two = AccumRegs(w, h, src_base=5, src_stride=w + 3, accum_base=400, dst_base=600)
+    run2 = _check(dut, two, [load(3), acc(5), resolve(8)], image, seed=4)
+    assert run2.counters["writes"] == 2 * 2 * w * h + w * h
+
+
+def test_packed_full_rate():
+    """Packed ACCUMULATE of a two-word build at 2 clocks a pixel with a fast memory (the
+    read channel carries the pass pixel and the sum word)."""
+    w, h = 32, 8
+    dut = AccumUnit(12, max_weight=16, outstanding=16)
+    regs = AccumRegs(w, h, src_base=0, accum_base=1024, dst_base=2048, packed=1)
+    image = np.zeros(4096, np.uint32)
+    image[: w * h] = np.arange(w * h, dtype=np.uint32) * 0x010101
+    fast = MemoryConfig(latency=2, words_per_clock=2.0)
+    run = run_unit(dut, regs, [load(1), acc(1)], image, memory=fast, valid_prob=1.0)
+    want = unit_run(image.copy(), dut.params, regs, [load(1), acc(1)])
+    assert np.array_equal(run.memory, want)
+    assert run.cycles <= w * h * 3 + 40  # LOAD 1 + ACCUMULATE 2 clocks a pixel (+ latency)
 
 
 @pytest.mark.parametrize("divisor", [1, 3, 4, 16])

@@ -152,7 +152,9 @@ def test_power_against_float():
         got = li.power(x, h) * LSB17
         ref = (x * LSB17) ** h
         err = np.abs(got - ref).max()
-        assert err <= (1 + h / 4) * LSB17, (h, err / LSB17)  # 48.5 LSB at h = 255
+        # log2 / exp2 tables with interpolation: 4.02 LSB at h = 255 (every x, every h
+        # 1..255 checked when the bound was set; the worst ratio to it is 0.98, at h = 40)
+        assert err <= (0.6 + h / 60) * LSB17, (h, err / LSB17)
     assert np.array_equal(li.power(x, 1), x)
     assert li.power([0], 255)[0] == 0 and li.power([li.UNIT_MAX], 0)[0] == li.ONE
 

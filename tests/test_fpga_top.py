@@ -26,7 +26,8 @@ def test_top_is_the_full_pipe():
     assert top.config == FULL
     # every unit of the full path is built: its counters and memory clients are there
     assert top.config.stages == ("texcoord", "tmu0", "tmu1", "lighting")
-    assert set(top.config.clients) == {"depth", "color", "tex0", "tex1", "accum"}
+    # (the top may add clients of its own, e.g. a fill unit)
+    assert {"depth", "color", "tex0", "tex1", "accum"} <= set(top.config.clients)
     names = set(top.counter_names())
     for stage in ("texcoord", "tmu0", "tmu1", "lighting"):
         assert f"{stage}_busy" in names, stage

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hdl.dxt1 import texels_from_words
+from hdl.dxt1 import decoder_latency, texels_from_words
 from hdl.sampler import TextureSampler, sample_request_layout
 from model import dxt1, sampler_int
 from model.sampler_int import SamplerError
@@ -77,7 +77,7 @@ def test_rtl_full_rate_and_latency(texture):
     )
     run = run_streams(dut, {"i": pack(sample_request_layout(4), {"u": u, "v": v})}, {"o": 50})
     oc, ic = run.out_cycles["o"], run.in_cycles["i"]
-    assert oc[-1] - oc[0] == 49 and oc[0] - ic[0] == dut.latency == 10
+    assert oc[-1] - oc[0] == 49 and oc[0] - ic[0] == dut.latency == 2 + decoder_latency("nvidia") + 3 + 3
     want = sampler_int.sample(blocks, w, h, u, v, mode="nvidia")
     assert np.array_equal(texels_from_words(run.outputs["o"]), want)
 
