@@ -70,6 +70,12 @@ def main() -> None:
         f"{c['pixel_written']:,} written, {cyc / run.seconds:,.0f} cycles/s, "
         f"{c['pixel_written'] / cyc:.3f} pixels/clock"
     )
+    print(
+        f"  per pass {run.pass_cycles}; target <= 6,000,000 clocks at 640x480 rgss4; "
+        f"flush {c['flush_cycles']:,}, draws waiting {c['draw_wait_cycles']:,}, "
+        f"accumulation {c['accum_busy']:,} ({c['accum_overlap_cycles']:,} beside fragments), "
+        f"fills {c['fill_busy']:,}"
+    )
 
 
 if __name__ == "__main__":

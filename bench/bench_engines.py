@@ -10,7 +10,11 @@ Prints, for the Gouraud top (hdl/top.py through sim.rtl_pipeline.run_top):
   for the plain build and, with ``--trace``, for the tracing build ``--vcd`` uses;
 - with ``--trace``: the cost of a windowed waveform on both engines.
 
+- with ``--full [WxH ...]``: only the full top (the demo scene's configuration): its
+  clocks per second (wall and per CPU second) and, with ``--full-build``, a cold build.
+
 Run: .venv/bin/python bench/bench_engines.py [--small WxH] [--no-build] [--trace] [--pipes N]
+     .venv/bin/python bench/bench_engines.py --full 320x240 640x480 [--aa rgss4] [--full-build]
 Cold builds go to a temporary AKCEL_BUILD_DIR, never touching build/compiled.
 """
 
@@ -128,6 +132,63 @@ def build_times(args, trace: bool):
     )
 
 
+def full_top(args):
+    """The full accelerator top (the demo scene's TopConfig) on the compiled engine:
+    clocks per second of wall time and per CPU second of the harness (the machine is
+    shared: CPU seconds are the figure that does not move with the load)."""
+    from sim.scene_driver import plan_any
+
+    print(f"== full top on the compiled engine: demo, --aa {args.aa}")
+    warm = plan_any(load_scene("demo", size=(16, 12), aa=args.aa))
+    t0, c0 = time.perf_counter(), _child_cpu()
+    from sim.compiled import compile_component
+
+    model = compile_component(rp.build_top(warm), rp.top_name(warm), progress=True)
+    print(
+        f"  build of {rp.top_name(warm)}: {time.perf_counter() - t0:.1f} s "
+        f"({_child_cpu() - c0:.1f} s CPU), {'built now' if model.built else 'cached'}"
+        + (f"; it took {model.build_seconds:.1f} s when built" if model.build_seconds else "")
+    )
+    for text in args.full:
+        size = _size(text)
+        plan = plan_any(load_scene("demo", size=size, aa=args.aa))
+        c0 = _child_cpu()
+        run = rp.run_scene(plan, engine="compiled")
+        cpu = _child_cpu() - c0
+        cyc = run.counters["active_cycles"]
+        print(
+            f"  {size[0]}x{size[1]}: {cyc} clocks in {run.seconds:.2f} s = "
+            f"{cyc / run.seconds:,.0f} clocks/s ({cpu:.2f} s CPU = {cyc / cpu:,.0f} clocks "
+            f"per CPU second; load average {os.getloadavg()[0]:.1f})"
+        )
+
+
+def full_build(args):
+    """A cold build of the full top (empty AKCEL_BUILD_DIR: Verilator's runtime too)."""
+    from sim.compiled import compile_component
+    from sim.scene_driver import plan_any
+
+    plan = plan_any(load_scene("demo", size=(16, 12), aa=args.aa))
+    old = os.environ.get("AKCEL_BUILD_DIR")
+    tmp = tempfile.mkdtemp(prefix="akcel_bench_build_")
+    os.environ["AKCEL_BUILD_DIR"] = tmp
+    try:
+        t0, c0 = time.perf_counter(), _child_cpu()
+        model = compile_component(rp.build_top(plan), rp.top_name(plan))
+        wall, cpu = time.perf_counter() - t0, _child_cpu() - c0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is None:
+            os.environ.pop("AKCEL_BUILD_DIR", None)
+        else:
+            os.environ["AKCEL_BUILD_DIR"] = old
+    print(
+        f"== cold build of the full top {rp.top_name(plan)}: {wall:.1f} s "
+        f"(Verilator, yosys and g++ in it: {model.build_seconds or 0:.1f} s; {cpu:.1f} s CPU "
+        f"of child processes; load average {os.getloadavg()[0]:.1f})"
+    )
+
+
 def waveform_cost(args):
     """Seconds of a run without and with a dump of cycles 100:600, both engines."""
     from hdl.top import AcceleratorTop
@@ -189,7 +250,23 @@ def main(argv=None):
     ap.add_argument("--pipes", type=int, default=1, choices=(1, 2, 4))
     ap.add_argument("--no-build", action="store_true", help="skip the build-time figures")
     ap.add_argument("--trace", action="store_true", help="also the tracing build and dumps")
+    ap.add_argument(
+        "--full",
+        nargs="*",
+        metavar="WxH",
+        help="only the full top on the demo scene at these sizes (default 320x240)",
+    )
+    ap.add_argument("--aa", default="rgss4", help="AA mode of the --full runs")
+    ap.add_argument(
+        "--full-build", action="store_true", help="with --full: also a cold build of the full top"
+    )
     args = ap.parse_args(argv)
+    if args.full is not None:
+        args.full = args.full or ["320x240"]
+        full_top(args)
+        if args.full_build:
+            full_build(args)
+        return
     speed(args)
     if not args.no_build:
         build_times(args, trace=False)

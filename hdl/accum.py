@@ -65,12 +65,19 @@ class Reciprocal:
         self.mults = list(mults) if mults is not None else [mult] * 3
 
 
-def reciprocal_rom(m: Module, max_weight: int, divisor, en) -> Reciprocal:
+def reciprocal_rom(
+    m: Module, max_weight: int, divisor, en, *, late_copies: bool = False
+) -> Reciprocal:
     """The divisor -> ``(M, S, pow2)`` ROM (``max_weight + 1`` entries, filled from
     :func:`model.accum_int.division_table`), read with ``divisor`` on the clock ``en`` is
     high (a command's acceptance) and registered again after the block RAM (its
     clock-to-out is slow: the unregistered ROM output into the shifter held the blender at
-    65 MHz). The values hold from the second clock after ``en`` until the next read."""
+    65 MHz). The values hold from the second clock after ``en`` until the next read.
+
+    ``mults`` are three registers of M, one per channel's multiplier. With
+    ``late_copies`` they load from ``mult`` a clock later (they hold from the third clock
+    after ``en``): the block RAM and the DSPs sit far apart, and one register between them
+    left about 2 ns of routing on each side of it."""
     mult, shift, pow2 = division_table(max_weight)
     mbits = bits_needed(int(mult.max()))
     sbits = bits_needed(int(shift.max()))
@@ -86,14 +93,22 @@ def reciprocal_rom(m: Module, max_weight: int, divisor, en) -> Reciprocal:
     # M once per channel: one register per DSP operand (one register fanned out to the
     # three multipliers was the critical path: 7.63 ns, 3.18 of them routing)
     mult = Signal(mbits, name="r_mult")
-    mults = [
-        mult,
-        twin_register(mbits, "r_mult_g"),
-        twin_register(mbits, "r_mult_b", no_reset=True),
-    ]
+    if late_copies:
+        mults = [
+            Signal(mbits, name="r_mult_r"),
+            twin_register(mbits, "r_mult_g"),
+            twin_register(mbits, "r_mult_b", no_reset=True),
+        ]
+        m.d.sync += [copy.eq(mult) for copy in mults]
+    else:
+        mults = [
+            mult,
+            twin_register(mbits, "r_mult_g"),
+            twin_register(mbits, "r_mult_b", no_reset=True),
+        ]
     out = Reciprocal(mult, Signal(sbits, name="r_shift"), Signal(name="r_pow2"), mults)
     m.d.sync += [
-        *[copy.eq(rom_rd.data[:mbits]) for copy in mults],
+        *[copy.eq(rom_rd.data[:mbits]) for copy in ([mult] if late_copies else mults)],
         out.shift.eq(rom_rd.data[mbits : mbits + sbits]),
         out.pow2.eq(rom_rd.data[mbits + sbits]),
     ]
@@ -276,7 +291,9 @@ class AccumBlender(wiring.Component):
         in_resolve = busy & (op == OP_RESOLVE)
 
         # divisor -> (M, S, pow2) ROM, read once per command
-        recip = reciprocal_rom(m, cfg.max_weight, p.divisor, cmd_fire)
+        # the first sums reach the multipliers on the third clock after the command (the
+        # first read is requested on the next clock, answered a clock later at the soonest)
+        recip = reciprocal_rom(m, cfg.max_weight, p.divisor, cmd_fire, late_copies=True)
 
         f_mode = Signal()  # the running LOAD/ACCUMULATE is a 1.5 x 1.5 pass
         if cfg.ogss15:

@@ -144,6 +144,28 @@ def _at(x: _Staged, value) -> _Staged:
     return _Staged(value, x.stage)
 
 
+def _shift_left(x, sel, step: int, top: int, width: int):
+    """``x << (step * sel)`` for sel in 0..top, truncated to ``width`` bits (signedness
+    kept): a mux of constant shifts written as concatenations, so no wider-than-needed
+    intermediate appears (``x << (8 * sel)`` is a 99-bit value in the netlist, and even a
+    constant ``<<`` becomes a wide shift cell; both are slow in Verilator)."""
+    signed_ = x.shape().signed
+
+    def shifted(c):
+        bits = width - c
+        src = x
+        if bits > len(x):  # widen first (sign-extend a signed x)
+            fill = x[-1].replicate(bits - len(x)) if signed_ else Const(0, bits - len(x))
+            src = Cat(x, fill)
+        v = Cat(Const(0, c), src[:bits]) if c else src[:bits]
+        return v.as_signed() if signed_ else v
+
+    out = shifted(step * top)
+    for j in reversed(range(top)):
+        out = Mux(sel == j, shifted(step * j), out)
+    return out
+
+
 def _clip(x, lo: int, hi: int):
     return Mux(x > hi, hi, Mux(x < lo, lo, x))
 
@@ -272,7 +294,7 @@ class LightingUnit(wiring.Component):
         )
         sn = st.reg(
             unsigned(36),
-            lambda x, k_: (x << Cat(Const(0, 3), k_[2:]))[:36],
+            lambda x, k_: _shift_left(x, k_[2:], 8, 4, 36),
             sn1,
             k,
             name=f"{name}_sn",
@@ -312,7 +334,7 @@ class LightingUnit(wiring.Component):
             q1 = st.reg(signed(39), lambda p_, k_: p_ << k_[:2], p, k, name=f"{name}_q1{i}")
             q = st.reg(
                 signed(53),
-                lambda x, k_: x << Cat(Const(0, 2), k_[2:]),
+                lambda x, k_: _shift_left(x, k_[2:], 4, 4, 53),
                 q1,
                 k,
                 name=f"{name}_q{i}",

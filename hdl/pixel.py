@@ -508,10 +508,29 @@ class PixelEngine(wiring.Component):
         held_frag = skid.regs["frag"]
         # compare registers with registers, then pick: the candidate's own mux stays off
         # these paths
-        held_same_e2 = same(held_frag, e2_frag)  # E2 holds only while the skid is full
-        held_same_e3 = same(held_frag, e3_frag)
-        cand_same_e1 = Mux(skid.held, same(held_frag, e1_frag), same(e3_frag, e1_frag))
-        cand_same_e2 = Mux(skid.held, held_same_e2, same(e3_frag, e2_frag))
+        # The pair compares themselves are registers, computed a clock ahead from where
+        # the fragments will be: with the entry pipeline moving (``en``) E1, E2, E3 load
+        # the input, E1, E2; the skid register loads E3 while it is empty (then ``en`` is
+        # high); otherwise everything stays and so does the compare. (Combinational,
+        # the compare and its fan-out to the 64 vector bits made a 6-level path.)
+        held, en = skid.held, ectl.en
+        same_e3_e1, same_e3_e2 = Signal(name="same_e3_e1"), Signal(name="same_e3_e2")
+        same_h_e1, same_h_e2, same_h_e3 = (Signal(name=f"same_held_e{k}") for k in (1, 2, 3))
+        m.d.sync += [
+            same_e3_e1.eq(Mux(en, same(e2_frag, frag), same_e3_e1)),
+            same_e3_e2.eq(Mux(en, same(e2_frag, e1_frag), same_e3_e2)),
+            same_h_e1.eq(Mux(held, Mux(en, same(held_frag, frag), same_h_e1), same(e3_frag, frag))),
+            same_h_e2.eq(
+                Mux(held, Mux(en, same(held_frag, e1_frag), same_h_e2), same(e3_frag, e1_frag))
+            ),
+            same_h_e3.eq(
+                Mux(held, Mux(en, same(held_frag, e2_frag), same_h_e3), same(e3_frag, e2_frag))
+            ),
+        ]
+        held_same_e2 = same_h_e2  # E2 holds only while the skid is full
+        held_same_e3 = same_h_e3
+        cand_same_e1 = Mux(held, same_h_e1, same_e3_e1)
+        cand_same_e2 = Mux(held, same_h_e2, same_e3_e2)
         e1_match = Signal(c)  # E1's fragment against every slot (valid or not)
         # The free tail slot is rewritten with the candidate's (x, y) on every edge, whether
         # or not the candidate issues; so is each waiting stage's bit for it. Without an

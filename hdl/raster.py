@@ -41,6 +41,14 @@ def _greater(value, const: int):
     return (value[low:] != 0) | (value[:low] > const)
 
 
+#: Offsets past x that a step reaches but the walker does not keep: the value there is
+#: one add from a kept offset.
+BEYOND = tuple(
+    sorted({d + (1 << s) for d in OFFSETS for s in range(len(LOOKAHEAD))} - set(OFFSETS))
+)
+#: Register groups with their own copy of the walker's decision registers and selects:
+#: the walker's position and flags, then each edge's values (fan-out / 4 per select).
+COPIES = ("walk", "e0", "e1", "e2")
 #: Thresholds t of the registered flags ``remain > t``: a candidate step by 2**s asks
 #: whether x + 2**s + 2**k lies in the box, i.e. remain > 2**k + 2**s.
 THRESHOLDS = tuple(
@@ -99,7 +107,7 @@ class Rasterizer(wiring.Component):
     - ``frag``: ``Out(stream.Signature(fragment_layout(fmt)))``: ``x``, ``y`` (unsigned
       12), per channel ``clamp(round(P), 0, 2**out_bits-1)`` (unsigned 8 for R, G, B, A,
       unsigned 16 for Z) or the raw iterated value (signed, the channel's format).
-    - ``idle``: ``Out(1)``: no command buffered, the walker inactive and no fragment
+    - ``idle``: ``Out(1)``: no command held or buffered, the walker inactive and no fragment
       offered at ``frag`` (a function of registers only). A command offered at ``cmd``
       is not seen: the caller adds ``~cmd.valid`` if it needs to.
     - ``busy_cycles``, ``stall_cycles``, ``idle_cycles`` (``Out(32)``, when ``counters``):
@@ -113,14 +121,15 @@ class Rasterizer(wiring.Component):
     values prove empty; it emits covered pixels one per clock and leaves the row at the
     span's end (an edge that falls with x is negative at the next pixel) in the same clock
     as the last fragment. The next command is loaded in the clock the current one
-    finishes, from a one-command buffer that computes its edge values meanwhile.
+    finishes, from a one-command buffer that computes its edge values meanwhile, fed by a
+    command input register that computes the multiples of the edge steps.
 
-    Latency: 4 clocks from command to first fragment (buffer, walker, attribute
-    iterators, output register). Throughput: one fragment per clock inside a span; per
-    row about ``log2`` of the empty left part in skip clocks; no clock between rows or
-    between commands, except one bubble after a command that takes a single walker clock
-    (``cmd.ready`` is the buffer's registered empty bit). The cycle count is modelled
-    exactly by :func:`model.raster_int.stream_cycles`.
+    Latency: 5 clocks from command to first fragment (input register, buffer, walker,
+    attribute iterators, output register). Throughput: one fragment per clock inside a
+    span; per row about ``log2`` of the empty left part in skip clocks; no clock between
+    rows or between commands, except one bubble after a command that takes a single
+    walker clock (``cmd.ready`` is ``~a_valid | ~p_valid``, registered bits). The cycle
+    count is modelled exactly by :func:`model.raster_int.stream_cycles`.
 
     Timing (pipelined for >= 125 MHz on an ECP5): the walker's decision for the pixel it
     is at (emit?, stay in the row?, which step) is itself a register, computed one clock
@@ -128,10 +137,15 @@ class Rasterizer(wiring.Component):
     the buffered command) and selected by the move it makes. Every input of those
     candidate decisions is a register: the walker keeps each edge's value at all
     :data:`OFFSETS` from x (the look-ahead of x and of every pixel a step reaches), the
-    next row's start values, and the buffer's. So the decision loop is flip-flops -> one
-    LUT of one-hot move select -> fan-out -> AND-OR of candidates -> flip-flops, and the
-    candidate logic is sign bits -> a few LUTs -> the same AND-OR; adders (the edge
-    values a step cannot take from another offset) only feed registers. The attribute
+    next row's start values, the buffer's, and the flags ``x1 - x > t`` for every
+    threshold a candidate asks about (:data:`THRESHOLDS`; the next flags compare the
+    register ``x1 - x`` with constants, no carry chain). So the decision loop is
+    flip-flops -> one LUT of one-hot move select -> fan-out -> AND-OR of candidates ->
+    flip-flops, and the candidate logic is sign bits and flags -> a few LUTs -> the same
+    AND-OR; adders (the edge values a step cannot take from another offset) only feed
+    registers, and every edge value of the buffer is one add of two registers. The
+    decision registers and their selects exist once per register group (:data:`COPIES`),
+    so a select drives a quarter of the walker, not all of it. The attribute
     iterators run one clock behind the walker from its registered move (one adder per
     channel: ``P`` or ``P_row`` plus ``P_dx << s`` or ``P_dy``), so however many channels
     a format has, the walker's decision never fans out to them. Attribute iterators are
@@ -241,10 +255,14 @@ class Rasterizer(wiring.Component):
         val = [{d: Signal(signed(ew), name=f"e{e}_at{d}") for d in OFFSETS} for e in range(3)]
         nrow = [{d: Signal(signed(ew), name=f"e{e}_nrow{d}") for d in OFFSETS} for e in range(3)]
         # the decision for the current pixel, registered: computed in the previous clock
-        # for every state the walker could move to, then selected by the move it made
+        # for every state the walker could move to, then selected by the move it made.
+        # d_stay and d_step exist once per register group (COPIES: the walker's own
+        # registers, then each edge's values): the same bits, each copy's selects driving
+        # only its group, so no select fans out to the whole walker. A copy's next value
+        # is picked by its own selects, so the copies are no identical logic to merge.
         d_inside = Signal()  # the pixel at x is covered: emit it
-        d_stay = Signal()  # the next pixel visited is in this row
-        d_step = [Signal(name=f"d_step{1 << k}") for k in range(nk)]  # one-hot: x += 2**k
+        d_stay = [Signal(name=f"d_stay_{g}") for g in COPIES]  # the next pixel is in this row
+        d_step = [[Signal(name=f"d_step{1 << k}_{g}") for k in range(nk)] for g in COPIES]
 
         def decide(neg, grow, fits):
             """(inside, stay, one-hot step) of a walker state from its edges' sign bits at
@@ -281,22 +299,27 @@ class Rasterizer(wiring.Component):
         # ---- the walker's move this clock, from registered bits only. The selects are
         # one-hot without the enable (which goes to the flip-flops' clock enable), and each
         # next value is an AND-OR of its candidates: two LUT levels, not a priority chain.
-        sel_step = [Signal(name=f"sel_step{1 << k}") for k in range(nk)]
-        sel_row = Signal()
-        sel_load = Signal()  # inactive, or the command's last clock: load the next one
-        m.d.comb += [sel_step[k].eq(active & d_stay & d_step[k]) for k in range(nk)]
-        m.d.comb += [
-            sel_row.eq(active & ~d_stay & ~last_row),
-            sel_load.eq(~active | (~d_stay & last_row)),
-        ]
+        # One set of selects and enables per copy of the decision registers.
+        sel_step = [[Signal(name=f"sel_step{1 << k}_{g}") for k in range(nk)] for g in COPIES]
+        sel_row = [Signal(name=f"sel_row_{g}") for g in COPIES]
+        # inactive, or the command's last clock: load the next one
+        sel_load = [Signal(name=f"sel_load_{g}") for g in COPIES]
+        move = [Signal(name=f"move_{g}") for g in COPIES]  # the group's registers load
+        row_move = [Signal(name=f"row_move_{g}") for g in COPIES]  # next row or next command
+        for c in range(len(COPIES)):
+            m.d.comb += [sel_step[c][k].eq(active & d_stay[c] & d_step[c][k]) for k in range(nk)]
+            m.d.comb += [
+                sel_row[c].eq(active & ~d_stay[c] & ~last_row),
+                sel_load[c].eq(~active | (~d_stay[c] & last_row)),
+                move[c].eq(en & ((active & (d_stay[c] | ~last_row)) | (p_valid & sel_load[c]))),
+                row_move[c].eq(en & ((active & ~d_stay[c] & ~last_row) | (p_valid & sel_load[c]))),
+            ]
         go = Signal()  # step along the row
         next_row = Signal()
-        move = Signal()  # the walker's position registers load
         m.d.comb += [
-            go.eq(en & active & d_stay),
-            next_row.eq(en & sel_row),
-            take.eq(p_valid & en & sel_load),
-            move.eq(go | next_row | take),
+            go.eq(en & active & d_stay[0]),
+            next_row.eq(en & sel_row[0]),
+            take.eq(p_valid & en & sel_load[0]),
         ]
 
         def pick(terms):
@@ -308,19 +331,29 @@ class Rasterizer(wiring.Component):
                 acc = acc | Mux(sel, v.as_unsigned(), 0)
             return acc
 
-        steps = list(zip(sel_step, range(nk)))
-        with m.If(move):
+        def decisions(c):
+            """The next d_stay, d_step of copy c, and d_inside (copy 0), picked by c's selects."""
+            dec = [(sl, cand_step[s]) for s, sl in enumerate(sel_step[c])]
+            dec += [(sel_row[c], cand_row), (sel_load[c], cand_load)]
+            out = [d_stay[c].eq(pick([(sl, x[1]) for sl, x in dec]))]
+            out += [d_step[c][k].eq(pick([(sl, x[2][k]) for sl, x in dec])) for k in range(nk)]
+            if c == 0:
+                out.append(d_inside.eq(pick([(sl, x[0]) for sl, x in dec])))
+            return out
+
+        steps = list(zip(sel_step[0], range(nk)))
+        with m.If(move[0]):
             m.d.sync += [
                 x.eq(
                     pick(
                         [(sl, x + (1 << s)) for sl, s in steps]
-                        + [(sel_row, x0), (sel_load, p_cmd.x0)]
+                        + [(sel_row[0], x0), (sel_load[0], p_cmd.x0)]
                     )
                 ),
                 remain.eq(
                     pick(
                         [(sl, remain - (1 << s)) for sl, s in steps]
-                        + [(sel_row, width), (sel_load, p_width)]
+                        + [(sel_row[0], width), (sel_load[0], p_width)]
                     )
                 ),
             ]
@@ -330,37 +363,44 @@ class Rasterizer(wiring.Component):
                 m.d.sync += rgt[t].eq(
                     pick(
                         [(sl, _greater(remain, t + (1 << s))) for sl, s in steps]
-                        + [(sel_row, wgt[t]), (sel_load, p_gt[t])]
+                        + [(sel_row[0], wgt[t]), (sel_load[0], p_gt[t])]
                     )
                 )
-            for e in range(3):
+            m.d.sync += decisions(0)
+        for e in range(3):
+            c = 1 + e
+            # the values past the kept offsets that a step reaches (x + 6, 10, 12, 13, 16,
+            # 17, 19, 23), one adder each from the nearest kept offset below, shared by
+            # every step that needs it (modulo 2**ew, any kept offset gives the same bits)
+            beyond = {}
+            for p in sorted(BEYOND):
+                below = max(d for d in OFFSETS if d < p and (p - d) & (p - d - 1) == 0)
+                far = Signal(signed(ew), name=f"e{e}_past{p}")
+                m.d.comb += far.eq(val[e][below] + (ea[e] << (p - below).bit_length() - 1))
+                beyond[p] = far
+            with m.If(move[c]):
                 for d in OFFSETS:
                     cands = []
-                    for sl, s in steps:
+                    for s, sl in enumerate(sel_step[c]):
                         # a step by 2**s: the value at x + 2**s + d is kept, or one add
                         there = d + (1 << s)
-                        nxt = val[e][there] if there in val[e] else val[e][d] + (ea[e] << s)
-                        cands.append((sl, nxt))
-                    cands += [(sel_row, nrow[e][d]), (sel_load, p_look[e][d])]
+                        cands.append((sl, val[e][there] if there in val[e] else beyond[there]))
+                    cands += [(sel_row[c], nrow[e][d]), (sel_load[c], p_look[e][d])]
                     m.d.sync += val[e][d].eq(pick(cands))
-            dec = [(sl, cand_step[s]) for sl, s in steps]
-            dec += [(sel_row, cand_row), (sel_load, cand_load)]
-            m.d.sync += [
-                d_inside.eq(pick([(sl, c[0]) for sl, c in dec])),
-                d_stay.eq(pick([(sl, c[1]) for sl, c in dec])),
-            ]
-            m.d.sync += [d_step[k].eq(pick([(sl, c[2][k]) for sl, c in dec])) for k in range(nk)]
+                m.d.sync += decisions(c)
+            with m.If(row_move[c]):
+                # sel_load here means a take (a row move needs ~last_row or ~active else)
+                step_y = Mux(sel_load[c], p_cmd[f"e{e}_dy"], eb[e])
+                for d in OFFSETS:
+                    base = Mux(sel_load[c], p_look[e][d], nrow[e][d])
+                    m.d.sync += nrow[e][d].eq(base + step_y)
         with m.If(next_row | take):
             # sel_load here means take (a row move needs ~last_row or ~active otherwise)
             m.d.sync += [
-                y.eq(Mux(sel_load, p_cmd.y0, y + 1)),
-                last_row.eq(Mux(sel_load, p_last_row, y + 2 == y1)),
+                y.eq(Mux(sel_load[0], p_cmd.y0, y + 1)),
+                last_row.eq(Mux(sel_load[0], p_last_row, y + 2 == y1)),
             ]
-            for e in range(3):
-                step_y = Mux(sel_load, p_cmd[f"e{e}_dy"], eb[e])
-                for d in OFFSETS:
-                    m.d.sync += nrow[e][d].eq(Mux(sel_load, p_look[e][d], nrow[e][d]) + step_y)
-        with m.If(en & active & ~d_stay & last_row):
+        with m.If(en & active & ~d_stay[0] & last_row):
             m.d.sync += active.eq(0)
         with m.If(take):
             m.d.sync += [
@@ -390,8 +430,8 @@ class Rasterizer(wiring.Component):
         e_x = Signal(pb)
         e_y = Signal(pb)
         with m.If(en):
-            m.d.sync += [op_step[k].eq(go & d_step[k]) for k in range(nk)]
-            m.d.sync += [op_row.eq(next_row), op_load.eq(take), op_any.eq(move)]
+            m.d.sync += [op_step[k].eq(go & d_step[0][k]) for k in range(nk)]
+            m.d.sync += [op_row.eq(next_row), op_load.eq(take), op_any.eq(move[0])]
             m.d.sync += [e_valid.eq(active & d_inside), e_x.eq(x), e_y.eq(y)]
         chans = []
         for a in fmt.attrs:

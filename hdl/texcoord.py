@@ -98,23 +98,24 @@ class TexCoordUnit(wiring.Component):
     ``busy_cycles``, ``stall_cycles``, ``idle_cycles`` (``Out(32)``): clocks with items
     inside and moving, with ``o.valid`` high and ``o.ready`` low, with no item inside.
 
-    Latency 9 clocks, throughput one fragment per clock (:class:`hdl.pipe.PipeCtrl`,
+    Latency 10 clocks, throughput one fragment per clock (:class:`hdl.pipe.PipeCtrl`,
     globally stalled). Stages: 1 leading-zero counts (q, the redundant sign bits of uq /
     vq, the four derivative magnitudes); 2 normalizing shifts (q's mantissa, the
     ``(uq << s) >> 8`` windows, 12-bit derivative mantissas) and the coefficient ROM
     (512 x 77 bits) and log2(m) ROM (1024 x 12) reads; 3 the ROM outputs registered
     (a block RAM's clock-to-output delay leaves no time for logic), ``d**2``, the four
-    mantissa squares, per-TMU exponents; 4 the reciprocal's four products, the q LOD
-    term, per-pair alignment shifts; 5 reciprocal partial sums, per-pair sums and
-    normalization; 6 the reciprocal (one copy per coordinate), per-TMU max of the pairs
-    and its log2 ROM (256 x 12) read; 7 the four partial products of ``U*r`` per
-    coordinate, the log2 ROM output registered; 8 the middle products summed, the LOD
-    sum; 9 the final add with rounding and saturation, the LOD rounding and clamp.
-    17 multipliers, each with operands of at most 18 bits and a register behind it (one
-    ECP5 MULT18X18D each).
+    mantissa squares, per-TMU exponents; 4 the reciprocal's multiplier operands registered
+    again next to their DSPs, the q LOD term, per-pair alignment shifts; 5 the
+    reciprocal's four products, per-pair sums and normalization; 6 reciprocal partial
+    sums, per-TMU max of the pairs and its log2 ROM (256 x 12) read; 7 the reciprocal
+    (two copies per coordinate), the log2 ROM output registered; 8 the four partial
+    products of ``U*r`` per coordinate, the LOD sum; 9 the middle products summed, the LOD
+    rounding and clamp; 10 the final add with rounding and saturation (the LOD waits a
+    clock). 17 multipliers, each with operands of at most 18 bits, a register of its own
+    behind each operand bit and a register behind it (one ECP5 MULT18X18D each).
     """
 
-    LATENCY = 9
+    LATENCY = 10
 
     def __init__(self, n_tmus: int = 2, tag_width: int = 0):
         try:
@@ -246,12 +247,9 @@ class TexCoordUnit(wiring.Component):
             s3_c2.eq(recip_rd.data[60:77]),
             s3_tq.eq(log_q_rd.data),
         ]
-        s3_dh = reg(17, "s3_dh")  # operand of a1_hi * d_hi
-        s3_dh2 = twin_register(17, "s3_dh2")  # operand of a1_lo * d_hi
+        s3_dh = reg(17, "s3_dh")
         s3_dl = reg(8, "s3_dl")
         s3_dsq = reg(34, "s3_dsq")
-        # a1's bits 15..25 also feed a1 * d_lo: a register copy of their own
-        s3_a1_p3 = twin_register(11, "s3_a1_p3")
         s3_sq = {n: reg(2 * ti.MANT_BITS, f"s3_sq_{n}") for n in names}
         pairs = (("nux", "nvx"), ("nuy", "nvy"))
         tmus = range(self.n_tmus)
@@ -260,9 +258,7 @@ class TexCoordUnit(wiring.Component):
         dh = s2_mfrac[12:29]
         load += [
             s3_dh.eq(dh),
-            s3_dh2.eq(dh),
             s3_dl.eq(s2_mfrac[4:12]),
-            s3_a1_p3.eq(recip_rd.data[34 + 15 : 60]),
             s3_dsq.eq(s2_dsq_op * s2_dsq_op),
         ]
         for n in names:
@@ -281,20 +277,25 @@ class TexCoordUnit(wiring.Component):
         s3_s = delay(m, ctl, s2_s, 1, "s2")
         s3_zero = {n: delay(m, ctl, s2_zero[n], 1, f"zero2_{n}") for n in names}
 
-        # ---- stage 4: the reciprocal's products, q's LOD term, pair alignment
-        s4_p1 = reg(26, "s4_p1")
-        s4_p2 = reg(34, "s4_p2")
-        s4_p3 = reg(19, "s4_p3")
-        s4_p4 = reg(34, "s4_p4")
-        s4_c0 = reg(34, "s4_c0")
+        # ---- stage 4: the reciprocal's multiplier operands once more, one register per
+        # operand bit and multiplier: the ROM's block RAM and the DSPs sit far apart, and
+        # one register between them left 2 ns of routing on each side of it. q's LOD
+        # term, pair alignment.
+        s4_a1 = reg(26, "s4_a1")  # bits 17..25 -> a1_hi * d_hi, bits 0..16 -> a1_lo * d_hi
+        s4_a1_p3 = twin_register(11, "s4_a1_p3")  # a1's bits 15..25 -> a1 * d_lo
+        s4_dh = reg(17, "s4_dh")
+        s4_dh2 = twin_register(17, "s4_dh2")
+        s4_dl, s4_c2, s4_dsq = reg(8, "s4_dl"), reg(17, "s4_c2"), reg(17, "s4_dsq")
         s4_qy = reg(signed(22), "s4_qy")
         s4_pair = {}  # (tmu, pair) -> (big, small_shifted, g_big, zero)
         load += [
-            s4_p1.eq(s3_a1[17:26] * s3_dh),
-            s4_p2.eq(s3_a1[:17] * s3_dh2),
-            s4_p3.eq(s3_a1_p3 * s3_dl),
-            s4_p4.eq(s3_c2 * s3_dsq[17:34]),
-            s4_c0.eq(s3_c0),
+            s4_a1.eq(s3_a1),
+            s4_a1_p3.eq(s3_a1[15:26]),
+            s4_dh.eq(s3_dh),
+            s4_dh2.eq(s3_dh),
+            s4_dl.eq(s3_dl),
+            s4_c2.eq(s3_c2),
+            s4_dsq.eq(s3_dsq[17:34]),
             s4_qy.eq(
                 (s3_s << (ti.LOG_FRAC + 2))
                 - (s3_tq << 2)
@@ -308,31 +309,59 @@ class TexCoordUnit(wiring.Component):
                 za, zb = s3_zero[na], s3_zero[nb]
                 a_big = ~za & (zb | ~dab[7])
                 absd = Mux(dab[7], dba, dab)[:7]
-                small = Mux(a_big, s3_sq[nb], s3_sq[na])
                 big = reg(2 * ti.MANT_BITS, f"s4_big{k}_{t}")
-                sh = reg(2 * ti.MANT_BITS, f"s4_sh{k}_{t}")
+                small = reg(2 * ti.MANT_BITS, f"s4_small{k}_{t}")
+                sh_by = reg(4, f"s4_shift{k}_{t}")  # the smaller square moves right 2*sh_by
+                far = reg(1, f"s4_far{k}_{t}")  # ... or out of range entirely
                 gbig = reg(7, f"s4_g{k}_{t}")
                 zp = reg(1, f"s4_z{k}_{t}")
                 load += [
                     big.eq(Mux(a_big, s3_sq[na], s3_sq[nb])),
-                    sh.eq(Mux(absd >= ti.MANT_BITS, 0, small >> Cat(Const(0, 1), absd[:4]))),
+                    small.eq(Mux(a_big, s3_sq[nb], s3_sq[na])),
+                    sh_by.eq(absd[:4]),
+                    far.eq(absd >= ti.MANT_BITS),
                     gbig.eq(Mux(a_big, s3_g[t, na], s3_g[t, nb])),
                     zp.eq(za & zb),
                 ]
-                s4_pair[t, k] = (big, sh, gbig, zp)
+                s4_pair[t, k] = (big, small, sh_by, far, gbig, zp)
 
-        # ---- stage 5: reciprocal partial sums, pair sums normalized to (key, index)
-        s5_sa = reg(signed(36), "s5_sa")
-        s5_sb = reg(27, "s5_sb")
-        s5_pair = {}  # (tmu, pair) -> (key, idx, zero)
+        # ---- stage 5: the reciprocal's products; per-pair alignment shift
+        s5_p1 = reg(26, "s5_p1")
+        s5_p2 = reg(34, "s5_p2")
+        s5_p3 = reg(19, "s5_p3")
+        s5_p4 = reg(34, "s5_p4")
+        s5_c0 = delay(m, ctl, s3_c0, 2, "c0")
         load += [
-            s5_sa.eq(s4_c0 + (s4_p4 >> 17) - (s4_p3 >> 10)),
-            s5_sb.eq(s4_p1 + (s4_p2 >> 17)),
+            s5_p1.eq(s4_a1[17:26] * s4_dh),
+            s5_p2.eq(s4_a1[:17] * s4_dh2),
+            s5_p3.eq(s4_a1_p3 * s4_dl),
+            s5_p4.eq(s4_c2 * s4_dsq),
         ]
+        s5_pair = {}  # (tmu, pair) -> (big, small_shifted, g_big, zero)
         for t in tmus:
             for k in range(2):
-                big, sh, gbig, zp = s4_pair[t, k]
-                total = Signal(2 * ti.MANT_BITS + 1, name=f"s4_total{k}_{t}")
+                big, small, sh_by, far, gbig, zp = s4_pair[t, k]
+                sh = reg(2 * ti.MANT_BITS, f"s5_sh{k}_{t}")
+                load += sh.eq(Mux(far, 0, small >> Cat(Const(0, 1), sh_by)))
+                s5_pair[t, k] = (
+                    delay(m, ctl, big, 1, f"big5_{k}_{t}"),
+                    sh,
+                    delay(m, ctl, gbig, 1, f"g5_{k}_{t}"),
+                    delay(m, ctl, zp, 1, f"z5_{k}_{t}"),
+                )
+
+        # ---- stage 6: reciprocal partial sums; pair sums normalized to (key, index)
+        s6_sa = reg(signed(36), "s6_sa")
+        s6_sb = reg(27, "s6_sb")
+        load += [
+            s6_sa.eq(s5_c0 + (s5_p4 >> 17) - (s5_p3 >> 10)),
+            s6_sb.eq(s5_p1 + (s5_p2 >> 17)),
+        ]
+        s6_pair = {}  # (tmu, pair) -> (key, idx, zero)
+        for t in tmus:
+            for k in range(2):
+                big, sh, gbig, zp = s5_pair[t, k]
+                total = Signal(2 * ti.MANT_BITS + 1, name=f"s5_total{k}_{t}")
                 m.d.comb += total.eq(big + sh)
                 nb = ti.LOG_RHO_BITS
                 top = 2 * ti.MANT_BITS  # bit 24: k = 2, bit 23: k = 1
@@ -347,27 +376,15 @@ class TexCoordUnit(wiring.Component):
                     ),
                 )
                 key, ix, z = (
-                    reg(8, f"s5_key{k}_{t}"),
-                    reg(nb, f"s5_idx{k}_{t}"),
-                    reg(1, f"s5_z{k}_{t}"),
+                    reg(8, f"s6_key{k}_{t}"),
+                    reg(nb, f"s6_idx{k}_{t}"),
+                    reg(1, f"s6_z{k}_{t}"),
                 )
                 load += [key.eq((gbig << 1) + kk), ix.eq(idx), z.eq(zp)]
-                s5_pair[t, k] = (key, ix, z)
+                s6_pair[t, k] = (key, ix, z)
 
-        # ---- stage 6: the reciprocal; per TMU the larger footprint and its log2 ROM read
-        # one copy of r per coordinate halves the fan-out to the multipliers (the two clamp
-        # expressions are equivalent but differ in form, so synthesis keeps both copies)
-        # and a second copy of each (``twin_register``), so every r register feeds one multiplier
-        s6_r = {c: reg(34, f"s6_r_{c}") for c in "uv"}
-        s6_r2 = {c: twin_register(34, f"s6_r2_{c}") for c in "uv"}
-        s6_lod = {}  # tmu -> (key, zero, log2 ROM data)
-        r = Signal(signed(37), name="s5_r")
-        m.d.comb += r.eq(s5_sa - s5_sb)
-        # clamp to [0, 2**34 - 1] from the top bits alone (no comparator behind the adder)
-        r_high = ~r[36] & (r[34] | r[35])
-        r_u = Mux(r[36], 0, Mux(r_high, (1 << 34) - 1, r[:34]))
-        r_v = Mux(r_high, (1 << 34) - 1, Mux(r[36], 0, r[:34]))
-        load += [s6_r["u"].eq(r_u), s6_r2["u"].eq(r_u), s6_r["v"].eq(r_v), s6_r2["v"].eq(r_v)]
+        # ---- stage 7 (LOD): per TMU the larger footprint and its log2 ROM read
+        s7_lod = {}  # tmu -> (key, zero, log2 ROM data)
         for t in tmus:
             rom = Memory(
                 shape=unsigned(ti.LOG_FRAC),
@@ -376,90 +393,99 @@ class TexCoordUnit(wiring.Component):
             )
             m.submodules[f"log_rho_rom{t}"] = rom
             rd = rom.read_port(domain="sync")
-            (kx, ix, zx), (ky, iy, zy) = s5_pair[t, 0], s5_pair[t, 1]
+            (kx, ix, zx), (ky, iy, zy) = s6_pair[t, 0], s6_pair[t, 1]
             sel_x = ~zx & (zy | (Cat(ix, kx) >= Cat(iy, ky)))
-            key, z = reg(8, f"s6_key_{t}"), reg(1, f"s6_z_{t}")
+            key, z = reg(8, f"s7_key_{t}"), reg(1, f"s7_z_{t}")
             m.d.comb += [rd.en.eq(ctl.en), rd.addr.eq(Mux(sel_x, ix, iy))]
             load += [key.eq(Mux(sel_x, kx, ky)), z.eq(zx & zy)]
-            s6_lod[t] = (key, z, rd.data)
-        s6_qy = delay(m, ctl, s4_qy, 2, "qy")
+            s7_lod[t] = (key, z, rd.data)
+        s7_qy = delay(m, ctl, s4_qy, 3, "qy")
 
-        # ---- stage 7: U*r partial products; the log2 ROM output registered
-        s5_ut = {c: delay(m, ctl, s2_ut[c], 3, f"{c}t") for c in "uv"}
-        s6_ut = {c: reg(signed(33), f"s6_{c}t") for c in "uv"}
-        s6_ut2 = {c: twin_register(signed(33), f"s6_{c}t2") for c in "uv"}
+        # ---- stage 7: the reciprocal
+        # one copy of r per coordinate halves the fan-out to the multipliers (the two clamp
+        # expressions are equivalent but differ in form, so synthesis keeps both copies),
+        # and a second copy of each (``twin_register``): every r bit feeds one multiplier
+        s7_r = {c: reg(34, f"s7_r_{c}") for c in "uv"}
+        s7_r2 = {c: twin_register(34, f"s7_r2_{c}") for c in "uv"}
+        r = Signal(signed(37), name="s6_r")
+        m.d.comb += r.eq(s6_sa - s6_sb)
+        # clamp to [0, 2**34 - 1] from the top bits alone (no comparator behind the adder)
+        r_high = ~r[36] & (r[34] | r[35])
+        r_u = Mux(r[36], 0, Mux(r_high, (1 << 34) - 1, r[:34]))
+        r_v = Mux(r_high, (1 << 34) - 1, Mux(r[36], 0, r[:34]))
+        load += [s7_r["u"].eq(r_u), s7_r2["u"].eq(r_u), s7_r["v"].eq(r_v), s7_r2["v"].eq(r_v)]
+        s6_ut = {c: delay(m, ctl, s2_ut[c], 4, f"{c}t") for c in "uv"}
+        s7_ut = {c: reg(signed(33), f"s7_{c}t") for c in "uv"}
+        s7_ut2 = {c: twin_register(signed(33), f"s7_{c}t2") for c in "uv"}
         for c in "uv":
-            load += [s6_ut[c].eq(s5_ut[c]), s6_ut2[c].eq(s5_ut[c])]
-        s6_ok = delay(m, ctl, s2_ok, 4, "ok2")
-        s7_prod = {}
-        s7_lod = {}
+            load += [s7_ut[c].eq(s6_ut[c]), s7_ut2[c].eq(s6_ut[c])]
+
+        # ---- stage 8: U*r partial products; the log2 ROM output registered
+        s8_prod = {}
+        s8_lod = {}
         for c in "uv":
             # every operand bit feeds one multiplier: the first copies of U and r go to
             # (a, b2) and (a, b1), the second copies to (b1, c) and (b2, c)
-            u_hi, u2_hi = s6_ut[c][17:33].as_signed(), s6_ut2[c][17:33].as_signed()
-            u_lo, u2_lo = s6_ut[c][:17], s6_ut2[c][:17]
-            r_hi, r2_hi = s6_r[c][17:34], s6_r2[c][17:34]
-            r_lo, r2_lo = s6_r[c][:17], s6_r2[c][:17]
-            a, b1 = reg(signed(34), f"s7_a_{c}"), reg(signed(34), f"s7_b1_{c}")
-            b2, cc = reg(34, f"s7_b2_{c}"), reg(34, f"s7_c_{c}")
+            u_hi, u2_hi = s7_ut[c][17:33].as_signed(), s7_ut2[c][17:33].as_signed()
+            u_lo, u2_lo = s7_ut[c][:17], s7_ut2[c][:17]
+            r_hi, r2_hi = s7_r[c][17:34], s7_r2[c][17:34]
+            r_lo, r2_lo = s7_r[c][:17], s7_r2[c][:17]
+            a, b1 = reg(signed(34), f"s8_a_{c}"), reg(signed(34), f"s8_b1_{c}")
+            b2, cc = reg(34, f"s8_b2_{c}"), reg(34, f"s8_c_{c}")
             load += [
                 a.eq(u_hi * r_hi),
                 b1.eq(u2_hi * r_lo),
                 b2.eq(u_lo * r2_hi),
                 cc.eq(u2_lo * r2_lo),
             ]
-            s7_prod[c] = (a, b1, b2, cc)
-        for t in tmus:
-            key, z, tlog = s6_lod[t]
-            s7_t = reg(ti.LOG_FRAC, f"s7_log_{t}")
-            load += s7_t.eq(tlog)
-            s7_lod[t] = (delay(m, ctl, key, 1, f"key7_{t}"), delay(m, ctl, z, 1, f"z7_{t}"), s7_t)
-        s7_qy = delay(m, ctl, s6_qy, 1, "qy7")
-        s7_ovf = {c: delay(m, ctl, s2_ovf[c], 5, f"ovf_{c}") for c in "uv"}
-        s7_neg = {c: delay(m, ctl, s2_neg[c], 5, f"neg_{c}") for c in "uv"}
-        s7_ok = delay(m, ctl, s6_ok, 1, "ok3")
-
-        # ---- LOD: stage 8 the sum, stage 9 rounding shift and clamp
-        s8_ok_lod = delay(m, ctl, s7_ok, 1, "ok8")
-        s9_lod = {}
+            s8_prod[c] = (a, b1, b2, cc)
         for t in tmus:
             key, z, tlog = s7_lod[t]
-            cfg = self.cfg[t]
-            y = reg(signed(23), f"s8_y_{t}")
-            load += y.eq(s7_qy + Cat(tlog, key))
-            z8 = delay(m, ctl, z, 1, f"z8_{t}")
-            l8 = y >> ti.LOD_SHIFT
-            top = Cat(Const(0, 8), cfg.max_level)
-            clamped = Mux(l8 < 0, 0, Mux(l8 > top, top, l8[:12]))
-            lod = reg(12, f"s9_lod_{t}")
-            load += lod.eq(Mux(z8 | ~s8_ok_lod | ~cfg.mip, 0, clamped))
-            s9_lod[t] = lod
+            s8_t = reg(ti.LOG_FRAC, f"s8_log_{t}")
+            load += s8_t.eq(tlog)
+            s8_lod[t] = (delay(m, ctl, key, 1, f"key8_{t}"), delay(m, ctl, z, 1, f"z8_{t}"), s8_t)
+        s8_qy = delay(m, ctl, s7_qy, 1, "qy8")
 
-        # ---- u, v: stage 8 middle partial products summed; stage 9 rounding, saturation
+        # ---- LOD: stage 9 the sum, stage 10 rounding shift and clamp
+        s9_ok = delay(m, ctl, s2_ok, 7, "ok9")
+        s10_lod = {}
+        for t in tmus:
+            key, z, tlog = s8_lod[t]
+            cfg = self.cfg[t]
+            y = reg(signed(23), f"s9_y_{t}")
+            load += y.eq(s8_qy + Cat(tlog, key))
+            z9 = delay(m, ctl, z, 1, f"z9_{t}")
+            l9 = y >> ti.LOD_SHIFT
+            top = Cat(Const(0, 8), cfg.max_level)
+            clamped = Mux(l9 < 0, 0, Mux(l9 > top, top, l9[:12]))
+            lod = reg(12, f"s10_lod_{t}")
+            load += lod.eq(Mux(z9 | ~s9_ok | ~cfg.mip, 0, clamped))
+            s10_lod[t] = lod
+
+        # ---- u, v: stage 9 middle partial products summed; stage 10 rounding, saturation
         out_uv = {}
         for c in "uv":
-            a, b1, b2, cc = s7_prod[c]
-            s8_a, s8_mid = reg(signed(34), f"s8_a_{c}"), reg(signed(37), f"s8_mid_{c}")
-            load += [s8_a.eq(a), s8_mid.eq(b1 + b2 + (cc >> 17))]
-            s8_ovf = delay(m, ctl, s7_ovf[c], 1, f"ovf8_{c}")
-            s8_neg = delay(m, ctl, s7_neg[c], 1, f"neg8_{c}")
-            s8_ok = delay(m, ctl, s7_ok, 1, f"ok8_{c}")
-            total = Signal(signed(52), name=f"s8_total_{c}")
+            a, b1, b2, cc = s8_prod[c]
+            s9_a, s9_mid = reg(signed(34), f"s9_a_{c}"), reg(signed(37), f"s9_mid_{c}")
+            load += [s9_a.eq(a), s9_mid.eq(b1 + b2 + (cc >> 17))]
+            s9_ovf = delay(m, ctl, s2_ovf[c], 7, f"ovf_{c}")
+            s9_neg = delay(m, ctl, s2_neg[c], 7, f"neg_{c}")
+            total = Signal(signed(52), name=f"s9_total_{c}")
             # (a << 17) + 2**16 is a concatenation: the rounding half costs no adder
-            m.d.comb += total.eq(Cat(Const(1 << 16, 17), s8_a).as_signed() + s8_mid)
-            out = reg(signed(32), f"s9_{c}")
+            m.d.comb += total.eq(Cat(Const(1 << 16, 17), s9_a).as_signed() + s9_mid)
+            out = reg(signed(32), f"s10_{c}")
             # |u| < 256: clamp to signed 8.24 when bits 32 and 31 differ (no comparator)
             u9 = total[17:50]
             lo, hi = ti.UV_FMT.min_int, ti.UV_FMT.max_int
             clamp = Mux(u9[32], lo, hi)
-            sat = Mux(s8_ovf, Mux(s8_neg, lo, hi), Mux(u9[32] ^ u9[31], clamp, u9[:32]))
-            load += out.eq(Mux(~s8_ok, 0, sat))
+            sat = Mux(s9_ovf, Mux(s9_neg, lo, hi), Mux(u9[32] ^ u9[31], clamp, u9[:32]))
+            load += out.eq(Mux(~s9_ok, 0, sat))
             out_uv[c] = out
 
         o = self.o.payload
         m.d.comb += [o.u.eq(out_uv["u"]), o.v.eq(out_uv["v"])]
         for t in tmus:
-            lod = s9_lod[t]
+            lod = s10_lod[t]
             m.d.comb += [o.lod[t].level.eq(lod[8:12]), o.lod[t].frac.eq(lod[:8])]
         if self.tag_width:
             m.d.comb += o.tag.eq(delay(m, ctl, p.tag, self.LATENCY, "tag"))

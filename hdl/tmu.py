@@ -419,7 +419,12 @@ class TextureUnit(wiring.Component):
 
         # ---------------------------------------------------------------- T1: tag read
         m.submodules.tags = tags = Memory(shape=ab + 1, depth=self.cache_lines, init=[])
-        m.submodules.lines = lines = Memory(shape=128, depth=self.cache_lines, init=[])
+        # no_rw_check: a line is never read on the clock its set is written (a lookup reads
+        # only after its fills are written, and a miss never refills a set a queued lookup
+        # still needs), so Yosys need not add collision logic after the block RAM
+        m.submodules.lines = lines = Memory(
+            shape=128, depth=self.cache_lines, init=[], attrs={"no_rw_check": 1}
+        )
         # tags in LUT RAM read asynchronously by T1: a lookup waiting in T1 always sees the
         # tags T2's misses wrote on earlier edges (block RAM output would be late in the
         # clock, and the compare after it the critical path)
@@ -481,16 +486,22 @@ class TextureUnit(wiring.Component):
         # lookup queue bookkeeping (registers, searched for the sets they still need)
         q_valid = Signal(qd)
         q_sets = [Signal(4 * sb, name=f"q_sets{e}") for e in range(qd)]
-        q_seq = Array([Signal(8, name=f"q_seq{e}") for e in range(qd)])
+        # per entry: the fills still to be written before it may read its lines (fills
+        # complete in order), and that count == 0 as a register, so the head's readiness
+        # is a 1-bit select and not a compare after a 16-way select
+        q_wait = [Signal(range(fd + 1), name=f"q_wait{e}") for e in range(qd)]
+        q_ready = Signal(qd)
         q_sets_a = Array(q_sets)
         q_wr = Signal(range(qd))
         q_rd = Signal(range(qd))
         # fills: queued (tag stage), requested (read side), written (response side)
         fills_queued = Signal(8)
         fills_done = Signal(8)
+        outstanding = Signal(range(fd + 1))  # fills queued and not yet written
         f_addr = Array([Signal(ab, name=f"fill_addr{e}") for e in range(fd)])
         f_set = Array([Signal(sb, name=f"fill_set{e}") for e in range(fd)])
-        f_words = Array([Signal(3, name=f"fill_words{e}") for e in range(fd)])
+        # the index of each fill's last word (0, 1 or 3: rows of 1, 2 or >= 4 words)
+        f_last = Array([Signal(2, name=f"fill_last{e}") for e in range(fd)])
         f_issue = Signal(8)  # fills whose reads have all been requested
         fq_bits = (fd - 1).bit_length()
 
@@ -526,7 +537,7 @@ class TextureUnit(wiring.Component):
         hazard = Signal()
         m.d.comb += hazard.eq(hazards.bit_select(pick, 1))
         fill_room = Signal()
-        m.d.comb += fill_room.eq((fills_queued - fills_done)[: fq_bits + 1] != fd)
+        m.d.comb += fill_room.eq(outstanding != fd)
         issue = Signal()
         m.d.comb += issue.eq(vt2 & todo.any() & ~hazard & fill_room)
         share_pick = Signal(4)
@@ -551,13 +562,14 @@ class TextureUnit(wiring.Component):
             m.d.sync += [
                 f_addr[fw].eq(Array(addr_t)[pick]),
                 f_set[fw].eq(pick_set),
-                f_words[fw].eq(nwords),
+                f_last[fw].eq(nwords - 1),
                 fills_queued.eq(fills_queued + 1),
             ]
 
         # fill reads: every word of each queued line, back to back, in queue order
         rq, rs = self.mem.read_req, self.mem.read_resp
         req_cnt = Signal(3)
+        lines_requested = Signal(range(fd + 1))
         fi = f_issue[:fq_bits]
         m.d.comb += [
             rq.valid.eq(f_issue != fills_queued),
@@ -565,7 +577,7 @@ class TextureUnit(wiring.Component):
             self.mem.write_req.valid.eq(0),
         ]
         with m.If(rq.valid & rq.ready):
-            with m.If(req_cnt == f_words[fi] - 1):
+            with m.If(req_cnt == f_last[fi]):
                 m.d.sync += [req_cnt.eq(0), f_issue.eq(f_issue + 1)]
             with m.Else():
                 m.d.sync += req_cnt.eq(req_cnt + 1)
@@ -575,7 +587,7 @@ class TextureUnit(wiring.Component):
         wp = lines.write_port(granularity=32)
         got = Signal()
         m.d.comb += [
-            rs.ready.eq(f_issue != fills_done),
+            rs.ready.eq(lines_requested != 0),
             got.eq(rs.valid & rs.ready),
             wp.addr.eq(f_set[fr]),
             wp.data.eq(Cat(*[rs.payload.data] * 4)),
@@ -583,13 +595,19 @@ class TextureUnit(wiring.Component):
         for lane in range(4):
             m.d.comb += wp.en[lane].eq(got & (resp_cnt == lane))
         line_done = Signal()
-        m.d.comb += line_done.eq(got & (resp_cnt == (f_words[fr] - 1)[:2]))
+        m.d.comb += line_done.eq(got & (resp_cnt == f_last[fr]))
+        # fills whose reads are all requested and whose line is not yet written
+        # (= f_issue - fills_done, kept as a count so rs.ready is one LUT)
+        last_req = Signal()
+        m.d.comb += last_req.eq(rq.valid & rq.ready & (req_cnt == f_last[fi]))
+        m.d.sync += lines_requested.eq(lines_requested + last_req - line_done)
         with m.If(got):
             m.d.sync += resp_cnt.eq(Mux(line_done, 0, resp_cnt + 1))
         with m.If(line_done):
             m.d.sync += fills_done.eq(fills_done + 1)
+        m.d.sync += outstanding.eq(outstanding + issue - line_done)
         fill_busy = Signal()
-        m.d.comb += fill_busy.eq(fills_queued != fills_done)
+        m.d.comb += fill_busy.eq(outstanding != 0)
 
         # ---------------------------------------------------------------- lookup queue
         pay = [*sel_t, *tx_t, *ty_t, fu_t, fv_t, frac_t, first_t, last_t]
@@ -599,14 +617,13 @@ class TextureUnit(wiring.Component):
         m.submodules.lookup_queue = lq = fifo.SyncFIFO(width=sum(widths), depth=qd)
         m.d.comb += [lq.w_data.eq(Cat(*pay)), lq.w_en.eq(push), q_room.eq(lq.w_rdy)]
         head_ready = Signal()
-        m.d.comb += head_ready.eq(~(fills_done - q_seq[q_rd])[7])
+        m.d.comb += head_ready.eq(q_ready.bit_select(q_rd, 1))
         pop = Signal()
         m.d.comb += [pop.eq(lq.r_rdy & head_ready & back_en), lq.r_en.eq(pop)]
         set_now = Cat(*set_t)
         with m.If(push):
             m.d.sync += [
                 q_sets_a[q_wr].eq(set_now),
-                q_seq[q_wr].eq(fills_queued),
                 q_wr.eq(Mux(q_wr == qd - 1, 0, q_wr + 1)),
             ]
         with m.If(pop):
@@ -616,6 +633,17 @@ class TextureUnit(wiring.Component):
                 m.d.sync += q_valid[e].eq(1)
             with m.Elif(pop & (q_rd == e)):
                 m.d.sync += q_valid[e].eq(0)
+            # a lookup pushed now waits for the fills outstanding after this clock's
+            # write (its own were queued on earlier clocks: no fill is queued on a push)
+            wait_next = Signal.like(q_wait[e], name=f"q_wait{e}_next")
+            m.d.comb += wait_next.eq(
+                Mux(
+                    push & (q_wr == e),
+                    outstanding - line_done,
+                    q_wait[e] - (line_done & (q_wait[e] != 0)),
+                )
+            )
+            m.d.sync += [q_wait[e].eq(wait_next), q_ready[e].eq(wait_next == 0)]
         head_sets = q_sets_a[q_rd]
         fields = []
         pos = 0
@@ -751,6 +779,9 @@ class TextureUnit(wiring.Component):
             "miss_stall_cycles": waiting,
         }
         for name, inc in incs.items():
+            # the increment registered first: the counter's adder is not the end of the
+            # control paths (counters run one clock behind)
+            inc_r = Signal(3 if name == "cache_hits" else 1, name=f"{name}_inc")
             cnt = getattr(self, name)
-            m.d.sync += cnt.eq(cnt + inc)
+            m.d.sync += [inc_r.eq(inc), cnt.eq(cnt + inc_r)]
         return m

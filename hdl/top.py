@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from amaranth.hdl import Cat, Module, Mux, Signal, signed
+from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.fifo import SyncFIFOBuffered
 from amaranth.lib.wiring import In, Out, connect
@@ -107,7 +107,8 @@ class TopConfig:
     dxt1_mode: str = "ideal"
     subpixel_bits: int = 4
     #: fragments the side FIFO beside the texture / lighting chain holds
-    side_depth: int = 128
+    #: (>= the chain's latency for full throughput: texcoord + 2 TMUs + lighting ~140 clocks)
+    side_depth: int = 256
     #: lines (4 words each) of each texture unit's cache: 256 = 4 KiB (the demo's normal
     #: maps miss 9.3 % of lookups with 64 lines, 6.2 % with 256; colour textures 2.7 / 1.2 %)
     cache_lines: int = 256
@@ -192,10 +193,18 @@ def register_write_layout() -> data.StructLayout:
     return data.StructLayout({"addr": REG_ADDR_BITS, "data": 32})
 
 
+#: runs of one fill command (a pass's clear: the depth buffer and the colour buffer)
+FILL_RUNS = 2
+
+
 def fill_command_layout(addr_bits: int = 24) -> data.StructLayout:
-    """A fill: ``words`` 32-bit words of ``value`` from word address ``base`` (byte mask
-    0b1111); ``words`` 0 writes nothing."""
-    return data.StructLayout({"base": addr_bits, "words": addr_bits, "value": 32})
+    """A fill: :data:`FILL_RUNS` runs in order, run ``k``: ``words<k>`` 32-bit words of
+    ``value<k>`` from word address ``base<k>`` (byte mask 0b1111); ``words`` 0 writes
+    nothing."""
+    fields = {}
+    for k in range(FILL_RUNS):
+        fields.update({f"base{k}": addr_bits, f"words{k}": addr_bits, f"value{k}": 32})
+    return data.StructLayout(fields)
 
 
 def top_command_layout(
@@ -234,15 +243,16 @@ def _vec_fields(lights: int) -> list[str]:
 
 
 class FillUnit(wiring.Component):
-    """Writes a run of words of one value: the top's clears (Z16 far: two pixels a word;
-    the background colour) without sending every pixel through the fragment path.
+    """Writes runs of words of one value each: the top's clears (Z16 far: two pixels a
+    word; the background colour) without sending every pixel through the fragment path.
 
     Parameters: ``addr_bits`` (word address width). Ports: ``cmd``
-    (``In(stream.Signature(fill_command_layout(addr_bits)))``, accepted when idle),
-    ``mem`` (``Out(MemPortSignature(addr_bits, 32))``: writes only, byte mask 0b1111),
-    ``busy`` (``Out(1)``: a fill has writes not yet accepted by the memory port).
-    Throughput: one word a clock while the memory takes it; latency: the first write is
-    offered the clock after the command is accepted.
+    (``In(stream.Signature(fill_command_layout(addr_bits)))``: :data:`FILL_RUNS` runs,
+    written in order; accepted when idle), ``mem`` (``Out(MemPortSignature(addr_bits,
+    32))``: writes only, byte mask 0b1111), ``busy`` (``Out(1)``: a fill has writes not yet
+    accepted by the memory port). Throughput: one word a clock while the memory takes it
+    (no gap between runs); latency: the first write is offered the clock after the
+    command is accepted.
     """
 
     def __init__(self, addr_bits: int = 24):
@@ -258,33 +268,44 @@ class FillUnit(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         A = self.addr_bits
-        ptr = Signal(A)
-        left = Signal(A)  # words still to write
-        value = Signal(WORD_BITS)
+        R = FILL_RUNS
+        # the runs still to do: run 0 is the current one, the rest shift down
+        ptr = [Signal(A, name=f"ptr{k}") for k in range(R)]
+        left = [Signal(A, name=f"left{k}") for k in range(R)]  # words still to write
+        value = [Signal(WORD_BITS, name=f"value{k}") for k in range(R)]
         busy = Signal()
         wr = self.mem.write_req
         p = self.cmd.payload
         m.d.comb += [
             self.cmd.ready.eq(~busy),
             self.busy.eq(busy),
-            wr.valid.eq(busy),
-            wr.payload.addr.eq(ptr),
-            wr.payload.data.eq(value),
+            wr.valid.eq(busy & (left[0] != 0)),
+            wr.payload.addr.eq(ptr[0]),
+            wr.payload.data.eq(value[0]),
             wr.payload.mask.eq(0b1111),
             self.mem.read_req.valid.eq(0),
             self.mem.read_resp.ready.eq(1),
         ]
+        any_words = Cat(*[p[f"words{k}"] != 0 for k in range(R)]).any()
+        later = Cat(*[left[k] != 0 for k in range(1, R)]).any()
         with m.If(self.cmd.valid & ~busy):
-            m.d.sync += [
-                ptr.eq(p.base),
-                left.eq(p.words),
-                value.eq(p.value),
-                busy.eq(p.words != 0),
-            ]
-        with m.Elif(wr.valid & wr.ready):
-            m.d.sync += [ptr.eq(ptr + 1), left.eq(left - 1)]
-            with m.If(left == 1):
+            for k in range(R):
+                m.d.sync += [
+                    ptr[k].eq(p[f"base{k}"]),
+                    left[k].eq(p[f"words{k}"]),
+                    value[k].eq(p[f"value{k}"]),
+                ]
+            m.d.sync += busy.eq(any_words)
+        with m.Elif(busy & ((wr.valid & wr.ready & (left[0] == 1)) | (left[0] == 0))):
+            # the current run ends (or is empty): the next one moves up
+            for k in range(R - 1):
+                m.d.sync += [ptr[k].eq(ptr[k + 1]), left[k].eq(left[k + 1])]
+                m.d.sync += value[k].eq(value[k + 1])
+            m.d.sync += left[R - 1].eq(0)
+            with m.If(~later):
                 m.d.sync += busy.eq(0)
+        with m.Elif(wr.valid & wr.ready):
+            m.d.sync += [ptr[0].eq(ptr[0] + 1), left[0].eq(left[0] - 1)]
         return m
 
 
@@ -381,7 +402,7 @@ class AcceleratorTop(wiring.Component):
         if cfg.full:
             names += [f"tmu{t}_{k}" for t in range(cfg.tmus) for k in TMU_COUNTERS]
         if cfg.accum:
-            names += ["accum_busy"]
+            names += ["accum_busy", "accum_overlap_cycles"]
         if cfg.fill:
             names += ["fill_busy"]
         names += [f"mem_{c}_{k}" for c in cfg.clients for k in CLIENT_COUNTERS]
@@ -510,36 +531,57 @@ class AcceleratorTop(wiring.Component):
         m.d.comb += drained.eq(frags_drained & accum_idle & fill_idle)
 
         # ---- front end
-        # register writes wait for the fragment path only: the accumulation unit samples
-        # its registers when it takes a command and the fill unit takes its values in the
-        # command, so neither needs to be idle. An accumulation command waits for the
-        # fragment path (it reads what the pass wrote) and any fill; a fill waits for the
-        # fragment path (and, if it starts at the buffer the accumulation unit reads, for
-        # that unit). Draws wait for a running fill (it clears what they test) and,
-        # while the accumulation unit runs, for it only if they write the very colour
-        # buffer it reads (the driver alternates two buffers, so pass k+1 draws beside the
-        # accumulation of pass k; pass k+2 cannot start before it ends, as its accumulation
-        # command waits for the unit).
+        # Every unit writes or reads whole buffers named by a base address; the front end
+        # holds a command only while a running one uses the same buffer (the driver keeps
+        # buffers apart, so equal bases are the hazards):
+        # - register writes wait for the fragment path to drain (state changes between
+        #   draws); not for the accumulation or fill unit (the accumulation unit latches
+        #   its registers when it takes a command, a fill carries its values);
+        # - an accumulation command waits for the fragment path (it reads what the pass
+        #   wrote) and for a running fill of its source buffer;
+        # - a fill waits for the fragment path only if it fills the depth or colour buffer
+        #   draws use now (COLOR_BASE / DEPTH_BASE; they change only between drained
+        #   draws), and for the running accumulation if it fills that command's source;
+        # - a draw waits for a running fill of its depth or colour buffer and for the
+        #   running accumulation if that reads its colour buffer.
+        # So with two colour and two depth buffers in turn (the driver), pass k+1's buffers
+        # are filled while pass k draws, and pass k+1 draws beside the accumulation of k.
         cmd = self.cmd.payload
         is_draw = cmd.op == OP_DRAW
         is_reg = cmd.op == OP_REG
         is_acc = cmd.op == OP_ACCUM
         is_fill = cmd.op == OP_FILL
-        acc_src = Signal(self.addr_bits)  # the running accumulation command's source buffer
-        acc_reads_ours = Signal()  # ... which is the colour buffer draws write now
+        A = self.addr_bits
+        acc_src = Signal(A)  # the running accumulation command's source buffer
+        fill_bases = [Signal(A, name=f"fill_base{k}") for k in range(FILL_RUNS)]
+
+        def acc_reads(base):
+            if not cfg.accum:
+                return Const(0)
+            return acc.busy & (acc_src == base)
+
+        def fill_writes(base):
+            if not cfg.fill:
+                return Const(0)
+            return fill.busy & Cat(*[b == base for b in fill_bases]).any()
+
         if cfg.accum:
-            m.d.comb += acc_reads_ours.eq(acc.busy & (acc_src == top_regs.color_base))
             with m.If(acc.cmd.valid & acc.cmd.ready):
                 m.d.sync += acc_src.eq(acc.cfg.src_base)
         draw_ok = Signal()
-        m.d.comb += draw_ok.eq(fill_idle & ~acc_reads_ours)
+        m.d.comb += draw_ok.eq(
+            ~fill_writes(top_regs.color_base)
+            & ~fill_writes(top_regs.depth_base)
+            & ~acc_reads(top_regs.color_base)
+        )
         m.d.comb += [
             rast.cmd.valid.eq(self.cmd.valid & is_draw & draw_ok),
             rast.cmd.payload.eq(cmd.arg.tri),
         ]
         if cfg.accum:
-            acc_go = frags_drained & fill_idle
+            acc_go = Signal()
             m.d.comb += [
+                acc_go.eq(frags_drained & ~fill_writes(acc.cfg.src_base)),
                 acc.cmd.valid.eq(self.cmd.valid & is_acc & acc_go),
                 acc.cmd.payload.eq(cmd.arg.accum),
             ]
@@ -547,15 +589,19 @@ class AcceleratorTop(wiring.Component):
         else:
             acc_ready = 1  # an unknown op is consumed and ignored
         if cfg.fill:
-            # a fill of the buffer the running accumulation reads waits for it too
-            acc_reads_fill = Signal()
-            if cfg.accum:
-                m.d.comb += acc_reads_fill.eq(acc.busy & (acc_src == cmd.arg.fill.base))
-            fill_go = frags_drained & ~acc_reads_fill
+            fc = cmd.arg.fill
+            runs = [fc[f"base{k}"] for k in range(FILL_RUNS)]
+            in_use = Cat(
+                *[(b == top_regs.color_base) | (b == top_regs.depth_base) for b in runs]
+            ).any()
+            fill_go = Signal()
             m.d.comb += [
+                fill_go.eq((frags_drained | ~in_use) & ~Cat(*[acc_reads(b) for b in runs]).any()),
                 fill.cmd.valid.eq(self.cmd.valid & is_fill & fill_go),
-                fill.cmd.payload.eq(cmd.arg.fill),
+                fill.cmd.payload.eq(fc),
             ]
+            with m.If(fill.cmd.valid & fill.cmd.ready):
+                m.d.sync += [fb.eq(b) for fb, b in zip(fill_bases, runs)]
             fill_ready = fill.cmd.ready & fill_go
         else:
             fill_ready = 1
@@ -625,6 +671,8 @@ class AcceleratorTop(wiring.Component):
             count(f"{st}_stall", stall)
         if cfg.accum:
             count("accum_busy", acc.busy)
+            # the accumulation of one pass beside the fragments of the next
+            count("accum_overlap_cycles", acc.busy & ~frags_drained)
         if cfg.fill:
             count("fill_busy", fill.busy)
         if cfg.full:

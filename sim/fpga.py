@@ -407,7 +407,9 @@ def without_wrapper(res: dict, run_dir: str | Path, block: str) -> dict:
     if f.exists():
         w = json.loads(f.read_text())
     else:
-        w = _wrapper_figures(RegisteredWrapper(get_block(block).build()))
+        wrapper = RegisteredWrapper(get_block(block).build())
+        wrapper._MustUse__silence = wrapper.block._MustUse__silence = True  # figures only
+        w = _wrapper_figures(wrapper)
     return {
         **res,
         "block_luts": res["luts"] - w["overhead_luts"],

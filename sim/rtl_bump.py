@@ -108,14 +108,16 @@ def unpack_outputs(unit: LightingUnit, words) -> dict:
     return out
 
 
-def config_setup(unit: LightingUnit, cfg: li.LightingConfig):
-    """A ``run_streams`` setup that writes the configuration and lets the coefficient
-    stages settle."""
+def config_setup(unit: LightingUnit, cfg: li.LightingConfig, settle: int = 3):
+    """A ``run_streams`` setup that writes the configuration and waits ``settle`` clocks
+    (0 is enough: the unit's per-draw products are fresh before the first fragment
+    needs them, :attr:`hdl.lighting.LightingUnit.coefficient_refresh`)."""
     word = pack_config(unit, cfg)
 
     async def setup(ctx):
         ctx.set(unit.regs.as_value(), word)
-        await ctx.tick().repeat(3)
+        if settle:
+            await ctx.tick().repeat(settle)
 
     return setup
 

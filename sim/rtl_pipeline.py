@@ -601,6 +601,8 @@ def scene_report(plan, run: SceneRun, memory) -> dict:
         "busy": busy,
         "stall": stall,
         "idle": idle,
+        # clocks the accumulation of one pass ran beside the fragments of the next
+        "accum_overlap_cycles": c.get("accum_overlap_cycles", 0),
         "texture_units": tmu,
         "memory": {
             "clients": per_client,

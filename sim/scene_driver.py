@@ -330,9 +330,20 @@ class SceneLayout:
     color_base2: int | None = None
     #: accumulation words a pixel (1: 10-bit channels, total weight <= 4; 2 above)
     accum_wpp: int = 2
+    #: the second depth buffer (with ``color_base2``): pass k+1's buffers are filled while
+    #: pass k draws
+    depth_base2: int | None = None
 
     def pass_color_base(self, p: int) -> int:
         return self.color_base2 if self.color_base2 is not None and p % 2 else self.color_base
+
+    def pass_depth_base(self, p: int) -> int:
+        return self.depth_base2 if self.depth_base2 is not None and p % 2 else self.depth_base
+
+    @property
+    def double(self) -> bool:
+        """Two depth and colour buffers in turn."""
+        return self.color_base2 is not None
 
     @property
     def frame_base(self) -> int:
@@ -368,8 +379,8 @@ class PlanItem:
 
 
 @dataclass(frozen=True)
-class Fill:
-    """A fill unit command over a buffer of ``rows`` rows of ``row_pixels`` pixels,
+class FillRun:
+    """One run of a fill command over a buffer of ``rows`` rows of ``row_pixels`` pixels,
     ``per_word`` pixels a word (Z16: 2, RGB888: 1) from word ``base``: every word holding
     a pixel of rows ``y0 <= y < y1`` (all rows by default; the band split of
     :func:`split_items` takes row ranges) := ``value``."""
@@ -388,6 +399,19 @@ class Fill:
         lo = (self.y0 * self.row_pixels) // self.per_word
         hi = -(-(y1 * self.row_pixels) // self.per_word)
         return self.base + lo, hi - lo
+
+
+@dataclass(frozen=True)
+class Fill:
+    """A fill unit command (:class:`hdl.top.FillUnit`): its runs (:class:`FillRun`, at
+    most :data:`hdl.top.FILL_RUNS`) in order."""
+
+    runs: tuple
+
+    def rows(self, y0: int, y1: int) -> Fill:
+        """The same fill cut to pass rows y0..y1-1 (words shared with a neighbour band
+        included)."""
+        return Fill(tuple(replace(r, y0=y0, y1=min(y1, r.rows)) for r in self.runs))
 
 
 @dataclass
@@ -542,30 +566,32 @@ def _clear_draw(fmt: RasterFormat, width: int, height: int) -> RasterCommands:
 
 def _frame_buffers(width: int, height: int, pattern, config, color_buffers: int = 2):
     """The frame buffers of a plan: ``(color_base, accum_base, final_base, end, params,
-    color_base2, wpp)`` (Z16 depth at word 0; the second colour buffer with two or more
-    AA passes; accumulation and final buffers only with AA passes; ``wpp`` accumulation
-    words a pixel: 1 when the total weight fits 10-bit channels)."""
+    (color_base2, depth_base2), wpp)`` (Z16 depth at word 0; the second depth and colour
+    buffers with two or more AA passes; accumulation and final buffers only with AA
+    passes; ``wpp`` accumulation words a pixel: 1 when the total weight fits 10-bit
+    channels)."""
     from model.accum_int import PACKED_MAX_WEIGHT, AccumUnitParams, check_unit_passes
 
     scale = pattern.scale
     pw, ph = width * scale, height * scale
     color_base = _align((pw * ph + 1) // 2)
     end = color_base + pw * ph
-    accum_base = final_base = params = color_base2 = None
+    accum_base = final_base = params = color_base2 = depth_base2 = None
     wpp = 2
     if pattern.kind != "none":
         params = AccumUnitParams(24, config.accum_max_weight, 2)
         passes = pattern.passes if pattern.kind == "accum" else 1
         check_unit_passes(params, passes, 1, scale)
         if passes > 1 and color_buffers == 2:
-            color_base2 = _align(end)
+            depth_base2 = _align(end)
+            color_base2 = _align(depth_base2 + (pw * ph + 1) // 2)
             end = color_base2 + pw * ph
         total = passes * scale * scale
         wpp = 1 if params.words_per_pixel == 1 or total <= PACKED_MAX_WEIGHT else 2
         accum_base = _align(end)
         final_base = _align(accum_base + wpp * width * height)
         end = final_base + width * height
-    return color_base, accum_base, final_base, end, params, color_base2, wpp
+    return color_base, accum_base, final_base, end, params, (color_base2, depth_base2), wpp
 
 
 #: Z16 far (what a clear quad at Z = 1.0 writes), both halves of a depth word
@@ -573,19 +599,20 @@ Z16_FAR_WORD = 0xFFFFFFFF
 
 
 def _clear_items(fmt, layout, background, regs: dict, p: int, fill: bool = False) -> list:
-    """A pass's clear. With a fill unit (``fill``): two fills, the Z16 depth buffer to Z
-    far (two pixels a word) and the pass's colour buffer to the background (RGB888
-    ``0x00RRGGBB``), one word a clock beside the fragment path. Without: its registers,
+    """A pass's clear. With a fill unit (``fill``): one fill of two runs, the pass's Z16
+    depth buffer to Z far (two pixels a word) and its colour buffer to the background
+    (RGB888 ``0x00RRGGBB``), one word a clock beside the fragment path. Without: its registers,
     then a background-coloured quad over the pass with depth always and Z far (the
     background goes in as the quad's flat base colour)."""
     bg = np.clip(np.floor(np.asarray(background, np.float64) * 255 + 0.5), 0, 255)
     if fill:
         pw, ph = layout.pass_width, layout.pass_height
         rgb = (int(bg[0]) << 16) | (int(bg[1]) << 8) | int(bg[2])
-        return [
-            PlanItem("fill", fill=Fill(layout.depth_base, pw, ph, 2, Z16_FAR_WORD), pass_index=p),
-            PlanItem("fill", fill=Fill(layout.pass_color_base(p), pw, ph, 1, rgb), pass_index=p),
-        ]
+        runs = (
+            FillRun(layout.pass_depth_base(p), pw, ph, 2, Z16_FAR_WORD),
+            FillRun(layout.pass_color_base(p), pw, ph, 1, rgb),
+        )
+        return [PlanItem("fill", fill=Fill(runs), pass_index=p)]
     cmds = _clear_draw(fmt, layout.pass_width, layout.pass_height)
     names = [a.name for a in fmt.attrs]
     for c, ch in enumerate("rgb"):
@@ -627,12 +654,69 @@ def _accum_items(layout, pattern, p: int, last: bool) -> list:
     return out
 
 
+#: where in pass k's draws (fraction of its triangles) the fill for pass k+1 goes: late
+#: enough that the accumulation of pass k-1 (which reads the colour buffer it fills) is
+#: done, so the fill is taken without holding the command stream
+MID_PASS_FILL = 0.5
+
+
+def _split_body(body: list, frac: float) -> tuple[list, list]:
+    """Pass items (register writes, draws) cut where ``frac`` of the triangles are sent;
+    a draw there is cut in two (its triangles in order: the same fragments)."""
+    total = sum(len(it.cmds) for it in body if it.kind == "draw")
+    goal = int(total * frac)
+    done = 0
+    for i, it in enumerate(body):
+        if it.kind != "draw":
+            continue
+        n = len(it.cmds)
+        if done + n >= goal:
+            cut = goal - done
+            if cut <= 0:
+                return body[:i], body[i:]
+            if cut >= n:
+                return body[: i + 1], body[i + 1 :]
+            first = replace(it, cmds=it.cmds.select(slice(0, cut)))
+            second = replace(it, cmds=it.cmds.select(slice(cut, n)))
+            return [*body[:i], first], [second, *body[i + 1 :]]
+        done += n
+    return body, []
+
+
+def _pass_order(passes, fill: bool, double: bool) -> list:
+    """The items of every pass, ``passes`` = [(clear, draws, accumulation)], in command
+    order. With fills and two depth / colour buffers in turn (``double``): pass 0's fill,
+    then every pass k's draws with pass k+1's fill in their middle (it runs beside them,
+    into the other buffers, once the accumulation of pass k-1 has read its colour
+    buffer), then pass k's accumulation command: pass k+1 draws beside it. Otherwise each
+    pass is clear, draws, accumulation."""
+    out = []
+    for k, (clear, body, acc) in enumerate(passes):
+        if not (fill and double):
+            out += clear + body + acc
+            continue
+        if k == 0:
+            out += clear
+        if k + 1 < len(passes):
+            head, tail = _split_body(body, MID_PASS_FILL)
+            nxt = [replace(it, pass_index=k) for it in passes[k + 1][0]]
+            out += head + nxt + tail
+        else:
+            out += body
+        out += acc
+    return out
+
+
 def _pixel_configs(layout, depth: bool = True, p: int = 0):
     """(draw, clear) pixel-engine registers of pass ``p``: depth less-than with write (or
     every fragment in draw order without a depth buffer), and the clear's depth always."""
     from model.pixel_int import PixelConfig
 
-    kw = {"depth_base": 0, "color_base": layout.pass_color_base(p), "stride": layout.pass_width}
+    kw = {
+        "depth_base": layout.pass_depth_base(p),
+        "color_base": layout.pass_color_base(p),
+        "stride": layout.pass_width,
+    }
     draw = PixelConfig.named(
         "less" if depth else "always", "rgb888", depth_write=depth, color_write=True, **kw
     )
@@ -661,9 +745,8 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
     scale = pattern.scale
     pw, ph = scene.width * scale, scene.height * scale
     # ---- memory map
-    color_base, accum_base, final_base, top, params, color_base2, wpp = _frame_buffers(
-        scene.width, scene.height, pattern, config
-    )
+    bufs = _frame_buffers(scene.width, scene.height, pattern, config)
+    color_base, accum_base, final_base, top, params, (color_base2, depth_base2), wpp = bufs
     texture_base = _align(top)
     slots = {}
     cursor = texture_base
@@ -697,10 +780,11 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         cursor,
         color_base2,
         wpp,
+        depth_base2,
     )
     light_cfgs = [lighting_registers(scene, mat, config.lights) for mat in scene.materials]
     prep = prepare(scene)
-    items: list[PlanItem] = []
+    passes = []  # per pass: (clear, draws, accumulation) items
     offsets = pattern.offsets if pattern.kind == "accum" else np.zeros((1, 2))
     draws = tris = 0
     fmt = config.raster_format()
@@ -709,7 +793,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         assert fmt_p == fmt
         pixel, clear_pixel = _pixel_configs(layout, p=p)
         base_regs = {
-            "top.depth_base": 0,
+            "top.depth_base": layout.pass_depth_base(p),
             "top.color_base": layout.pass_color_base(p),
             "top.stride": pw,
         }
@@ -724,7 +808,7 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
         }
         if light_cfgs:
             clear.update(_lighting_regs(light_cfgs[0]))
-        items += _clear_items(fmt, layout, scene.background, clear, p, config.fill)
+        body: list[PlanItem] = []
         for g in groups:
             mat = scene.materials[g.material]
             t0 = slots[f"{mat.name}.texture"] if mat.texture is not None else slots["__white"]
@@ -743,11 +827,18 @@ def plan_scene(scene, *, pipes: int = 1, seed: int = 0) -> ScenePlan:
                 **_texcoord_regs(1, t1),
             }
             regs.update(_lighting_regs(light_cfgs[g.material]))
-            items.append(PlanItem("regs", regs=regs, pass_index=p))
-            items.append(PlanItem("draw", cmds=g.cmds, group=g, pass_index=p))
+            body.append(PlanItem("regs", regs=regs, pass_index=p))
+            body.append(PlanItem("draw", cmds=g.cmds, group=g, pass_index=p))
             draws += 1
             tris += len(g.cmds)
-        items += _accum_items(layout, pattern, p, p == len(offsets) - 1)
+        passes.append(
+            (
+                _clear_items(fmt, layout, scene.background, clear, p, config.fill),
+                body,
+                _accum_items(layout, pattern, p, p == len(offsets) - 1),
+            )
+        )
+    items = _pass_order(passes, config.fill, layout.double)
     plan = ScenePlan(
         name,
         config,
@@ -807,8 +898,7 @@ def command_stream(plan: ScenePlan, items=None, starts: list | None = None) -> l
         elif it.kind == "draw":
             words += draw_words(plan.fmt, it.cmds)
         elif it.kind == "fill":
-            base, count = it.fill.words()
-            words.append(OP_FILL | (_fill_word(plan, base, count, it.fill.value) << OP_BITS))
+            words.append(OP_FILL | (_fill_word(it.fill) << OP_BITS))
         else:
             if acc_layout is None:
                 acc_layout = top_command_layout(plan.fmt, plan.config).members["arg"]
@@ -818,11 +908,24 @@ def command_stream(plan: ScenePlan, items=None, starts: list | None = None) -> l
     return words
 
 
-def _fill_word(plan: ScenePlan, base: int, count: int, value: int) -> int:
-    from hdl.top import fill_command_layout
+def _fill_word(fill: Fill) -> int:
+    """The fill command's ``arg`` (:func:`hdl.top.fill_command_layout`)."""
+    from hdl.top import FILL_RUNS, fill_command_layout
 
-    f = fill_command_layout().members  # base, words, value from the LSB
-    return base | (count << f["base"]) | (value << (f["base"] + f["words"]))
+    if len(fill.runs) > FILL_RUNS:
+        raise SceneError(
+            f"driver: a fill of {len(fill.runs)} runs; the fill unit takes {FILL_RUNS}"
+        )
+    f = fill_command_layout().members  # fields from the LSB, in order
+    vals = {}
+    for k, run in enumerate(fill.runs):
+        base, count = run.words()
+        vals.update({f"base{k}": base, f"words{k}": count, f"value{k}": run.value})
+    word, shift = 0, 0
+    for name, width in f.items():
+        word |= (vals.get(name, 0) & ((1 << width) - 1)) << shift
+        shift += width
+    return word
 
 
 # ----------------------------------------------------------------------------- the model
@@ -867,9 +970,10 @@ def _run_fixed_items(plan: ScenePlan, items):
             a = _reg_block(regs, "accum")
             unit_run(memory, plan.accum_params, AccumRegs(**a), [it.accum])
             continue
-        if it.kind == "fill":  # the fill unit: whole words
-            base, count = it.fill.words()
-            memory[base : base + count] = np.uint32(it.fill.value)
+        if it.kind == "fill":  # the fill unit: whole words, its runs in order
+            for run in it.fill.runs:
+                base, count = run.words()
+                memory[base : base + count] = np.uint32(run.value)
             continue
         frags = rasterize_commands(it.cmds)
         n = len(frags)
@@ -1009,9 +1113,9 @@ def split_items(plan: ScenePlan, pipes: int, band_rows: int | None = None) -> li
                     )
         elif it.kind == "fill":
             # each pipe fills the words of its own bands (pass rows)
-            for b in range(-(-it.fill.rows // band_rows)):
-                y0, y1 = b * band_rows, min(it.fill.rows, (b + 1) * band_rows)
-                band = replace(it.fill, y0=y0, y1=y1)  # words shared with a band: filled too
+            rows = max(r.rows for r in it.fill.runs)
+            for b in range(-(-rows // band_rows)):
+                band = it.fill.rows(b * band_rows, (b + 1) * band_rows)
                 out[b % pipes].append(PlanItem("fill", fill=band, pass_index=it.pass_index))
         else:
             rows = band_rows // scale  # final-frame rows per band
@@ -1065,9 +1169,8 @@ def plan_hw_scene(
         raise SceneError(
             f"scene {name!r}: pass {pw}x{ph} exceeds the rasterizer's {fmt.max_pixel}-pixel frame"
         )
-    color_base, accum_base, final_base, end, params, color_base2, wpp = _frame_buffers(
-        scene.width, scene.height, pattern, config, color_buffers
-    )
+    bufs = _frame_buffers(scene.width, scene.height, pattern, config, color_buffers)
+    color_base, accum_base, final_base, end, params, (color_base2, depth_base2), wpp = bufs
     words = _align(end)
     layout = SceneLayout(
         scene.width,
@@ -1082,25 +1185,32 @@ def plan_hw_scene(
         words,
         color_base2,
         wpp,
+        depth_base2,
     )
-    items = []
+    passes = []
     offsets = pattern.offsets if pattern.kind == "accum" else np.zeros((1, 2))
     tris = 0
     for p, off in enumerate(offsets):
         pixel, clear_pixel = _pixel_configs(layout, depth=scene.z is not None, p=p)
         base_regs = {
-            "top.depth_base": 0,
+            "top.depth_base": layout.pass_depth_base(p),
             "top.color_base": layout.pass_color_base(p),
             "top.stride": pw,
         }
         clear = {**base_regs, "top.control": control_word(CombineMode.named("flat"), clear_pixel)}
         draw = {**base_regs, "top.control": control_word(CombineMode.named("gouraud"), pixel)}
-        items += _clear_items(fmt, layout, scene.background, clear, p, config.fill)
-        items.append(PlanItem("regs", regs=draw, pass_index=p))
+        body = [PlanItem("regs", regs=draw, pass_index=p)]
         cmds = setup_hw_scene(scene, fmt, offset=tuple(off), scale=scale)
         tris += len(cmds)
-        items.append(PlanItem("draw", cmds=cmds, pass_index=p))
-        items += _accum_items(layout, pattern, p, p == len(offsets) - 1)
+        body.append(PlanItem("draw", cmds=cmds, pass_index=p))
+        passes.append(
+            (
+                _clear_items(fmt, layout, scene.background, clear, p, config.fill),
+                body,
+                _accum_items(layout, pattern, p, p == len(offsets) - 1),
+            )
+        )
+    items = _pass_order(passes, config.fill, layout.double)
     plan = ScenePlan(
         name,
         config,

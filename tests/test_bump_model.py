@@ -87,8 +87,8 @@ def test_renormalize_error_bound(scale):
     u = li.renormalize(raw) * LSB17
     ref = normalize(raw.astype(np.float64))
     err = np.abs(u - ref).max() / LSB17
-    assert err <= 2.0, err  # measured 1.5-1.8 LSB of signed 1.17
-    assert np.abs(np.linalg.norm(u, axis=1) - 1).max() <= 2.5 * LSB17
+    assert err <= 1.5, err  # measured 0.96-1.0 LSB of signed 1.17 (Newton step: 1.8)
+    assert np.abs(np.linalg.norm(u, axis=1) - 1).max() <= 1.5 * LSB17  # measured 1.19
 
 
 def test_renormalize_extremes():
@@ -110,6 +110,21 @@ def test_renormalize_extremes():
     d = 1 / np.sqrt(3) / LSB17
     assert np.all(np.abs(np.abs(u[3:5]) - d) <= 2)
     assert np.array_equal(u[5], [li.UNIT_MAX, 0, 0]) and np.array_equal(u[6], [0, 0, -li.UNIT_MAX])
+
+
+def test_rsqrt_interpolation_over_every_mantissa_bin():
+    """``g - 1/2`` (0.18) from table + interpolation against the exact value for mantissas
+    across all 768 used bins, and the table fits the RTL's 36-bit block RAM word."""
+    base, step = li.rsqrt_table()
+    assert base.max() < 1 << li.RSQRT_FRAC and step.max() < 1 << 14
+    assert np.all(base[:256] == 0) and np.all(step[:256] == 0)  # zero vector -> zero
+    sn = np.arange(1 << 34, 1 << 36, 4099, dtype=np.int64)
+    rb, ib = li.RSQRT_INTERP_BITS, li.RSQRT_INDEX_BITS
+    idx, r = sn >> (36 - ib), (sn >> (36 - ib - rb)) & ((1 << rb) - 1)
+    gq = base[idx] - ((step[idx] * r + (1 << (rb - 1))) >> rb)
+    gm = (gq + 8) >> 4
+    exact = (0.5 / np.sqrt(sn / 2.0**36) - 0.5) * 2**18
+    assert np.abs(gm - exact).max() <= 0.8  # measured 0.75 LSB of 0.18
 
 
 # --------------------------------------------------------------------------- height map
@@ -156,6 +171,15 @@ def test_power_against_float():
         # 1..255 checked when the bound was set; the worst ratio to it is 0.98, at h = 40)
         assert err <= (0.6 + h / 60) * LSB17, (h, err / LSB17)
     assert np.array_equal(li.power(x, 1), x)
+    # the tables fit the RTL's block RAM words (base 22 bits beside a 13-bit step)
+    lb, ls = li.log2_table()
+    eb, es = li.exp2_table()
+    assert lb.max() < 1 << li.LOG_FRAC and ls.max() < 1 << 13
+    assert ((1 << li.EXP_FRAC) - eb).max() < 1 << 22 and es.max() < 1 << 13
+    # every x near 1 (where h * dL matters most) at h = 255
+    xs = np.arange((1 << 17) - 4096, 1 << 17)
+    err = np.abs(li.power(xs, 255) - (xs * LSB17) ** 255 / LSB17).max()
+    assert err <= 0.6 + 255 / 60, err
     assert li.power([0], 255)[0] == 0 and li.power([li.UNIT_MAX], 0)[0] == li.ONE
 
 
@@ -180,7 +204,7 @@ def test_error_bounds_against_float_model(specular):
         worst["spec"] = max(worst["spec"], np.abs(r.spec * LSB17 - spec).max() * 255)
         gold = np.clip(np.floor(col * 255 + 0.5), 0, 255)
         worst["colour"] = max(worst["colour"], int(np.abs(r.color - gold).max()))
-    assert worst["ndotl"] <= 4.0, worst  # LSB of 0.17: measured 2.7
+    assert worst["ndotl"] <= 3.0, worst  # LSB of 0.17: measured 2.3
     assert worst["spec"] <= {"phong": 1.5, "blinn": 1.5, "seed": 1.0}[specular], worst  # 8-bit LSB
     assert worst["colour"] <= 2, worst
 

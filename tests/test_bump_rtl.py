@@ -23,7 +23,18 @@ def unit_for(n_lights=2, specular="phong", source="map", tag_width=0):
 
 
 def run_and_check(
-    unit, cfg, L, V, *, texel=None, heights=None, seed=0, valid_prob=0.7, ready_prob=0.6, tag=None
+    unit,
+    cfg,
+    L,
+    V,
+    *,
+    texel=None,
+    heights=None,
+    seed=0,
+    valid_prob=0.7,
+    ready_prob=0.6,
+    tag=None,
+    settle=3,
 ):
     ref = li.light_fragments(cfg, L, V, texel=texel, heights=heights, specular=unit.specular)
     words = pack_fragments(unit, L, V, texel=texel, heights=heights, tag=tag)
@@ -31,7 +42,7 @@ def run_and_check(
         unit,
         {"i": words},
         {"o": len(V)},
-        setup=config_setup(unit, cfg),
+        setup=config_setup(unit, cfg, settle),
         seed=seed,
         valid_prob=valid_prob,
         ready_prob=ready_prob,
@@ -158,6 +169,38 @@ def test_tag_passes_through_and_one_light():
         seed=3,
     )
     assert np.array_equal(out["tag"], tag)
+
+
+def test_registers_need_no_settling_time():
+    """The per-draw products share one multiplier (a product every clock, in turn): they
+    must be fresh before the first fragment reaches them, with the registers written on
+    the very clock the first fragment is offered."""
+    rng = np.random.default_rng(12)
+    n = 40
+    unit = unit_for()
+    assert unit.coefficient_refresh < unit.latency - 10
+    cfg = li.LightingConfig.from_float(
+        ambient=[0.3, 0.2, 0.25],
+        light_rgb=[[0.9, 0.8, 0.7], [0.3, 0.6, 0.9]],
+        mat_ambient=0.9,
+        mat_diffuse=0.8,
+        mat_specular=0.7,
+        shininess=12,
+    )
+    L, V = rand_vectors(rng, (n, 2)), rand_vectors(rng, (n,))
+    tex = rng.integers(0, 256, (n, 3))
+    _, out, _ = run_and_check(
+        unit, cfg, L, V, texel=tex, valid_prob=1.0, ready_prob=1.0, settle=0
+    )
+    assert np.all(out["diffuse"] > 0)  # the ambient term (first product) is in
+
+
+@pytest.mark.parametrize("specular", ["phong", "blinn"])
+def test_multiplier_budget_two_lights(specular):
+    """Issue 8's budget: the top's lighting unit (2 lights) in at most 80 MULT18X18D (the
+    Yosys count equals this one: every multiply is one DSP)."""
+    unit = LightingUnit(2, specular)
+    assert unit.multipliers <= 80, unit.multipliers  # phong 66, blinn 75
 
 
 def test_bad_parameters_raise():

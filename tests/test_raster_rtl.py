@@ -253,3 +253,37 @@ def test_cycle_model_jump_is_the_rtl_lookahead():
     assert LOOKAHEAD[-1] + 1 == MAX_JUMP
     # every look-ahead of every pixel a step reaches is kept (no adder before a decision)
     assert all((1 << s) + c in OFFSETS for s in range(len(LOOKAHEAD)) for c in LOOKAHEAD)
+
+
+def test_timing_helpers_mean_what_they_say():
+    """The pieces that keep adders and comparators out of the walker's decision: the
+    carry-free compare equals ``>`` for every 13-bit value, the registered thresholds are
+    every question a candidate step asks, and each buffer edge value is one add."""
+    from amaranth.hdl import Module, Signal
+    from amaranth.sim import Simulator
+
+    from hdl.raster import LOOKAHEAD, OFFSETS, THRESHOLDS, _greater, _naf_digits, _offset_plan
+
+    consts = sorted({t + (1 << s) for t in THRESHOLDS for s in range(len(LOOKAHEAD))})
+    m = Module()
+    v = Signal(13)
+    outs = [Signal(name=f"gt{c}") for c in consts]
+    m.d.comb += [o.eq(_greater(v, c)) for o, c in zip(outs, consts)]
+    sim = Simulator(m)
+    bad = []
+
+    async def bench(ctx):
+        for value in list(range(64)) + [255, 256, 4095, 4096, 8191]:
+            ctx.set(v, value)
+            for o, c in zip(outs, consts):
+                if ctx.get(o) != (value > c):
+                    bad.append((value, c))
+
+    sim.add_testbench(bench)
+    sim.run()
+    assert not bad
+    n = len(LOOKAHEAD)
+    assert set(THRESHOLDS) == {(1 << k) + (1 << s) for k in range(n) for s in range(n)}
+    for d in OFFSETS:
+        base, k = _offset_plan(d)
+        assert base + k == d and base in (0, 1) and _naf_digits(k) <= 2

@@ -77,7 +77,9 @@ def test_rtl_full_rate_and_latency(texture):
     )
     run = run_streams(dut, {"i": pack(sample_request_layout(4), {"u": u, "v": v})}, {"o": 50})
     oc, ic = run.out_cycles["o"], run.in_cycles["i"]
-    assert oc[-1] - oc[0] == 49 and oc[0] - ic[0] == dut.latency == 2 + decoder_latency("nvidia") + 3 + 3
+    # coordinates, block read, decode, the blend's two 3-level adder trees (F = 4)
+    assert oc[-1] - oc[0] == 49
+    assert oc[0] - ic[0] == dut.latency == 2 + decoder_latency("nvidia") + 3 + 3
     want = sampler_int.sample(blocks, w, h, u, v, mode="nvidia")
     assert np.array_equal(texels_from_words(run.outputs["o"]), want)
 

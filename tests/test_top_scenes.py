@@ -178,30 +178,42 @@ def test_four_pipes_take_fewer_cycles():
     assert four.counters["active_cycles"] < 0.6 * one.counters["active_cycles"]
 
 
+def _overlap_run(buffers: int, size=(8, 6)):
+    from sim.scene_driver import plan_hw_scene
+
+    scene = load_scene("gouraud_fan", size=size, aa="rgss4")
+    mem = MemoryConfig(latency=(1, 6), words_per_clock=1.5, stall_prob=0.1, seed=2)
+    plan = plan_hw_scene(scene, color_buffers=buffers)
+    assert plan.layout.accum_wpp == 1 and plan.config.accum_max_weight == 16
+    assert (plan.layout.color_base2 is not None) == (buffers == 2)
+    frame, memory, counters = run_fixed_scene(plan)
+    run = rp.run_scene(plan, memory=mem, valid_prob=0.7, seed=buffers)
+    _assert_same(run, frame, memory)
+    return plan, frame, counters, run.counters
+
+
 def test_passes_overlap_the_accumulation_fills_clear_pysim():
     """rgss4 on the Gouraud top (weight 16 build): fills clear each pass (Z16 two pixels a
     word, the background), pass k+1 draws into the other colour buffer while the
-    accumulation unit reads pass k, sums are one packed word a pixel. With one colour
-    buffer the top holds the draws (and the colour fill) of pass k+1 until the
-    accumulation of pass k has read it: the same memory, byte for byte."""
-    from sim.scene_driver import plan_hw_scene
-
-    scene = load_scene("gouraud_fan", size=(12, 8), aa="rgss4")
-    mem = MemoryConfig(latency=(1, 6), words_per_clock=1.5, stall_prob=0.1, seed=2)
-    runs = {}
-    for buffers in (2, 1):
-        plan = plan_hw_scene(scene, color_buffers=buffers)
-        assert plan.layout.accum_wpp == 1 and plan.config.accum_max_weight == 16
-        assert (plan.layout.color_base2 is not None) == (buffers == 2)
-        frame, memory, _ = run_fixed_scene(plan)
-        run = rp.run_scene(plan, memory=mem, valid_prob=0.7, seed=buffers)
-        _assert_same(run, frame, memory)
-        runs[buffers] = (frame, run.counters)
-    assert np.array_equal(runs[1][0], runs[2][0])
-    c = runs[2][1]
-    px = 12 * 8
-    assert c["mem_fill_writes"] == 4 * (px // 2 + px)  # no clear quad: fills only
-    assert c["fragments"] < 4 * px  # the scene's own fragments only
+    accumulation unit reads pass k, sums are one packed word a pixel; RTL == model (frame
+    and memory) under command gaps and a memory with random latency and stalls."""
+    plan, _, fixed, c = _overlap_run(2)
+    px = 8 * 6
+    assert c["mem_fill_writes"] == 4 * (px // 2 + px)  # the clears: fills only
+    # no clear quads: the draws hold the scene's triangles only (some cut in two)
+    assert sum(len(it.cmds) for it in plan.items if it.kind == "draw") == plan.triangles
+    assert c["fragments"] == fixed["fragments"]
     assert c["mem_accum_writes"] == 4 * px + px  # LOAD / 3 ACCUMULATE one word, RESOLVE
-    assert c["accum_busy"] + c["raster_busy"] > c["active_cycles"]  # they overlapped
-    assert runs[1][1]["draw_wait_cycles"] > 0  # the interlock held the draws
+    assert c["accum_overlap_cycles"] > 0.2 * c["accum_busy"]  # beside the next pass's draws
+
+
+@pytest.mark.slow
+def test_one_colour_buffer_waits_for_the_accumulation_pysim():
+    """With one colour buffer the top holds the draws and the colour fill of pass k+1
+    until the accumulation of pass k has read it: the same frame and memory as the
+    model, and the same frame as with two buffers."""
+    _, frame1, _, c = _overlap_run(1)
+    _, frame2, _, _ = _overlap_run(2)
+    assert np.array_equal(frame1, frame2)
+    assert c["draw_wait_cycles"] > 0  # the interlock held the draws
+    assert c["accum_overlap_cycles"] == 0
