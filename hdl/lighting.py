@@ -191,18 +191,22 @@ class LightingUnit(wiring.Component):
     ``regs``: :func:`config_layout`, held constant while fragments flow: ``ambient``
     Iamb and ``light_rgb[k]`` IL_k unsigned 2.12; ``mat_ambient`` rA, ``mat_diffuse``
     rd, ``mat_specular`` rs unsigned 1.12; ``shininess`` h 1..255; ``strength`` unsigned
-    8.8. The per-draw products rA*Iamb, rd*IL_k, rs*IL_k are formed in two free-running
-    register stages, so the registers must be stable 2 clocks before the first fragment
-    of a draw is accepted.
+    8.8. The per-draw products rA*Iamb, rd*IL_k, rs*IL_k are formed in turn on one
+    free-running, time-shared multiplier and are fresh :attr:`coefficient_refresh`
+    clocks (3 + 6K + 5) after a change, before the first fragment accepted at the
+    change needs them; ``shininess`` and ``strength`` travel with each fragment. So the
+    registers need only be stable from a draw's first fragment to its last.
 
-    Latency :attr:`latency` clocks, 2 lights: ``phong`` 57 (height source 61), ``blinn``
-    73, ``seed`` 51 (one clock less with 1 light, one more with 4); throughput one
+    Latency :attr:`latency` clocks, 2 lights: ``phong`` 77 (height source 82), ``blinn``
+    94, ``seed`` 69 (1 light: 74 / 91 / 66; 4 lights: 82 / 99 / 74); throughput one
     fragment per clock (:class:`hdl.pipe.PipeCtrl`, globally stalled). Every multiply has
-    its operands and its product registered and is at most 18x18 (signed x signed or
-    unsigned x unsigned, an unsigned operand against a signed one at most 17 bits): one
-    MULT18X18D each on ECP5; every other stage holds at most one carry chain (one add, or
-    one compare-and-clamp). Each renormalizer holds two 1024-entry tables, rsqrt and its
-    rounded square (two block RAMs). Multiplier count: :attr:`multipliers`.
+    a register of its own on each operand (feeding only that multiplier) and a registered
+    product, and is at most 18x18 (signed x signed or unsigned x unsigned, an unsigned
+    operand against a signed one at most 17 bits): one MULT18X18D each on ECP5; every
+    other stage holds at most one carry chain (one add, or one compare-and-clamp); no
+    internal signal is wider than 64 bits. Tables (block RAMs, 1024 x 36 bits each: two
+    DP16KD): one per renormalizer (rsqrt base and slope), two per light's power (log2,
+    exp2). Multipliers :attr:`multipliers`, 2 lights: phong 66, blinn 75, seed 61.
     """
 
     def __init__(
@@ -318,9 +322,8 @@ class LightingUnit(wiring.Component):
             f"{name}_gs",
         )
         gd = st.reg(unsigned(14), lambda p: (p + (1 << (rb - 1))) >> rb, gs, name=f"{name}_gd")
-        gq = st.reg(
-            None, lambda b_, d: b_ - d, _at(grom, grom.value[: li.RSQRT_FRAC]), gd, name=f"{name}_gq"
-        )
+        gbase = _at(grom, grom.value[: li.RSQRT_FRAC])
+        gq = st.reg(None, lambda b_, d: b_ - d, gbase, gd, name=f"{name}_gq")
         # g - 1/2 rounded to 0.18, then clipped: two stages
         sh = li.RSQRT_FRAC - 18
         gr = st.reg(None, lambda x: (x + (1 << (sh - 1))) >> sh, gq, name=f"{name}_gr")
@@ -387,7 +390,10 @@ class LightingUnit(wiring.Component):
         )
         lrom = st.reg(None, lambda d: d, lrom, name=f"{name}_logd")  # block RAM out register
         lstep = self._mul(
-            st, unsigned(19), _at(lrom, lrom.value[li.LOG_FRAC :]), _at(mant, mant.value[:6]),
+            st,
+            unsigned(19),
+            _at(lrom, lrom.value[li.LOG_FRAC :]),
+            _at(mant, mant.value[:6]),
             f"{name}_lstep",
         )
         lfrac = st.reg(unsigned(13), lambda p: (p + 32) >> 6, lstep, name=f"{name}_lfrac")

@@ -105,14 +105,15 @@ class TexCoordUnit(wiring.Component):
     (512 x 77 bits) and log2(m) ROM (1024 x 12) reads; 3 the ROM outputs registered
     (a block RAM's clock-to-output delay leaves no time for logic), ``d**2``, the four
     mantissa squares, per-TMU exponents; 4 the reciprocal's multiplier operands registered
-    again next to their DSPs, the q LOD term, per-pair alignment shifts; 5 the
-    reciprocal's four products, per-pair sums and normalization; 6 reciprocal partial
-    sums, per-TMU max of the pairs and its log2 ROM (256 x 12) read; 7 the reciprocal
-    (two copies per coordinate), the log2 ROM output registered; 8 the four partial
-    products of ``U*r`` per coordinate, the LOD sum; 9 the middle products summed, the LOD
-    rounding and clamp; 10 the final add with rounding and saturation (the LOD waits a
-    clock). 17 multipliers, each with operands of at most 18 bits, a register of its own
-    behind each operand bit and a register behind it (one ECP5 MULT18X18D each).
+    again next to their DSPs, the q LOD term, per pair the larger square and the shift
+    amount; 5 the reciprocal's four products, the per-pair alignment shifts; 6 reciprocal
+    partial sums, per-pair sums normalized to (key, index); 7 the reciprocal (two copies
+    per coordinate), per-TMU max of the pairs and its log2 ROM (256 x 12) read; 8 the four
+    partial products of ``U*r`` per coordinate, the log2 ROM output registered; 9 the
+    middle products summed, the LOD sum; 10 the final add with rounding and saturation,
+    the LOD rounding and clamp. 17 multipliers, each with operands of at most 18 bits, a
+    register of its own behind each operand bit and a register behind it (one ECP5
+    MULT18X18D each).
     """
 
     LATENCY = 10

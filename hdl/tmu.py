@@ -605,7 +605,11 @@ class TextureUnit(wiring.Component):
             m.d.sync += resp_cnt.eq(Mux(line_done, 0, resp_cnt + 1))
         with m.If(line_done):
             m.d.sync += fills_done.eq(fills_done + 1)
-        m.d.sync += outstanding.eq(outstanding + issue - line_done)
+        # the lookup side sees a line written one clock late (line_written): the readiness
+        # below then starts from a register, not from the response's compare chain
+        line_written = Signal()
+        m.d.sync += line_written.eq(line_done)
+        m.d.sync += outstanding.eq(outstanding + issue - line_written)
         fill_busy = Signal()
         m.d.comb += fill_busy.eq(outstanding != 0)
 
@@ -639,8 +643,8 @@ class TextureUnit(wiring.Component):
             m.d.comb += wait_next.eq(
                 Mux(
                     push & (q_wr == e),
-                    outstanding - line_done,
-                    q_wait[e] - (line_done & (q_wait[e] != 0)),
+                    outstanding - line_written,
+                    q_wait[e] - (line_written & (q_wait[e] != 0)),
                 )
             )
             m.d.sync += [q_wait[e].eq(wait_next), q_ready[e].eq(wait_next == 0)]

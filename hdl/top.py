@@ -200,10 +200,13 @@ FILL_RUNS = 2
 def fill_command_layout(addr_bits: int = 24) -> data.StructLayout:
     """A fill: :data:`FILL_RUNS` runs in order, run ``k``: ``words<k>`` 32-bit words of
     ``value<k>`` from word address ``base<k>`` (byte mask 0b1111); ``words`` 0 writes
-    nothing."""
+    nothing. ``ahead`` (1 bit): the fill is for buffers of a later pass (the driver's
+    promise: no draw before the next accumulation command uses them), so it runs beside
+    the draws; the next accumulation command waits for it."""
     fields = {}
     for k in range(FILL_RUNS):
         fields.update({f"base{k}": addr_bits, f"words{k}": addr_bits, f"value{k}": 32})
+    fields["ahead"] = 1
     return data.StructLayout(fields)
 
 
@@ -531,49 +534,40 @@ class AcceleratorTop(wiring.Component):
         m.d.comb += drained.eq(frags_drained & accum_idle & fill_idle)
 
         # ---- front end
-        # Every unit writes or reads whole buffers named by a base address; the front end
-        # holds a command only while a running one uses the same buffer (the driver keeps
-        # buffers apart, so equal bases are the hazards):
         # - register writes wait for the fragment path to drain (state changes between
         #   draws); not for the accumulation or fill unit (the accumulation unit latches
         #   its registers when it takes a command, a fill carries its values);
         # - an accumulation command waits for the fragment path (it reads what the pass
-        #   wrote) and for a running fill of its source buffer;
-        # - a fill waits for the fragment path only if it fills the depth or colour buffer
-        #   draws use now (COLOR_BASE / DEPTH_BASE; they change only between drained
-        #   draws), and for the running accumulation if it fills that command's source;
-        # - a draw waits for a running fill of its depth or colour buffer and for the
-        #   running accumulation if that reads its colour buffer.
-        # So with two colour and two depth buffers in turn (the driver), pass k+1's buffers
+        #   wrote) and for any fill (the next pass's buffers are ready when it starts);
+        # - a fill waits for the fragment path (it clears what draws use), unless it is
+        #   ``ahead`` (for a later pass's buffers), and, if a run starts at the source
+        #   buffer of the running accumulation command, for that command;
+        # - a draw waits for a running fill that is not ``ahead`` and, if the running
+        #   accumulation command reads its colour buffer (COLOR_BASE), for that command.
+        # So with two depth and colour buffers in turn (the driver), pass k+1's buffers
         # are filled while pass k draws, and pass k+1 draws beside the accumulation of k.
+        # The buffer checks compare start addresses: the driver's buffers (and, with
+        # pipes, its bands: fills and accumulation commands cut at the same rows) are
+        # disjoint or start together.
         cmd = self.cmd.payload
         is_draw = cmd.op == OP_DRAW
         is_reg = cmd.op == OP_REG
         is_acc = cmd.op == OP_ACCUM
         is_fill = cmd.op == OP_FILL
-        A = self.addr_bits
-        acc_src = Signal(A)  # the running accumulation command's source buffer
-        fill_bases = [Signal(A, name=f"fill_base{k}") for k in range(FILL_RUNS)]
+        acc_src = Signal(self.addr_bits)  # the running accumulation command's source buffer
+        fill_ahead = Signal()  # the running fill is for a later pass
 
         def acc_reads(base):
             if not cfg.accum:
                 return Const(0)
             return acc.busy & (acc_src == base)
 
-        def fill_writes(base):
-            if not cfg.fill:
-                return Const(0)
-            return fill.busy & Cat(*[b == base for b in fill_bases]).any()
-
         if cfg.accum:
             with m.If(acc.cmd.valid & acc.cmd.ready):
                 m.d.sync += acc_src.eq(acc.cfg.src_base)
+        fill_holds_draws = (fill.busy & ~fill_ahead) if cfg.fill else Const(0)
         draw_ok = Signal()
-        m.d.comb += draw_ok.eq(
-            ~fill_writes(top_regs.color_base)
-            & ~fill_writes(top_regs.depth_base)
-            & ~acc_reads(top_regs.color_base)
-        )
+        m.d.comb += draw_ok.eq(~fill_holds_draws & ~acc_reads(top_regs.color_base))
         m.d.comb += [
             rast.cmd.valid.eq(self.cmd.valid & is_draw & draw_ok),
             rast.cmd.payload.eq(cmd.arg.tri),
@@ -581,7 +575,7 @@ class AcceleratorTop(wiring.Component):
         if cfg.accum:
             acc_go = Signal()
             m.d.comb += [
-                acc_go.eq(frags_drained & ~fill_writes(acc.cfg.src_base)),
+                acc_go.eq(frags_drained & fill_idle),
                 acc.cmd.valid.eq(self.cmd.valid & is_acc & acc_go),
                 acc.cmd.payload.eq(cmd.arg.accum),
             ]
@@ -591,17 +585,14 @@ class AcceleratorTop(wiring.Component):
         if cfg.fill:
             fc = cmd.arg.fill
             runs = [fc[f"base{k}"] for k in range(FILL_RUNS)]
-            in_use = Cat(
-                *[(b == top_regs.color_base) | (b == top_regs.depth_base) for b in runs]
-            ).any()
             fill_go = Signal()
             m.d.comb += [
-                fill_go.eq((frags_drained | ~in_use) & ~Cat(*[acc_reads(b) for b in runs]).any()),
+                fill_go.eq((frags_drained | fc.ahead) & ~Cat(*[acc_reads(b) for b in runs]).any()),
                 fill.cmd.valid.eq(self.cmd.valid & is_fill & fill_go),
                 fill.cmd.payload.eq(fc),
             ]
             with m.If(fill.cmd.valid & fill.cmd.ready):
-                m.d.sync += [fb.eq(b) for fb, b in zip(fill_bases, runs)]
+                m.d.sync += fill_ahead.eq(fc.ahead)
             fill_ready = fill.cmd.ready & fill_go
         else:
             fill_ready = 1

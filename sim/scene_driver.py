@@ -404,14 +404,17 @@ class FillRun:
 @dataclass(frozen=True)
 class Fill:
     """A fill unit command (:class:`hdl.top.FillUnit`): its runs (:class:`FillRun`, at
-    most :data:`hdl.top.FILL_RUNS`) in order."""
+    most :data:`hdl.top.FILL_RUNS`) in order; ``ahead``: for a later pass's buffers (the
+    top runs it beside the draws, see :func:`hdl.top.fill_command_layout`)."""
 
     runs: tuple
+    ahead: bool = False
 
     def rows(self, y0: int, y1: int) -> Fill:
         """The same fill cut to pass rows y0..y1-1 (words shared with a neighbour band
         included)."""
-        return Fill(tuple(replace(r, y0=y0, y1=min(y1, r.rows)) for r in self.runs))
+        runs = tuple(replace(r, y0=y0, y1=min(y1, r.rows)) for r in self.runs)
+        return replace(self, runs=runs)
 
 
 @dataclass
@@ -699,7 +702,10 @@ def _pass_order(passes, fill: bool, double: bool) -> list:
             out += clear
         if k + 1 < len(passes):
             head, tail = _split_body(body, MID_PASS_FILL)
-            nxt = [replace(it, pass_index=k) for it in passes[k + 1][0]]
+            nxt = [
+                replace(it, pass_index=k, fill=replace(it.fill, ahead=True))
+                for it in passes[k + 1][0]
+            ]
             out += head + nxt + tail
         else:
             out += body
@@ -917,7 +923,7 @@ def _fill_word(fill: Fill) -> int:
             f"driver: a fill of {len(fill.runs)} runs; the fill unit takes {FILL_RUNS}"
         )
     f = fill_command_layout().members  # fields from the LSB, in order
-    vals = {}
+    vals = {"ahead": int(fill.ahead)}
     for k, run in enumerate(fill.runs):
         base, count = run.words()
         vals.update({f"base{k}": base, f"words{k}": count, f"value{k}": run.value})

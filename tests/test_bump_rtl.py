@@ -189,9 +189,7 @@ def test_registers_need_no_settling_time():
     )
     L, V = rand_vectors(rng, (n, 2)), rand_vectors(rng, (n,))
     tex = rng.integers(0, 256, (n, 3))
-    _, out, _ = run_and_check(
-        unit, cfg, L, V, texel=tex, valid_prob=1.0, ready_prob=1.0, settle=0
-    )
+    _, out, _ = run_and_check(unit, cfg, L, V, texel=tex, valid_prob=1.0, ready_prob=1.0, settle=0)
     assert np.all(out["diffuse"] > 0)  # the ambient term (first product) is in
 
 
@@ -199,7 +197,7 @@ def test_registers_need_no_settling_time():
 def test_multiplier_budget_two_lights(specular):
     """Issue 8's budget: the top's lighting unit (2 lights) in at most 80 MULT18X18D (the
     Yosys count equals this one: every multiply is one DSP)."""
-    unit = LightingUnit(2, specular)
+    unit = unit_for(2, specular)  # shared with the simulation tests
     assert unit.multipliers <= 80, unit.multipliers  # phong 66, blinn 75
 
 

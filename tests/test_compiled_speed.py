@@ -66,8 +66,10 @@ endmodule
 
 def test_bad_verilog_form_is_named(monkeypatch):
     monkeypatch.setenv("AKCEL_ENGINE_VERILOG", "fast")
+    pipe = AddPipe()
+    pipe._MustUse__silence = True  # refused before it is elaborated
     with pytest.raises(AkcelError, match="AKCEL_ENGINE_VERILOG='fast'.*'opt' or 'amaranth'"):
-        compile_component(AddPipe(), "addpipe_form")
+        compile_component(pipe, "addpipe_form")
     monkeypatch.setenv("AKCEL_ENGINE_VERILOG", "opt")
     # waveform builds keep Amaranth's export (every signal under its own name)
     assert compiled._engine_verilog_form(trace=True) == "amaranth"

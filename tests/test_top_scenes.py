@@ -217,3 +217,20 @@ def test_one_colour_buffer_waits_for_the_accumulation_pysim():
     assert np.array_equal(frame1, frame2)
     assert c["draw_wait_cycles"] > 0  # the interlock held the draws
     assert c["accum_overlap_cycles"] == 0
+
+
+@pytest.mark.slow
+def test_two_pipes_fills_and_overlap_pysim():
+    """pipes=2 with fills cut into each pipe's bands, two buffers and packed sums: every
+    pipe's whole memory equals the model of that pipe's items, the frame the one-pipe
+    frame."""
+    from sim.scene_driver import _run_fixed_items, plan_hw_scene
+
+    scene = load_scene("gouraud_fan", size=(12, 16), aa="rgss4")
+    one, _, _ = run_fixed_scene(plan_hw_scene(scene))
+    plan = plan_hw_scene(scene, pipes=2)
+    run = rp.run_scene(plan, memory=BoardMemoryConfig(latency=5))
+    assert np.array_equal(run.frame, one)
+    for k, items in enumerate(plan.pipe_items):
+        _, memory, _ = _run_fixed_items(plan, items)
+        assert np.array_equal(run.memories[k][: memory.size], memory), k
