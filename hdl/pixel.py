@@ -457,17 +457,36 @@ class PixelEngine(wiring.Component):
 
         # ---- pop: the oldest entry once its read data is back -----------------------
         h = head_entry
-        m.d.comb += r_in.valid.eq(q_any & (~h.need_zr | zresp.r_rdy) & (~h.need_cr | cresp.r_rdy))
+        # The head entry's two need bits as registers (the queue RAM's read behind the pop
+        # decision was a 7-level path): a copy of every entry's need bits in flip-flops,
+        # written like the RAM (the free slot at the write pointer, every clock), and the
+        # head's loaded a clock ahead: the next entry's on a pop, the issuing fragment's
+        # when it becomes the head at once (queue empty, or one entry that pops).
+        need_copy = [[Signal(name=f"q_need_{port}{k}") for k in range(n)] for port in ("zr", "cr")]
+        head_need = [Signal(name="head_need_zr"), Signal(name="head_need_cr")]
+        q_rptr_next = Signal(range(n), init=1 % n)  # q_rptr + 1, a register
+        q_single = Signal()  # q_level == 1
+        m.d.comb += q_single.eq(q_level == 1)
         pop = Signal()
+        for copies, head, cand_bit in zip(need_copy, head_need, (need_zr, need_cr)):
+            for k in range(n):
+                with m.If(q_room & (q_wptr == k)):
+                    m.d.sync += copies[k].eq(cand_bit)
+            ahead = Array(copies)[q_rptr_next]
+            m.d.sync += head.eq(
+                Mux(pop, Mux(q_single, cand_bit, ahead), Mux(q_any, head, cand_bit))
+            )
+        hn_zr, hn_cr = head_need
+        m.d.comb += r_in.valid.eq(q_any & (~hn_zr | zresp.r_rdy) & (~hn_cr | cresp.r_rdy))
         m.d.comb += [
             pop.eq(r_in.valid & r_in.ready),
-            zresp.r_en.eq(pop & h.need_zr),
-            cresp.r_en.eq(pop & h.need_cr),
+            zresp.r_en.eq(pop & hn_zr),
+            cresp.r_en.eq(pop & hn_cr),
         ]
         with m.If(issue):
             m.d.sync += q_wptr.eq(q_wptr + 1)
         with m.If(pop):
-            m.d.sync += q_rptr.eq(q_rptr + 1)
+            m.d.sync += [q_rptr.eq(q_rptr_next), q_rptr_next.eq(q_rptr_next + 1)]
         with m.If(issue & ~pop):
             m.d.sync += [q_level.eq(q_level + 1), q_room.eq(q_level != n - 1), q_any.eq(1)]
         with m.Elif(pop & ~issue):

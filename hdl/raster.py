@@ -258,8 +258,7 @@ class Rasterizer(wiring.Component):
         # for every state the walker could move to, then selected by the move it made.
         # d_stay and d_step exist once per register group (COPIES: the walker's own
         # registers, then each edge's values): the same bits, each copy's selects driving
-        # only its group, so no select fans out to the whole walker. A copy's next value
-        # is picked by its own selects, so the copies are no identical logic to merge.
+        # only its group, so no select fans out to the whole walker.
         d_inside = Signal()  # the pixel at x is covered: emit it
         d_stay = [Signal(name=f"d_stay_{g}") for g in COPIES]  # the next pixel is in this row
         d_step = [[Signal(name=f"d_step{1 << k}_{g}") for k in range(nk)] for g in COPIES]
@@ -331,14 +330,27 @@ class Rasterizer(wiring.Component):
                 acc = acc | Mux(sel, v.as_unsigned(), 0)
             return acc
 
+        # the next decision, picked once by the walker copy's selects (they drive only the
+        # walker's position and flags, so the decision loop stays local); every copy loads
+        # it under its own clock enable (so the copies are no identical cells to merge),
+        # and only the datapath of its group sees that copy's selects
+        dec = [(sl, cand_step[s]) for s, sl in enumerate(sel_step[0])]
+        dec += [(sel_row[0], cand_row), (sel_load[0], cand_load)]
+        next_inside = Signal()
+        next_stay = Signal()
+        next_step = [Signal(name=f"next_step{1 << k}") for k in range(nk)]
+        m.d.comb += [
+            next_inside.eq(pick([(sl, x[0]) for sl, x in dec])),
+            next_stay.eq(pick([(sl, x[1]) for sl, x in dec])),
+        ]
+        m.d.comb += [next_step[k].eq(pick([(sl, x[2][k]) for sl, x in dec])) for k in range(nk)]
+
         def decisions(c):
-            """The next d_stay, d_step of copy c, and d_inside (copy 0), picked by c's selects."""
-            dec = [(sl, cand_step[s]) for s, sl in enumerate(sel_step[c])]
-            dec += [(sel_row[c], cand_row), (sel_load[c], cand_load)]
-            out = [d_stay[c].eq(pick([(sl, x[1]) for sl, x in dec]))]
-            out += [d_step[c][k].eq(pick([(sl, x[2][k]) for sl, x in dec])) for k in range(nk)]
+            """Copy c of the decision registers (and d_inside with copy 0) loads the next."""
+            out = [d_stay[c].eq(next_stay)]
+            out += [d_step[c][k].eq(next_step[k]) for k in range(nk)]
             if c == 0:
-                out.append(d_inside.eq(pick([(sl, x[0]) for sl, x in dec])))
+                out.append(d_inside.eq(next_inside))
             return out
 
         steps = list(zip(sel_step[0], range(nk)))

@@ -98,25 +98,25 @@ class TexCoordUnit(wiring.Component):
     ``busy_cycles``, ``stall_cycles``, ``idle_cycles`` (``Out(32)``): clocks with items
     inside and moving, with ``o.valid`` high and ``o.ready`` low, with no item inside.
 
-    Latency 10 clocks, throughput one fragment per clock (:class:`hdl.pipe.PipeCtrl`,
+    Latency 11 clocks, throughput one fragment per clock (:class:`hdl.pipe.PipeCtrl`,
     globally stalled). Stages: 1 leading-zero counts (q, the redundant sign bits of uq /
     vq, the four derivative magnitudes); 2 normalizing shifts (q's mantissa, the
-    ``(uq << s) >> 8`` windows, 12-bit derivative mantissas) and the coefficient ROM
-    (512 x 77 bits) and log2(m) ROM (1024 x 12) reads; 3 the ROM outputs registered
-    (a block RAM's clock-to-output delay leaves no time for logic), ``d**2``, the four
-    mantissa squares, per-TMU exponents; 4 the reciprocal's multiplier operands registered
-    again next to their DSPs, the q LOD term, per pair the larger square and the shift
-    amount; 5 the reciprocal's four products, the per-pair alignment shifts; 6 reciprocal
-    partial sums, per-pair sums normalized to (key, index); 7 the reciprocal (two copies
-    per coordinate), per-TMU max of the pairs and its log2 ROM (256 x 12) read; 8 the four
-    partial products of ``U*r`` per coordinate, the log2 ROM output registered; 9 the
-    middle products summed, the LOD sum; 10 the final add with rounding and saturation,
-    the LOD rounding and clamp. 17 multipliers, each with operands of at most 18 bits, a
-    register of its own behind each operand bit and a register behind it (one ECP5
-    MULT18X18D each).
+    ``(uq << s) >> 8`` windows, 12-bit derivative mantissas); 3 the coefficient ROM
+    (512 x 77 bits) and log2(m) ROM (1024 x 12) reads from stage 2's registers, ``d**2``,
+    the four mantissa squares, per-TMU exponents; 4 the ROM outputs registered (a block
+    RAM's clock-to-output delay leaves no time for logic), per pair the larger square and
+    the shift amount; 5 the reciprocal's multiplier operands registered again next to
+    their DSPs, the q LOD term, the per-pair alignment shifts; 6 the reciprocal's four
+    products, per-pair sums normalized to (key, index); 7 reciprocal partial sums, per-TMU
+    max of the pairs and its log2 ROM (256 x 12) read; 8 the reciprocal (two copies per
+    coordinate), the log2 ROM output registered; 9 the four partial products of ``U*r``
+    per coordinate, the LOD sum; 10 the middle products summed, the LOD rounding and
+    clamp; 11 the final add with rounding and saturation (the LOD waits a clock). 17
+    multipliers, each with operands of at most 18 bits, a register of its own behind each
+    operand bit and a register behind it (one ECP5 MULT18X18D each).
     """
 
-    LATENCY = 10
+    LATENCY = 11
 
     def __init__(self, n_tmus: int = 2, tag_width: int = 0):
         try:
@@ -210,13 +210,7 @@ class TexCoordUnit(wiring.Component):
         s2_p = {n: reg(6, f"s2_p_{n}") for n in names}
         s2_zero = {n: reg(1, f"s2_zero_{n}") for n in names}
         normalized = Signal(39, name="q_normalized")  # leading one at bit 38
-        m.d.comb += [
-            normalized.eq((s1_q << s1_s)[:39]),
-            # the ROMs read here and their outputs go straight into registers in stage 3:
-            # a block RAM's clock-to-output delay leaves no room for logic behind it
-            recip_rd.addr.eq(normalized[38 - ti.RECIP_SEG_BITS : 38]),
-            log_q_rd.addr.eq(normalized[38 - ti.LOG_Q_BITS : 38]),
-        ]
+        m.d.comb += normalized.eq((s1_q << s1_s)[:39])
         # d's top bits once more, for d**2 alone (one register per multiplier operand)
         s2_dsq_op = twin_register(17, "s2_dsq_op")
         load += [
@@ -239,14 +233,12 @@ class TexCoordUnit(wiring.Component):
             ]
         s2_ok = delay(m, ctl, s1_ok, 1, "ok1")
 
-        # ---- stage 3: ROM outputs registered, d**2, mantissa squares, per-TMU exponents
-        s3_c0, s3_a1, s3_c2 = reg(34, "s3_c0"), reg(26, "s3_a1"), reg(17, "s3_c2")
-        s3_tq = reg(ti.LOG_FRAC, "s3_tq")
-        load += [
-            s3_c0.eq(recip_rd.data[:34]),
-            s3_a1.eq(recip_rd.data[34:60]),
-            s3_c2.eq(recip_rd.data[60:77]),
-            s3_tq.eq(log_q_rd.data),
+        # ---- stage 3: ROM reads, d**2, mantissa squares, per-TMU exponents
+        m.d.comb += [
+            # the ROMs read here, addressed from registers (the normalizing shifter in front
+            # of the block RAM's address setup was a critical path)
+            recip_rd.addr.eq(s2_mfrac[38 - ti.RECIP_SEG_BITS : 38]),
+            log_q_rd.addr.eq(s2_mfrac[38 - ti.LOG_Q_BITS : 38]),
         ]
         s3_dh = reg(17, "s3_dh")
         s3_dl = reg(8, "s3_dl")
@@ -278,32 +270,19 @@ class TexCoordUnit(wiring.Component):
         s3_s = delay(m, ctl, s2_s, 1, "s2")
         s3_zero = {n: delay(m, ctl, s2_zero[n], 1, f"zero2_{n}") for n in names}
 
-        # ---- stage 4: the reciprocal's multiplier operands once more, one register per
-        # operand bit and multiplier: the ROM's block RAM and the DSPs sit far apart, and
-        # one register between them left 2 ns of routing on each side of it. q's LOD
-        # term, pair alignment.
-        s4_a1 = reg(26, "s4_a1")  # bits 17..25 -> a1_hi * d_hi, bits 0..16 -> a1_lo * d_hi
-        s4_a1_p3 = twin_register(11, "s4_a1_p3")  # a1's bits 15..25 -> a1 * d_lo
-        s4_dh = reg(17, "s4_dh")
-        s4_dh2 = twin_register(17, "s4_dh2")
-        s4_dl, s4_c2, s4_dsq = reg(8, "s4_dl"), reg(17, "s4_c2"), reg(17, "s4_dsq")
-        s4_qy = reg(signed(22), "s4_qy")
-        s4_pair = {}  # (tmu, pair) -> (big, small_shifted, g_big, zero)
+        # ---- stage 4: the coefficient and log2(m) ROM outputs registered (a block RAM's
+        # clock-to-output delay leaves no room for logic behind it); per pair the larger
+        # square, the smaller one and its shift amount
+        s4_rom_c0, s4_rom_a1 = reg(34, "s4_rom_c0"), reg(26, "s4_rom_a1")
+        s4_rom_c2, s4_tq = reg(17, "s4_rom_c2"), reg(ti.LOG_FRAC, "s4_tq")
         load += [
-            s4_a1.eq(s3_a1),
-            s4_a1_p3.eq(s3_a1[15:26]),
-            s4_dh.eq(s3_dh),
-            s4_dh2.eq(s3_dh),
-            s4_dl.eq(s3_dl),
-            s4_c2.eq(s3_c2),
-            s4_dsq.eq(s3_dsq[17:34]),
-            s4_qy.eq(
-                (s3_s << (ti.LOG_FRAC + 2))
-                - (s3_tq << 2)
-                - (ti.LOD_KEY_BIAS << ti.LOG_FRAC)
-                + (1 << (ti.LOD_SHIFT - 1))
-            ),
+            s4_rom_c0.eq(recip_rd.data[:34]),
+            s4_rom_a1.eq(recip_rd.data[34:60]),
+            s4_rom_c2.eq(recip_rd.data[60:77]),
+            s4_tq.eq(log_q_rd.data),
         ]
+        s4_s = delay(m, ctl, s3_s, 1, "s3")
+        s4_pair = {}  # (tmu, pair) -> (big, small, shift, out of range, g_big, zero)
         for t in tmus:
             for k, (na, nb) in enumerate(pairs):
                 dab, dba = s3_diff[t, k]
@@ -326,17 +305,31 @@ class TexCoordUnit(wiring.Component):
                 ]
                 s4_pair[t, k] = (big, small, sh_by, far, gbig, zp)
 
-        # ---- stage 5: the reciprocal's products; per-pair alignment shift
-        s5_p1 = reg(26, "s5_p1")
-        s5_p2 = reg(34, "s5_p2")
-        s5_p3 = reg(19, "s5_p3")
-        s5_p4 = reg(34, "s5_p4")
-        s5_c0 = delay(m, ctl, s3_c0, 2, "c0")
+        # ---- stage 5: the reciprocal's multiplier operands once more, one register per
+        # operand bit and multiplier (the coefficient block RAM and the DSPs sit far apart:
+        # one register between them left 2 ns of routing on each side of it); q's LOD
+        # term; per-pair alignment shift
+        s5_a1 = reg(26, "s5_a1")  # bits 17..25 -> a1_hi * d_hi, bits 0..16 -> a1_lo * d_hi
+        s5_a1_p3 = twin_register(11, "s5_a1_p3")  # a1's bits 15..25 -> a1 * d_lo
+        s5_dh = reg(17, "s5_dh")
+        s5_dh2 = twin_register(17, "s5_dh2")
+        s5_dl, s5_c2, s5_dsq = reg(8, "s5_dl"), reg(17, "s5_c2"), reg(17, "s5_dsq")
+        s4_dh = delay(m, ctl, s3_dh, 1, "dh")
+        s5_qy = reg(signed(22), "s5_qy")
         load += [
-            s5_p1.eq(s4_a1[17:26] * s4_dh),
-            s5_p2.eq(s4_a1[:17] * s4_dh2),
-            s5_p3.eq(s4_a1_p3 * s4_dl),
-            s5_p4.eq(s4_c2 * s4_dsq),
+            s5_a1.eq(s4_rom_a1),
+            s5_a1_p3.eq(s4_rom_a1[15:26]),
+            s5_dh.eq(s4_dh),
+            s5_dh2.eq(s4_dh),
+            s5_dl.eq(delay(m, ctl, s3_dl, 1, "dl")),
+            s5_c2.eq(s4_rom_c2),
+            s5_dsq.eq(delay(m, ctl, s3_dsq[17:34], 1, "dsq")),
+            s5_qy.eq(
+                (s4_s << (ti.LOG_FRAC + 2))
+                - (s4_tq << 2)
+                - (ti.LOD_KEY_BIAS << ti.LOG_FRAC)
+                + (1 << (ti.LOD_SHIFT - 1))
+            ),
         ]
         s5_pair = {}  # (tmu, pair) -> (big, small_shifted, g_big, zero)
         for t in tmus:
@@ -351,12 +344,17 @@ class TexCoordUnit(wiring.Component):
                     delay(m, ctl, zp, 1, f"z5_{k}_{t}"),
                 )
 
-        # ---- stage 6: reciprocal partial sums; pair sums normalized to (key, index)
-        s6_sa = reg(signed(36), "s6_sa")
-        s6_sb = reg(27, "s6_sb")
+        # ---- stage 6: the reciprocal's products; pair sums normalized to (key, index)
+        s6_p1 = reg(26, "s6_p1")
+        s6_p2 = reg(34, "s6_p2")
+        s6_p3 = reg(19, "s6_p3")
+        s6_p4 = reg(34, "s6_p4")
+        s6_c0 = delay(m, ctl, s4_rom_c0, 2, "c0")
         load += [
-            s6_sa.eq(s5_c0 + (s5_p4 >> 17) - (s5_p3 >> 10)),
-            s6_sb.eq(s5_p1 + (s5_p2 >> 17)),
+            s6_p1.eq(s5_a1[17:26] * s5_dh),
+            s6_p2.eq(s5_a1[:17] * s5_dh2),
+            s6_p3.eq(s5_a1_p3 * s5_dl),
+            s6_p4.eq(s5_c2 * s5_dsq),
         ]
         s6_pair = {}  # (tmu, pair) -> (key, idx, zero)
         for t in tmus:
@@ -384,7 +382,13 @@ class TexCoordUnit(wiring.Component):
                 load += [key.eq((gbig << 1) + kk), ix.eq(idx), z.eq(zp)]
                 s6_pair[t, k] = (key, ix, z)
 
-        # ---- stage 7 (LOD): per TMU the larger footprint and its log2 ROM read
+        # ---- stage 7: reciprocal partial sums; per TMU the larger footprint, log2 ROM read
+        s7_sa = reg(signed(36), "s7_sa")
+        s7_sb = reg(27, "s7_sb")
+        load += [
+            s7_sa.eq(s6_c0 + (s6_p4 >> 17) - (s6_p3 >> 10)),
+            s7_sb.eq(s6_p1 + (s6_p2 >> 17)),
+        ]
         s7_lod = {}  # tmu -> (key, zero, log2 ROM data)
         for t in tmus:
             rom = Memory(
@@ -400,46 +404,46 @@ class TexCoordUnit(wiring.Component):
             m.d.comb += [rd.en.eq(ctl.en), rd.addr.eq(Mux(sel_x, ix, iy))]
             load += [key.eq(Mux(sel_x, kx, ky)), z.eq(zx & zy)]
             s7_lod[t] = (key, z, rd.data)
-        s7_qy = delay(m, ctl, s4_qy, 3, "qy")
+        s7_qy = delay(m, ctl, s5_qy, 2, "qy")
 
-        # ---- stage 7: the reciprocal
+        # ---- stage 8: the reciprocal
         # one copy of r per coordinate halves the fan-out to the multipliers (the two clamp
         # expressions are equivalent but differ in form, so synthesis keeps both copies),
         # and a second copy of each (``twin_register``): every r bit feeds one multiplier
-        s7_r = {c: reg(34, f"s7_r_{c}") for c in "uv"}
-        s7_r2 = {c: twin_register(34, f"s7_r2_{c}") for c in "uv"}
-        r = Signal(signed(37), name="s6_r")
-        m.d.comb += r.eq(s6_sa - s6_sb)
+        s8_r = {c: reg(34, f"s8_r_{c}") for c in "uv"}
+        s8_r2 = {c: twin_register(34, f"s8_r2_{c}") for c in "uv"}
+        r = Signal(signed(37), name="s7_r")
+        m.d.comb += r.eq(s7_sa - s7_sb)
         # clamp to [0, 2**34 - 1] from the top bits alone (no comparator behind the adder)
         r_high = ~r[36] & (r[34] | r[35])
         r_u = Mux(r[36], 0, Mux(r_high, (1 << 34) - 1, r[:34]))
         r_v = Mux(r_high, (1 << 34) - 1, Mux(r[36], 0, r[:34]))
-        load += [s7_r["u"].eq(r_u), s7_r2["u"].eq(r_u), s7_r["v"].eq(r_v), s7_r2["v"].eq(r_v)]
-        s6_ut = {c: delay(m, ctl, s2_ut[c], 4, f"{c}t") for c in "uv"}
-        s7_ut = {c: reg(signed(33), f"s7_{c}t") for c in "uv"}
-        s7_ut2 = {c: twin_register(signed(33), f"s7_{c}t2") for c in "uv"}
+        load += [s8_r["u"].eq(r_u), s8_r2["u"].eq(r_u), s8_r["v"].eq(r_v), s8_r2["v"].eq(r_v)]
+        s7_ut = {c: delay(m, ctl, s2_ut[c], 5, f"{c}t") for c in "uv"}
+        s8_ut = {c: reg(signed(33), f"s8_{c}t") for c in "uv"}
+        s8_ut2 = {c: twin_register(signed(33), f"s8_{c}t2") for c in "uv"}
         for c in "uv":
-            load += [s7_ut[c].eq(s6_ut[c]), s7_ut2[c].eq(s6_ut[c])]
+            load += [s8_ut[c].eq(s7_ut[c]), s8_ut2[c].eq(s7_ut[c])]
 
-        # ---- stage 8: U*r partial products; the log2 ROM output registered
-        s8_prod = {}
+        # ---- stage 8 (LOD): the log2 ROM output registered; stage 9: U*r partial products
+        s9_prod = {}
         s8_lod = {}
         for c in "uv":
             # every operand bit feeds one multiplier: the first copies of U and r go to
             # (a, b2) and (a, b1), the second copies to (b1, c) and (b2, c)
-            u_hi, u2_hi = s7_ut[c][17:33].as_signed(), s7_ut2[c][17:33].as_signed()
-            u_lo, u2_lo = s7_ut[c][:17], s7_ut2[c][:17]
-            r_hi, r2_hi = s7_r[c][17:34], s7_r2[c][17:34]
-            r_lo, r2_lo = s7_r[c][:17], s7_r2[c][:17]
-            a, b1 = reg(signed(34), f"s8_a_{c}"), reg(signed(34), f"s8_b1_{c}")
-            b2, cc = reg(34, f"s8_b2_{c}"), reg(34, f"s8_c_{c}")
+            u_hi, u2_hi = s8_ut[c][17:33].as_signed(), s8_ut2[c][17:33].as_signed()
+            u_lo, u2_lo = s8_ut[c][:17], s8_ut2[c][:17]
+            r_hi, r2_hi = s8_r[c][17:34], s8_r2[c][17:34]
+            r_lo, r2_lo = s8_r[c][:17], s8_r2[c][:17]
+            a, b1 = reg(signed(34), f"s9_a_{c}"), reg(signed(34), f"s9_b1_{c}")
+            b2, cc = reg(34, f"s9_b2_{c}"), reg(34, f"s9_c_{c}")
             load += [
                 a.eq(u_hi * r_hi),
                 b1.eq(u2_hi * r_lo),
                 b2.eq(u_lo * r2_hi),
                 cc.eq(u2_lo * r2_lo),
             ]
-            s8_prod[c] = (a, b1, b2, cc)
+            s9_prod[c] = (a, b1, b2, cc)
         for t in tmus:
             key, z, tlog = s7_lod[t]
             s8_t = reg(ti.LOG_FRAC, f"s8_log_{t}")
@@ -461,26 +465,27 @@ class TexCoordUnit(wiring.Component):
             clamped = Mux(l9 < 0, 0, Mux(l9 > top, top, l9[:12]))
             lod = reg(12, f"s10_lod_{t}")
             load += lod.eq(Mux(z9 | ~s9_ok | ~cfg.mip, 0, clamped))
-            s10_lod[t] = lod
+            s10_lod[t] = delay(m, ctl, lod, 1, f"lod11_{t}")  # in step with u, v
 
-        # ---- u, v: stage 9 middle partial products summed; stage 10 rounding, saturation
+        # ---- u, v: stage 10 middle partial products summed; stage 11 rounding, saturation
         out_uv = {}
+        s10_ok = delay(m, ctl, s2_ok, 8, "ok10")
         for c in "uv":
-            a, b1, b2, cc = s8_prod[c]
-            s9_a, s9_mid = reg(signed(34), f"s9_a_{c}"), reg(signed(37), f"s9_mid_{c}")
-            load += [s9_a.eq(a), s9_mid.eq(b1 + b2 + (cc >> 17))]
-            s9_ovf = delay(m, ctl, s2_ovf[c], 7, f"ovf_{c}")
-            s9_neg = delay(m, ctl, s2_neg[c], 7, f"neg_{c}")
-            total = Signal(signed(52), name=f"s9_total_{c}")
+            a, b1, b2, cc = s9_prod[c]
+            s10_a, s10_mid = reg(signed(34), f"s10_a_{c}"), reg(signed(37), f"s10_mid_{c}")
+            load += [s10_a.eq(a), s10_mid.eq(b1 + b2 + (cc >> 17))]
+            s10_ovf = delay(m, ctl, s2_ovf[c], 8, f"ovf_{c}")
+            s10_neg = delay(m, ctl, s2_neg[c], 8, f"neg_{c}")
+            total = Signal(signed(52), name=f"s10_total_{c}")
             # (a << 17) + 2**16 is a concatenation: the rounding half costs no adder
-            m.d.comb += total.eq(Cat(Const(1 << 16, 17), s9_a).as_signed() + s9_mid)
-            out = reg(signed(32), f"s10_{c}")
+            m.d.comb += total.eq(Cat(Const(1 << 16, 17), s10_a).as_signed() + s10_mid)
+            out = reg(signed(32), f"s11_{c}")
             # |u| < 256: clamp to signed 8.24 when bits 32 and 31 differ (no comparator)
             u9 = total[17:50]
             lo, hi = ti.UV_FMT.min_int, ti.UV_FMT.max_int
             clamp = Mux(u9[32], lo, hi)
-            sat = Mux(s9_ovf, Mux(s9_neg, lo, hi), Mux(u9[32] ^ u9[31], clamp, u9[:32]))
-            load += out.eq(Mux(~s9_ok, 0, sat))
+            sat = Mux(s10_ovf, Mux(s10_neg, lo, hi), Mux(u9[32] ^ u9[31], clamp, u9[:32]))
+            load += out.eq(Mux(~s10_ok, 0, sat))
             out_uv[c] = out
 
         o = self.o.payload

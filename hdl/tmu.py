@@ -211,8 +211,11 @@ class TextureUnit(wiring.Component):
     fills' reads (``min(4, row words)`` per line) go out back to back and their words are
     written into the line store as they return, in order. The lookup waits in the lookup
     queue (``queue_depth`` entries) until every fill queued up to and including its own
-    has been written, then reads its 4 lines. A miss whose set is still needed by a lookup
-    in the queue waits in the tag stage (so no line is replaced under a reader).
+    has been written (seen one clock after the last word is written: each entry keeps a
+    count of the fills it still waits for and a registered "ready" bit), then reads its 4
+    lines. A miss whose set is still needed by a lookup in the queue waits in the tag
+    stage (so no line is replaced under a reader). Counters run one clock behind (their
+    increments are registered).
 
     Cache: direct-mapped, ``cache_lines`` lines of 4 words (128 bits) in a 4-read-port
     memory (one synchronous port per tap: block RAM), tags (the line's start word address

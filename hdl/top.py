@@ -312,6 +312,22 @@ class FillUnit(wiring.Component):
         return m
 
 
+def _connect_yielding(m, unit, port, hold_read, hold_write):
+    """Connect a unit's memory port to an arbiter client port, its read (write) requests
+    held back, valid and ready alike, in clocks ``hold_read`` (``hold_write``) is high."""
+    m.d.comb += [
+        port.read_req.valid.eq(unit.read_req.valid & ~hold_read),
+        port.read_req.payload.eq(unit.read_req.payload),
+        unit.read_req.ready.eq(port.read_req.ready & ~hold_read),
+        unit.read_resp.valid.eq(port.read_resp.valid),
+        unit.read_resp.payload.eq(port.read_resp.payload),
+        port.read_resp.ready.eq(unit.read_resp.ready),
+        port.write_req.valid.eq(unit.write_req.valid & ~hold_write),
+        port.write_req.payload.eq(unit.write_req.payload),
+        unit.write_req.ready.eq(port.write_req.ready & ~hold_write),
+    ]
+
+
 class AcceleratorTop(wiring.Component):
     """The accelerator: command stream in, frames in external memory.
 
@@ -538,7 +554,8 @@ class AcceleratorTop(wiring.Component):
         #   draws); not for the accumulation or fill unit (the accumulation unit latches
         #   its registers when it takes a command, a fill carries its values);
         # - an accumulation command waits for the fragment path (it reads what the pass
-        #   wrote) and for any fill (the next pass's buffers are ready when it starts);
+        #   wrote) and for a running fill of its source buffer; it ends the ``ahead`` of a
+        #   running fill (the draws after it are the next pass's: they wait for the fill);
         # - a fill waits for the fragment path (it clears what draws use), unless it is
         #   ``ahead`` (for a later pass's buffers), and, if a run starts at the source
         #   buffer of the running accumulation command, for that command;
@@ -556,6 +573,12 @@ class AcceleratorTop(wiring.Component):
         is_fill = cmd.op == OP_FILL
         acc_src = Signal(self.addr_bits)  # the running accumulation command's source buffer
         fill_ahead = Signal()  # the running fill is for a later pass
+        fill_bases = [Signal(self.addr_bits, name=f"fill_base{k}") for k in range(FILL_RUNS)]
+
+        def fill_writes(base):
+            if not cfg.fill:
+                return Const(0)
+            return fill.busy & Cat(*[b == base for b in fill_bases]).any()
 
         def acc_reads(base):
             if not cfg.accum:
@@ -575,7 +598,7 @@ class AcceleratorTop(wiring.Component):
         if cfg.accum:
             acc_go = Signal()
             m.d.comb += [
-                acc_go.eq(frags_drained & fill_idle),
+                acc_go.eq(frags_drained & ~fill_writes(acc.cfg.src_base)),
                 acc.cmd.valid.eq(self.cmd.valid & is_acc & acc_go),
                 acc.cmd.payload.eq(cmd.arg.accum),
             ]
@@ -593,6 +616,10 @@ class AcceleratorTop(wiring.Component):
             ]
             with m.If(fill.cmd.valid & fill.cmd.ready):
                 m.d.sync += fill_ahead.eq(fc.ahead)
+                m.d.sync += [fb.eq(b) for fb, b in zip(fill_bases, runs)]
+            if cfg.accum:
+                with m.Elif(acc.cmd.valid & acc.cmd.ready):
+                    m.d.sync += fill_ahead.eq(0)
             fill_ready = fill.cmd.ready & fill_go
         else:
             fill_ready = 1
@@ -636,10 +663,22 @@ class AcceleratorTop(wiring.Component):
         if cfg.full:
             connect(m, tmu0.mem, mem.tex0)
             connect(m, tmu1.mem, mem.tex1)
+        # the accumulation and fill units run beside the draws in the background: they
+        # take a memory channel only in clocks the fragment path does not ask for it
+        # (the pixel engine's writes and the depth / texture reads keep their full rate;
+        # the background units use the idle slots)
+        front_reads = [pix.depth_mem.read_req.valid]
+        if cfg.full:
+            front_reads += [tmu0.mem.read_req.valid, tmu1.mem.read_req.valid]
+        hold_read, hold_write = Signal(), Signal()
+        m.d.comb += [
+            hold_read.eq(Cat(*front_reads).any()),
+            hold_write.eq(pix.depth_mem.write_req.valid | pix.color_mem.write_req.valid),
+        ]
         if cfg.accum:
-            connect(m, acc.mem, mem.accum)
+            _connect_yielding(m, acc.mem, mem.accum, hold_read, hold_write)
         if cfg.fill:
-            connect(m, fill.mem, mem.fill)
+            _connect_yielding(m, fill.mem, mem.fill, hold_read, hold_write)
         connect(m, mem.ext, wiring.flipped(self.ext))
 
         idle = Signal()

@@ -660,7 +660,7 @@ def _accum_items(layout, pattern, p: int, last: bool) -> list:
 #: where in pass k's draws (fraction of its triangles) the fill for pass k+1 goes: late
 #: enough that the accumulation of pass k-1 (which reads the colour buffer it fills) is
 #: done, so the fill is taken without holding the command stream
-MID_PASS_FILL = 0.5
+MID_PASS_FILL = 0.6
 
 
 def _split_body(body: list, frac: float) -> tuple[list, list]:
