@@ -180,9 +180,9 @@ class PixelEngine(wiring.Component):
     ``stats``: ``Out(PixelStatsLayout)`` event counters. ``idle``: ``Out(1)``, no fragment
     anywhere inside (the top waits for it before reading the buffers).
 
-    Timing: E1 ``y*stride`` (registered multiply), E2 word addresses
-    ``base + y*stride + x`` (halved for 16-bit pixels) and the hazard match vector, E3
-    (the hazard OR gets a clock of its own), then issue (reads requested; the fragment
+    Timing: E1 ``y*stride`` (registered multiply), E2 the pixel index ``y*stride + x``
+    and the hazard match vector, E3 word addresses ``base + index`` (halved for 16-bit
+    pixels; the hazard OR also gets this clock), then issue (reads requested; the fragment
     enters an in-flight queue of ``queue_depth`` entries); once its read data is back (any
     memory latency): R1 depth compare (less, equal) and colour unpack, R2 the depth
     function's verdict and the blend products (registered multiplies), R3/R4 exact
@@ -282,48 +282,47 @@ class PixelEngine(wiring.Component):
                 m.d.sync += e1_flags[name].eq(interleave if name == "interleave" else cfg[name])
         e1_frag = delay(m, ectl, frag, 1, "e1_frag")
 
-        # E2: index = y*stride + x, then base + index (or + index/2 for 16-bit pixels)
-        idx = Signal(self.y_bits + STRIDE_BITS + 1)
-        m.d.comb += idx.eq(e1_prod + e1_frag.x)
+        # E2: index = y*stride + x; E3: base + index (or + index/2 for 16-bit pixels). (The
+        # two adds in one clock were a 24-level carry path.)
+        e2_idx = Signal(self.y_bits + STRIDE_BITS + 1)
+        with m.If(ectl.en):
+            m.d.sync += e2_idx.eq(e1_prod + e1_frag.x)
         e2_frag = delay(m, ectl, e1_frag, 1, "e2_frag")
         e2_flags = delay(m, ectl, e1_flags, 1, "e2_flags")
-        e2_zaddr = Signal(ab)
-        e2_zsel = Signal()
-        e2_caddr = Signal(ab)
-        e2_csel = Signal()
+        e2_zbase = delay(m, ectl, e1_zbase, 1, "e2_zbase")
+        e2_cbase = delay(m, ectl, e1_cbase, 1, "e2_cbase")
         e2_need_zr = delay(m, ectl, e1_need_zr, 1, "e2_need_zr")
         e2_need_cr = delay(m, ectl, e1_need_cr, 1, "e2_need_cr")
-        with m.If(ectl.en):
-            with m.If(e1_flags.interleave):  # one word per pixel: colour low half, Z high
-                m.d.sync += [
-                    e2_zaddr.eq(e1_zbase + idx),
-                    e2_zsel.eq(1),
-                    e2_caddr.eq(e1_zbase + idx),
-                    e2_csel.eq(0),
-                ]
-            with m.Else():
-                if zb == 16:
-                    m.d.sync += [e2_zaddr.eq(e1_zbase + (idx >> 1)), e2_zsel.eq(idx[0])]
-                else:
-                    m.d.sync += [e2_zaddr.eq(e1_zbase + idx), e2_zsel.eq(0)]
-                with m.If(e1_flags.color_format == 0):
-                    m.d.sync += [e2_caddr.eq(e1_cbase + (idx >> 1)), e2_csel.eq(idx[0])]
-                with m.Else():
-                    m.d.sync += [e2_caddr.eq(e1_cbase + idx), e2_csel.eq(0)]
 
-        # E3: no arithmetic; it gives the hazard OR over E2's registered match vector a clock
-        # of its own before the fragment can be the issue candidate
+        # E3: the word addresses; it also gives the hazard OR over E2's registered match
+        # vector a clock of its own before the fragment can be the issue candidate
         e2_fields = {
             "frag": e2_frag,
             "flags": e2_flags,
-            "zaddr": e2_zaddr,
-            "zsel": e2_zsel,
-            "caddr": e2_caddr,
-            "csel": e2_csel,
             "need_zr": e2_need_zr,
             "need_cr": e2_need_cr,
         }
         e3 = {k: delay(m, ectl, v, 1, f"e3_{k}") for k, v in e2_fields.items()}
+        e3["zaddr"], e3["caddr"] = Signal(ab, name="e3_zaddr"), Signal(ab, name="e3_caddr")
+        e3["zsel"], e3["csel"] = Signal(name="e3_zsel"), Signal(name="e3_csel")
+        idx = e2_idx
+        with m.If(ectl.en):
+            with m.If(e2_flags.interleave):  # one word per pixel: colour low half, Z high
+                m.d.sync += [
+                    e3["zaddr"].eq(e2_zbase + idx),
+                    e3["zsel"].eq(1),
+                    e3["caddr"].eq(e2_zbase + idx),
+                    e3["csel"].eq(0),
+                ]
+            with m.Else():
+                if zb == 16:
+                    m.d.sync += [e3["zaddr"].eq(e2_zbase + (idx >> 1)), e3["zsel"].eq(idx[0])]
+                else:
+                    m.d.sync += [e3["zaddr"].eq(e2_zbase + idx), e3["zsel"].eq(0)]
+                with m.If(e2_flags.color_format == 0):
+                    m.d.sync += [e3["caddr"].eq(e2_cbase + (idx >> 1)), e3["csel"].eq(idx[0])]
+                with m.Else():
+                    m.d.sync += [e3["caddr"].eq(e2_cbase + idx), e3["csel"].eq(0)]
 
         # ---- issue: reads, hazard check, in-flight queue ----------------------------
         entry_layout = data.StructLayout(

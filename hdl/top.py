@@ -554,8 +554,7 @@ class AcceleratorTop(wiring.Component):
         #   draws); not for the accumulation or fill unit (the accumulation unit latches
         #   its registers when it takes a command, a fill carries its values);
         # - an accumulation command waits for the fragment path (it reads what the pass
-        #   wrote) and for a running fill of its source buffer; it ends the ``ahead`` of a
-        #   running fill (the draws after it are the next pass's: they wait for the fill);
+        #   wrote) and for any fill (the next pass's buffers are ready when it starts);
         # - a fill waits for the fragment path (it clears what draws use), unless it is
         #   ``ahead`` (for a later pass's buffers), and, if a run starts at the source
         #   buffer of the running accumulation command, for that command;
@@ -573,12 +572,6 @@ class AcceleratorTop(wiring.Component):
         is_fill = cmd.op == OP_FILL
         acc_src = Signal(self.addr_bits)  # the running accumulation command's source buffer
         fill_ahead = Signal()  # the running fill is for a later pass
-        fill_bases = [Signal(self.addr_bits, name=f"fill_base{k}") for k in range(FILL_RUNS)]
-
-        def fill_writes(base):
-            if not cfg.fill:
-                return Const(0)
-            return fill.busy & Cat(*[b == base for b in fill_bases]).any()
 
         def acc_reads(base):
             if not cfg.accum:
@@ -598,7 +591,7 @@ class AcceleratorTop(wiring.Component):
         if cfg.accum:
             acc_go = Signal()
             m.d.comb += [
-                acc_go.eq(frags_drained & ~fill_writes(acc.cfg.src_base)),
+                acc_go.eq(frags_drained & fill_idle),
                 acc.cmd.valid.eq(self.cmd.valid & is_acc & acc_go),
                 acc.cmd.payload.eq(cmd.arg.accum),
             ]
@@ -616,10 +609,6 @@ class AcceleratorTop(wiring.Component):
             ]
             with m.If(fill.cmd.valid & fill.cmd.ready):
                 m.d.sync += fill_ahead.eq(fc.ahead)
-                m.d.sync += [fb.eq(b) for fb, b in zip(fill_bases, runs)]
-            if cfg.accum:
-                with m.Elif(acc.cmd.valid & acc.cmd.ready):
-                    m.d.sync += fill_ahead.eq(0)
             fill_ready = fill.cmd.ready & fill_go
         else:
             fill_ready = 1
