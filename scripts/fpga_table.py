@@ -290,7 +290,7 @@ def _top_section(results: dict) -> list[str]:
 
 
 def _pipes4_section(results: dict) -> list[str]:
-    from sim.fpga import ECP5_PARTS, multi_pipe_estimate, without_wrapper
+    from sim.fpga import ECP5_PARTS, ecp5_fit, multi_pipe_estimate, without_wrapper
 
     out = []
     for name in ONE_PIPE_TOPS:
@@ -305,13 +305,25 @@ def _pipes4_section(results: dict) -> list[str]:
         est = multi_pipe_estimate(rep, 4)
         per = est["per_pipe"]
         holds = [p for p, over in est["fits"].items() if not over]
-        verdict = (
-            f"fits an {holds[0]}"
-            if holds
-            else "no ECP5 holds it (largest: LFE5U-85F, "
-            + ", ".join(est["fits"]["LFE5U-85F"])
-            + ")"
-        )
+        if holds:
+            verdict = f"fits an {holds[0]}"
+        else:
+            one_fits = not ecp5_fit(rep, TOP_PART)
+            verdict = (
+                "no ECP5 holds it (largest: LFE5U-85F, "
+                + ", ".join(est["fits"]["LFE5U-85F"])
+                + f"); it needs an FPGA with >= {est['dsps']} multipliers and about "
+                f"{est['luts']} LUT4-equivalents (the class of a Kintex-7 325T: 840 DSP48E1, "
+                "204k LUT6; not synthesized for it), or one LFE5U-85F per pipe, each with "
+                "its own memory, as the Voodoo5 used one VSA-100 per band"
+                + (
+                    " (one pipe fits the 85F)"
+                    if one_fits
+                    else " once one pipe fits the 85F (today it does not: "
+                    + ", ".join(ecp5_fit(rep, TOP_PART))
+                    + ")"
+                )
+            )
         out.append(
             f"- `{name}` x 4 (from its {rep.get('source', 'nextpnr')} row of "
             f"{rep.get('measured_utc', '?')}: {per['luts']} LUT4, {per['ffs']} FFs, "

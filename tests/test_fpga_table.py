@@ -123,7 +123,9 @@ def test_page_rows_targets_pipes4_and_lint(table):
     # pipes=4 from each one-pipe top: 4 x (pipe without port registers) + 34 LUT4
     g4 = 4 * top_g["block_luts"] + 34
     assert f"**{g4} LUT4," in text and "fits an LFE5U-85F" in text
-    assert "no ECP5 holds it" in text.split("`top` x 4")[1].splitlines()[0]
+    full4 = text.split("`top` x 4")[1].splitlines()[0]
+    assert "no ECP5 holds it" in full4 and f">= {4 * 183} multipliers" in full4
+    assert "once one pipe fits the 85F (today it does not: dsps 183/156)" in full4
     assert "block | WIDTHEXPAND | defects | errors" in text and "| dxt1 | 12 | 0 | 0 |" in text
     # blocks without a result on the 25F are listed as not measured, not skipped silently
     assert "- accum on ecp5-25k: not measured" in text
