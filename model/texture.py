@@ -24,6 +24,9 @@ arithmetic palette (:func:`model.dxt1.decode_float`); the blocks are kept for th
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -147,6 +150,70 @@ def _pad4(img: np.ndarray) -> np.ndarray:
     return np.pad(img, ((0, max(0, 4 - h)), (0, max(0, 4 - w)), (0, 0)), mode="edge")
 
 
+#: bump when what the texture cache stores changes; the DXT1 encoder's own version is the
+#: hash of model/dxt1.py (any edit of the encoder or its palettes misses the cache)
+CACHE_FORMAT = 1
+
+
+def cache_dir() -> Path | None:
+    """``build/texture_cache`` beside the package (or ``$AKCEL_BUILD_DIR/texture_cache``):
+    encoded DXT1 levels and sample photos, so that loading a scene twice costs no encoder
+    time. ``AKCEL_TEXTURE_CACHE=0`` turns it off (None)."""
+    if os.environ.get("AKCEL_TEXTURE_CACHE", "1") == "0":
+        return None
+    base = os.environ.get("AKCEL_BUILD_DIR")
+    root = Path(base) if base else Path(__file__).resolve().parents[1] / "build"
+    return root / "texture_cache"
+
+
+@functools.cache
+def _encoder_version() -> str:
+    from . import dxt1
+
+    return hashlib.sha256(Path(dxt1.__file__).read_bytes()).hexdigest()[:16]
+
+
+def _cache_read(path: Path) -> np.ndarray | None:
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError):
+        return None  # absent, or a torn/foreign file: recompute (and overwrite)
+
+
+def _cache_write(path: Path, arr: np.ndarray) -> None:
+    # write-then-rename: a reader in another process never sees half a file
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npy")
+        np.save(tmp, arr, allow_pickle=False)
+        os.replace(tmp, path)
+    except (OSError, ValueError):
+        pass  # a read-only tree (or an object array) still renders, only slower
+
+
+def dxt1_encode(img: np.ndarray, mode: str = "ideal") -> np.ndarray:
+    """:func:`model.dxt1.encode` (default effort) through the on-disk cache of
+    :func:`cache_dir`, keyed by the texels' bytes and shape, ``mode``, the encoder's
+    version and :data:`CACHE_FORMAT`: the blocks are those the encoder returns."""
+    from . import dxt1
+
+    folder = cache_dir()
+    if folder is None:
+        return dxt1.encode(img, mode=mode)
+    arr = np.ascontiguousarray(img)
+    h = hashlib.sha256()
+    h.update(f"{CACHE_FORMAT}|{_encoder_version()}|{mode}|{arr.dtype.str}|{arr.shape}|".encode())
+    h.update(arr.tobytes())
+    path = folder / f"dxt1-{h.hexdigest()[:32]}.npy"
+    hit = _cache_read(path)
+    shape = dxt1.blocks_shape(arr.shape[1], arr.shape[0]) if arr.ndim == 3 else None
+    if hit is not None and hit.shape == shape and hit.dtype.kind == "u":
+        return hit
+    blocks = dxt1.encode(arr, mode=mode)
+    _cache_write(path, blocks)
+    return blocks
+
+
 def dxt1_mips(source_u8: np.ndarray, mode: str = "ideal"):
     """The stored DXT1 mip chain of a source image: each level box-filtered from the
     *uncompressed* source (:func:`quantized_mips`) and then compressed on its own, as
@@ -157,7 +224,7 @@ def dxt1_mips(source_u8: np.ndarray, mode: str = "ideal"):
     floats, blocks, decoded = [], [], []
     for lv in quantized_mips(source_u8):
         h, w = lv.shape[:2]
-        b = dxt1.encode(np.ascontiguousarray(_pad4(lv)), mode=mode)
+        b = dxt1_encode(_pad4(lv), mode)
         floats.append(dxt1.decode_float(b, max(w, 4), max(h, 4))[:h, :w, :3])
         decoded.append(dxt1.decode(b, max(w, 4), max(h, 4), mode=mode, alpha=False)[:h, :w, :3])
         blocks.append(b)
@@ -258,6 +325,29 @@ def value_noise(size=(128, 128), seed=0, octaves=5, falloff=0.55) -> np.ndarray:
 
 
 def _skimage(name: str, where: str) -> np.ndarray:
+    """A scikit-image sample photo, kept on disk after its first load (see
+    :func:`cache_dir`): skimage's loader imports skimage.io and SciPy, ~3 s a process."""
+    from importlib import metadata
+
+    folder = cache_dir()
+    path = None
+    if folder is not None and name.isidentifier() and not name.startswith("_"):
+        try:
+            version = metadata.version("scikit-image")
+        except metadata.PackageNotFoundError:
+            version = None  # the loader below says what is missing
+        if version is not None:
+            path = folder / f"skimage-{version}-{name}.npy"
+            hit = _cache_read(path)
+            if hit is not None:
+                return hit
+    img = _skimage_load(name, where)
+    if path is not None:
+        _cache_write(path, img)
+    return img
+
+
+def _skimage_load(name: str, where: str) -> np.ndarray:
     import skimage.data
 
     fn = getattr(skimage.data, name, None)
@@ -349,7 +439,7 @@ def dxt1_roundtrip(rgb_u8: np.ndarray, mode: str = "ideal"):
 
     h, w = rgb_u8.shape[:2]
     rgb = rgb_u8[..., :3] if rgb_u8.shape[2] >= 3 else np.repeat(rgb_u8, 3, axis=2)
-    blocks = dxt1.encode(np.ascontiguousarray(rgb), mode=mode)
+    blocks = dxt1_encode(rgb, mode)
     golden = dxt1.decode_float(blocks, w, h)[..., :3]
     decoded = dxt1.decode(blocks, w, h, mode=mode, alpha=False)[..., :3]
     return golden, blocks, decoded

@@ -80,9 +80,11 @@ def diff_heatmap(a: np.ndarray, b: np.ndarray, scale: float | None = None) -> np
     return rgb.astype(np.uint8)
 
 
-def save_png(path: str | Path, frame: np.ndarray) -> None:
+def save_png(path: str | Path, frame: np.ndarray, compress_level: int = 3) -> None:
+    """Write ``frame`` (uint8, or float in [0, 1]) as an RGB PNG. zlib level 3, not
+    Pillow's 6: a 640x480 frame encodes ~3x faster for ~12% more bytes (same pixels)."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(to_u8(frame)).save(path)
+    Image.fromarray(to_u8(frame)).save(path, compress_level=compress_level)
 
 
 def format_summary(stats: dict) -> str:

@@ -42,6 +42,7 @@ Ubuntu image. Set ``AKCEL_VERILATOR`` to use another ``verilator`` executable.
 from __future__ import annotations
 
 import fcntl
+import functools
 import hashlib
 import os
 import re
@@ -680,6 +681,12 @@ class CompiledModel:
         ``progress_signals`` (of cycles if none is named) with ``progress_total`` as its
         total and the cycle count as its postfix. Default: no reporting.
         """
+        if vcd is not None:
+            window = check_window(vcd_window)
+            if not str(vcd).endswith(".vcd"):
+                raise VcdError(f"vcd={str(vcd)!r}: the compiled engine writes VCD files (.vcd)")
+        elif vcd_window is not None:
+            check_window(vcd_window)
         reporter = _progress_reporter(
             self.name, progress, progress_signals, progress_total, self.layout
         )
@@ -687,48 +694,13 @@ class CompiledModel:
             raise AkcelError(
                 f"{self.name}: progress_interval={progress_interval!r}: allowed > 0 seconds"
             )
+        # one path for both builds: a VCD run goes to the tracing build with its window
+        model, wave = self, None
+        if vcd is not None:
+            model = self if self.trace else self.traced(progress=True)
+            wave = (str(vcd), window)
         prog = None if reporter is None else (reporter, float(progress_interval))
         try:
-            return self._run_with(
-                inputs,
-                outputs,
-                seed,
-                valid_prob,
-                ready_prob,
-                max_cycles,
-                config,
-                drain,
-                memories,
-                wait_for,
-                vcd,
-                vcd_window,
-                prog,
-            )
-        finally:
-            if reporter is not None:
-                reporter.close()
-
-    def _run_with(
-        self,
-        inputs,
-        outputs,
-        seed,
-        valid_prob,
-        ready_prob,
-        max_cycles,
-        config,
-        drain,
-        memories,
-        wait_for,
-        vcd,
-        vcd_window,
-        prog,
-    ) -> CompiledRun:
-        if vcd is not None:
-            window = check_window(vcd_window)
-            if not str(vcd).endswith(".vcd"):
-                raise VcdError(f"vcd={str(vcd)!r}: the compiled engine writes VCD files (.vcd)")
-            model = self if self.trace else self.traced(progress=True)
             return model._run(
                 inputs,
                 outputs,
@@ -740,25 +712,12 @@ class CompiledModel:
                 drain,
                 memories,
                 wait_for,
-                (str(vcd), window),
+                wave,
                 prog,
             )
-        if vcd_window is not None:
-            check_window(vcd_window)
-        return self._run(
-            inputs,
-            outputs,
-            seed,
-            valid_prob,
-            ready_prob,
-            max_cycles,
-            config,
-            drain,
-            memories,
-            wait_for,
-            None,
-            prog,
-        )
+        finally:
+            if reporter is not None:
+                reporter.close()
 
     def _run(
         self,
@@ -1113,6 +1072,9 @@ def _words(items: Sequence[int], words: int, what: str, width: int) -> bytes:
     if n == 0:
         return b""
     arr = np.asarray(items)
+    if arr.dtype.kind == "u" and words == 1 and 8 * arr.dtype.itemsize <= min(width, 32):
+        # every value fits by its type (e.g. a uint32 memory image): no range checks, one copy
+        return arr.astype("<u4", copy=False).tobytes()
     if arr.dtype.kind in "iu" and words <= 2:
         if arr.dtype.kind == "i" and arr.min() < 0:
             raise AkcelError(
@@ -1420,8 +1382,11 @@ _REPO = Path(__file__).resolve().parents[1]
 _AMARANTH_ATTRS = ("_MustUse__", "_Component__signature")
 
 
+@functools.lru_cache(maxsize=1024)
 def _own_class(cls) -> bool:
-    """True for classes defined in this repository (their source is in the key)."""
+    """True for classes defined in this repository (their source is in the key). Cached:
+    a quick-key lookup asks it for each of the top's ~300 objects, and ``resolve()`` is a
+    few system calls each (0.5 s a run on a loaded machine)."""
     import sys
 
     f = getattr(sys.modules.get(cls.__module__), "__file__", None)

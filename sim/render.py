@@ -117,8 +117,6 @@ def render_command(args) -> int:
     result.scene = scene.name
     report = write_render(result, out)
     elapsed = time.perf_counter() - t0
-    from .compare import compare_images
-
     rate = ""
     if "fill_rate_mpix_s" in report:
         rate = (
@@ -129,6 +127,7 @@ def render_command(args) -> int:
         f"{scene.name}: {result.backend}/{result.engine} {report['width']}x{report['height']}"
         f" in {elapsed:.1f} s, {report['cycles']} cycles{rate}"
     )
-    print(format_summary(compare_images(result.frame, result.golden)))
+    # write_render compared the frames already: its report holds the summary's figures
+    print(format_summary({**report, "pixels": report["width"] * report["height"]}))
     print(f"files: {out}/frame.png golden.png diff.png report.json")
     return 0

@@ -194,3 +194,69 @@ def test_texture_lod_from_uv_derivatives():
     np.testing.assert_allclose(texture_lod(tex, dx, dy), [1.0, 0.0, 2.0])
     # magnification clamps at level 0
     assert texture_lod(tex, np.array([[1e-4, 0]]), np.array([[0, 1e-4]]))[0] == 0.0
+
+
+def test_dxt1_cache_returns_the_encoders_blocks_and_keys_on_pixels_and_version(
+    tmp_path, monkeypatch
+):
+    from model import dxt1
+    from model import texture as tx
+
+    monkeypatch.setenv("AKCEL_BUILD_DIR", str(tmp_path))
+    img = np.random.default_rng(3).integers(0, 256, (8, 12, 3), dtype=np.uint8)
+    fresh = dxt1.encode(img, mode="ideal")
+    first = tx.dxt1_encode(img, "ideal")
+    np.testing.assert_array_equal(first, fresh)
+    files = sorted((tmp_path / "texture_cache").glob("dxt1-*.npy"))
+    assert len(files) == 1
+    calls = []
+    real = dxt1.encode
+    monkeypatch.setattr(dxt1, "encode", lambda *a, **k: calls.append(1) or real(*a, **k))
+    # a hit: the stored blocks, no encoder run
+    np.testing.assert_array_equal(tx.dxt1_encode(img, "ideal"), fresh)
+    assert calls == []
+    # one texel different, another decoder mode or another encoder version: a miss
+    other = img.copy()
+    other[0, 0, 0] ^= 1
+    np.testing.assert_array_equal(tx.dxt1_encode(other, "ideal"), real(other, mode="ideal"))
+    assert len(calls) == 1
+    tx.dxt1_encode(img, dxt1.DXT1_MODES[-1])
+    version = tx._encoder_version
+    monkeypatch.setattr(tx, "_encoder_version", lambda: "edited")
+    tx.dxt1_encode(img, "ideal")
+    assert len(calls) == 3
+    # a torn file is recomputed, not trusted
+    files[0].write_bytes(b"\x93NUMPY garbage")
+    monkeypatch.setattr(tx, "_encoder_version", version)
+    np.testing.assert_array_equal(tx.dxt1_encode(img, "ideal"), fresh)
+    assert len(calls) == 4
+
+
+def test_cached_mip_chain_texture_equals_an_uncached_load(tmp_path, monkeypatch):
+    from model import texture as tx
+
+    spec = {"source": "noise", "size": [16, 8], "seed": 5, "dxt1": True, "mipmap": True}
+    monkeypatch.setenv("AKCEL_TEXTURE_CACHE", "0")
+    plain = tx._load_texture(spec)
+    monkeypatch.setenv("AKCEL_TEXTURE_CACHE", "1")
+    monkeypatch.setenv("AKCEL_BUILD_DIR", str(tmp_path))
+    for _ in range(2):  # the second load reads every level from the cache
+        got = tx._load_texture(spec)
+        assert len(got.mip_blocks) == len(plain.mip_blocks) == 5
+        for a, b in zip(got.mip_blocks, plain.mip_blocks):
+            np.testing.assert_array_equal(a, b)
+        for a, b in zip(got.mips, plain.mips):
+            np.testing.assert_array_equal(a, b)
+    assert len(list((tmp_path / "texture_cache").glob("dxt1-*.npy"))) == 5
+
+
+def test_skimage_photo_cache_equals_skimage(tmp_path, monkeypatch):
+    from model import texture as tx
+
+    monkeypatch.setenv("AKCEL_BUILD_DIR", str(tmp_path))
+    first = tx._skimage("brick", "t")
+    (path,) = (tmp_path / "texture_cache").glob("skimage-*-brick.npy")
+    monkeypatch.setattr(tx, "_skimage_load", lambda *a: pytest.fail("cache not used"))
+    again = tx._skimage("brick", "t")
+    np.testing.assert_array_equal(again, skimage.data.brick())
+    assert again.dtype == first.dtype == skimage.data.brick().dtype
