@@ -188,7 +188,7 @@ BLOCKS: dict[str, Block] = {
             "sampler",
             "hdl.sampler",
             "TextureSampler",
-            "texture sampler: 64x64 DXT1 texture in block RAM, bilinear, 4 decoder lanes",
+            "texture sampler: 64x64 DXT1 texture in a ROM (LUTs), bilinear, 4 decoder lanes",
             {"width": 64, "height": 64},
             _sampler_texture,
         ),
