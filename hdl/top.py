@@ -28,6 +28,7 @@ from model.pixel_int import PixelConfig
 from model.setup import RasterFormat, full_attrs
 
 from .combine import ColourCombine
+from .fill import FILL_RUNS, FillUnit, fill_command_layout
 from .memport import MemPortSignature
 from .memsys import CLIENT_COUNTERS, MemoryArbiter
 from .pixel import WORD_BITS, PixelEngine
@@ -193,23 +194,6 @@ def register_write_layout() -> data.StructLayout:
     return data.StructLayout({"addr": REG_ADDR_BITS, "data": 32})
 
 
-#: runs of one fill command (a pass's clear: the depth buffer and the colour buffer)
-FILL_RUNS = 2
-
-
-def fill_command_layout(addr_bits: int = 24) -> data.StructLayout:
-    """A fill: :data:`FILL_RUNS` runs in order, run ``k``: ``words<k>`` 32-bit words of
-    ``value<k>`` from word address ``base<k>`` (byte mask 0b1111); ``words`` 0 writes
-    nothing. ``ahead`` (1 bit): the fill is for buffers of a later pass (the driver's
-    promise: no draw before the next accumulation command uses them), so it runs beside
-    the draws; the next accumulation command waits for it."""
-    fields = {}
-    for k in range(FILL_RUNS):
-        fields.update({f"base{k}": addr_bits, f"words{k}": addr_bits, f"value{k}": 32})
-    fields["ahead"] = 1
-    return data.StructLayout(fields)
-
-
 def top_command_layout(
     fmt: RasterFormat, config: TopConfig | None = None, addr_bits: int = 24
 ) -> data.StructLayout:
@@ -243,73 +227,6 @@ def control_word(mode: CombineMode, pixel: PixelConfig) -> int:
 
 def _vec_fields(lights: int) -> list[str]:
     return [f"l{k}" for k in range(lights)] + (["v"] if lights else [])
-
-
-class FillUnit(wiring.Component):
-    """Writes runs of words of one value each: the top's clears (Z16 far: two pixels a
-    word; the background colour) without sending every pixel through the fragment path.
-
-    Parameters: ``addr_bits`` (word address width). Ports: ``cmd``
-    (``In(stream.Signature(fill_command_layout(addr_bits)))``: :data:`FILL_RUNS` runs,
-    written in order; accepted when idle), ``mem`` (``Out(MemPortSignature(addr_bits,
-    32))``: writes only, byte mask 0b1111), ``busy`` (``Out(1)``: a fill has writes not yet
-    accepted by the memory port). Throughput: one word a clock while the memory takes it
-    (no gap between runs); latency: the first write is offered the clock after the
-    command is accepted.
-    """
-
-    def __init__(self, addr_bits: int = 24):
-        self.addr_bits = addr_bits
-        super().__init__(
-            {
-                "cmd": In(stream.Signature(fill_command_layout(addr_bits))),
-                "mem": Out(MemPortSignature(addr_bits, WORD_BITS)),
-                "busy": Out(1),
-            }
-        )
-
-    def elaborate(self, platform):
-        m = Module()
-        A = self.addr_bits
-        R = FILL_RUNS
-        # the runs still to do: run 0 is the current one, the rest shift down
-        ptr = [Signal(A, name=f"ptr{k}") for k in range(R)]
-        left = [Signal(A, name=f"left{k}") for k in range(R)]  # words still to write
-        value = [Signal(WORD_BITS, name=f"value{k}") for k in range(R)]
-        busy = Signal()
-        wr = self.mem.write_req
-        p = self.cmd.payload
-        m.d.comb += [
-            self.cmd.ready.eq(~busy),
-            self.busy.eq(busy),
-            wr.valid.eq(busy & (left[0] != 0)),
-            wr.payload.addr.eq(ptr[0]),
-            wr.payload.data.eq(value[0]),
-            wr.payload.mask.eq(0b1111),
-            self.mem.read_req.valid.eq(0),
-            self.mem.read_resp.ready.eq(1),
-        ]
-        any_words = Cat(*[p[f"words{k}"] != 0 for k in range(R)]).any()
-        later = Cat(*[left[k] != 0 for k in range(1, R)]).any()
-        with m.If(self.cmd.valid & ~busy):
-            for k in range(R):
-                m.d.sync += [
-                    ptr[k].eq(p[f"base{k}"]),
-                    left[k].eq(p[f"words{k}"]),
-                    value[k].eq(p[f"value{k}"]),
-                ]
-            m.d.sync += busy.eq(any_words)
-        with m.Elif(busy & ((wr.valid & wr.ready & (left[0] == 1)) | (left[0] == 0))):
-            # the current run ends (or is empty): the next one moves up
-            for k in range(R - 1):
-                m.d.sync += [ptr[k].eq(ptr[k + 1]), left[k].eq(left[k + 1])]
-                m.d.sync += value[k].eq(value[k + 1])
-            m.d.sync += left[R - 1].eq(0)
-            with m.If(~later):
-                m.d.sync += busy.eq(0)
-        with m.Elif(wr.valid & wr.ready):
-            m.d.sync += [ptr[0].eq(ptr[0] + 1), left[0].eq(left[0] - 1)]
-        return m
 
 
 def _connect_yielding(m, unit, port, hold_read, hold_write):

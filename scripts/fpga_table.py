@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -123,12 +124,23 @@ def _merge(path: Path, key: str, rep: dict) -> dict:
 
 
 def _split_run_name(folder: str) -> tuple[str, str] | None:
+    """``BLOCK-TARGET`` (seed 1) or ``BLOCK-TARGET-sN`` (placement seed N) -> (block, target);
+    the seed of the last parsed name is left in ``_LAST_SEED``."""
     from sim.fpga import TARGETS
 
+    global _LAST_SEED
+    m = re.fullmatch(r"(.+)-s(\d+)", folder)
+    _LAST_SEED = int(m.group(2)) if m else 1
+    name = m.group(1) if m else folder
     for t in TARGETS:
-        if folder.endswith("-" + t):
-            return folder[: -len(t) - 1], t
+        if name.endswith("-" + t):
+            return name[: -len(t) - 1], t
     return None
+
+
+_LAST_SEED = 1
+#: (block, target) -> {seed: report} of the runs with placement seeds other than 1
+SEED_RUNS: dict[tuple[str, str], dict[int, dict]] = {}
 
 
 def _yosys_row(folder: Path, block: str, target: str) -> dict:
@@ -181,6 +193,10 @@ def collect_results() -> dict:
                 rep = _yosys_row(folder, *parsed)
                 when = stat.stat().st_mtime
             else:
+                continue
+            if _LAST_SEED != 1:  # another placement seed: its own section, not the row
+                if rep["source"] == "nextpnr":
+                    SEED_RUNS.setdefault(parsed, {})[_LAST_SEED] = rep
                 continue
             if when >= stamp.get(key, 0):
                 old = results.get(key, {})
@@ -351,6 +367,31 @@ def _pipes4_section(results: dict) -> list[str]:
     ]
 
 
+def _seeds_section(results: dict) -> list[str]:
+    """The same RTL placed with other nextpnr seeds (``BLOCK-TARGET-sN`` run folders): how
+    much of a row's fmax is the placement's luck."""
+    if not SEED_RUNS:
+        return []
+    lines = [
+        "",
+        "## Other placement seeds",
+        "",
+        "The same design placed and routed with another nextpnr seed (run folders "
+        "`BLOCK-TARGET-sN`); the table above is seed 1.",
+        "",
+        "| block | target | seed | fmax MHz | seed 1 fmax MHz | critical path | measured |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for (block, target), runs in sorted(SEED_RUNS.items()):
+        base = results.get(f"{block}/{target}", {}).get("fmax_mhz")
+        for seed, rep in sorted(runs.items()):
+            lines.append(
+                f"| {block} | {target} | {seed} | {rep.get('fmax_mhz')} | {base} | "
+                f"{_fmt_path(rep.get('critical_path'))} | {rep.get('measured_utc', '')} |"
+            )
+    return lines
+
+
 def _targets_section(results: dict, names: list[str]) -> list[str]:
     from hdl.registry import BLOCKS
 
@@ -475,6 +516,7 @@ def write_page(
         "|---|---|---|---|---|---|---|---|---|---|",
         *_block_rows(results, [n for n in names if not n.startswith("top")]),
     ]
+    lines += _seeds_section(results)
     lines += _top_section(results)
     lines += _pipes4_section(results)
     lines += _targets_section(results, names)
