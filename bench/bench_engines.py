@@ -21,6 +21,7 @@ Cold builds go to a temporary AKCEL_BUILD_DIR, never touching build/compiled.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import sys
@@ -93,6 +94,22 @@ def _child_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+@contextlib.contextmanager
+def _empty_build_dir():
+    """A temporary, empty AKCEL_BUILD_DIR for a cold build (removed afterwards); yields it."""
+    old = os.environ.get("AKCEL_BUILD_DIR")
+    tmp = tempfile.mkdtemp(prefix="akcel_bench_build_")
+    os.environ["AKCEL_BUILD_DIR"] = tmp
+    try:
+        yield Path(tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is None:
+            os.environ.pop("AKCEL_BUILD_DIR", None)
+        else:
+            os.environ["AKCEL_BUILD_DIR"] = old
+
+
 def build_times(args, trace: bool):
     from hdl.top import AcceleratorTop, MultiPipeTop
     from sim.compiled import compile_component
@@ -103,15 +120,12 @@ def build_times(args, trace: bool):
     def dut():
         return AcceleratorTop() if args.pipes == 1 else MultiPipeTop(pipes=args.pipes)
 
-    old = os.environ.get("AKCEL_BUILD_DIR")
-    tmp = tempfile.mkdtemp(prefix="akcel_bench_build_")
-    os.environ["AKCEL_BUILD_DIR"] = tmp
-    try:
+    with _empty_build_dir() as tmp:
         t0, c0 = time.perf_counter(), _child_cpu()
         model = compile_component(dut(), name, trace=trace)
         cold, cold_cpu = time.perf_counter() - t0, _child_cpu() - c0
         shutil.rmtree(model.build_dir)  # an RTL change: the runtime stays, the model goes
-        for f in (Path(tmp) / "compiled" / "_quick").glob("*"):
+        for f in (tmp / "compiled" / "_quick").glob("*"):
             f.unlink()
         t0, c0 = time.perf_counter(), _child_cpu()
         model = compile_component(dut(), name, trace=trace)
@@ -119,12 +133,6 @@ def build_times(args, trace: bool):
         t0 = time.perf_counter()
         compile_component(dut(), name, trace=trace)
         cached = time.perf_counter() - t0
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if old is None:
-            os.environ.pop("AKCEL_BUILD_DIR", None)
-        else:
-            os.environ["AKCEL_BUILD_DIR"] = old
     print(
         f"== {kind} build of {name}: cold {cold:.1f} s ({cold_cpu:.1f} s CPU of Verilator "
         f"and g++), after an RTL change {rebuild:.1f} s ({rebuild_cpu:.1f} s CPU), "
@@ -169,19 +177,10 @@ def full_build(args):
     from sim.scene_driver import plan_any
 
     plan = plan_any(load_scene("demo", size=(16, 12), aa=args.aa))
-    old = os.environ.get("AKCEL_BUILD_DIR")
-    tmp = tempfile.mkdtemp(prefix="akcel_bench_build_")
-    os.environ["AKCEL_BUILD_DIR"] = tmp
-    try:
+    with _empty_build_dir():
         t0, c0 = time.perf_counter(), _child_cpu()
         model = compile_component(rp.build_top(plan), rp.top_name(plan))
         wall, cpu = time.perf_counter() - t0, _child_cpu() - c0
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if old is None:
-            os.environ.pop("AKCEL_BUILD_DIR", None)
-        else:
-            os.environ["AKCEL_BUILD_DIR"] = old
     print(
         f"== cold build of the full top {rp.top_name(plan)}: {wall:.1f} s "
         f"(Verilator, yosys and g++ in it: {model.build_seconds or 0:.1f} s; {cpu:.1f} s CPU "
