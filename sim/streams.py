@@ -101,6 +101,44 @@ class StreamRun:
     in_cycles: dict[str, list[int]] = field(default_factory=dict)
 
 
+def gap_feeder(
+    stream, items: Sequence, pack: Callable, rng: random.Random, valid_prob: float = 0.6
+) -> Callable:
+    """A testbench that offers ``pack(item)`` for each of ``items`` on ``stream`` in turn,
+    with a seeded random gap (chance ``1 - valid_prob`` per clock) before each, for
+    hand-built simulations that :func:`run_streams` does not fit (several ports of one
+    sub-interface, a memory model, a custom finish). ``pack`` may take ``rng`` as the item
+    source: pass ``items=[rng] * n``."""
+
+    async def run(ctx):
+        for item in items:
+            while rng.random() >= valid_prob:
+                await ctx.tick()
+            ctx.set(stream.payload.as_value(), pack(item))
+            ctx.set(stream.valid, 1)
+            await ctx.tick().until(stream.ready)
+            ctx.set(stream.valid, 0)
+
+    return run
+
+
+def random_drain(stream, count: int, rng: random.Random, ready_prob: float = 0.7) -> Callable:
+    """A testbench that takes ``count`` items off ``stream`` with seeded random ``ready``
+    backpressure (ready with chance ``ready_prob`` per clock), then drops ``ready``; the
+    payloads are left to a monitor (the companion of :func:`gap_feeder`)."""
+
+    async def run(ctx):
+        got = 0
+        while got < count:
+            ready = rng.random() < ready_prob
+            ctx.set(stream.ready, ready)
+            *_, valid = await ctx.tick().sample(stream.valid)
+            got += int(bool(valid) and ready)
+        ctx.set(stream.ready, 0)
+
+    return run
+
+
 def run_streams(
     dut,
     inputs: Mapping[str, Sequence[int]],

@@ -12,6 +12,7 @@ from amaranth.sim import Simulator
 
 from hdl.memsys import CLIENT_COUNTERS, MemoryArbiter
 from sim.memory import MemoryConfig, MemoryModel
+from sim.streams import gap_feeder, random_drain
 
 CLIENTS = ("depth", "color", "tex")
 WORDS = 32
@@ -51,36 +52,13 @@ def test_counters_exact_when_idle_rises():
                 s["write_wait_cycles"] += int(bool(wv and not wr))
                 s["bytes_written"] += bin(int(mask)).count("1") if wv and wr else 0
 
-    def feeder(stream, pack, r):
-        async def run(ctx):
-            for _ in range(n_ops):
-                while r.random() < 0.4:
-                    await ctx.tick()
-                ctx.set(stream.payload.as_value(), pack(r))
-                ctx.set(stream.valid, 1)
-                await ctx.tick().until(stream.ready)
-                ctx.set(stream.valid, 0)
-
-        return run
-
-    def drain(stream, r):
-        async def run(ctx):
-            got = 0
-            while got < n_ops:
-                rdy = r.random() < 0.7
-                ctx.set(stream.ready, rdy)
-                _, _, v = await ctx.tick().sample(stream.valid)
-                got += int(bool(v) and rdy)
-            ctx.set(stream.ready, 0)
-
-        return run
-
     for c in CLIENTS:
         p = getattr(dut, c)
         r = random.Random(rng.random())
-        sim.add_testbench(feeder(p.read_req, lambda r: r.randrange(WORDS), r))
-        sim.add_testbench(feeder(p.write_req, _write_word, random.Random(rng.random())))
-        sim.add_testbench(drain(p.read_resp, random.Random(rng.random())))
+        sim.add_testbench(gap_feeder(p.read_req, [r] * n_ops, lambda r: r.randrange(WORDS), r))
+        w = random.Random(rng.random())
+        sim.add_testbench(gap_feeder(p.write_req, [w] * n_ops, _write_word, w))
+        sim.add_testbench(random_drain(p.read_resp, n_ops, random.Random(rng.random())))
     sim.add_testbench(monitor, background=True)
     sim.add_testbench(mem.process, background=True)
 

@@ -15,6 +15,7 @@ from hdl.memsys import MemoryArbiter
 from model.errors import ConfigError
 from sim.board_memory import BoardMemory, BoardMemoryConfig, BoardMemoryError
 from sim.memory import MemoryConfig, MemoryModel
+from sim.streams import gap_feeder, random_drain
 
 WORDS = 64
 CLIENTS = ("depth", "color", "tex")
@@ -66,43 +67,21 @@ def _run(mem_factory, seed: int, n_ops: int = 60, valid_prob=0.6, ready_prob=0.6
                 if sv and sr:
                     log["resp"][c].append(int(sd))
 
-    def feeder(stream, items, pack, r):
-        async def run(ctx):
-            for item in items:
-                while r.random() >= valid_prob:
-                    await ctx.tick()
-                ctx.set(stream.payload.as_value(), pack(item))
-                ctx.set(stream.valid, 1)
-                await ctx.tick().until(stream.ready)
-                ctx.set(stream.valid, 0)
-
-        return run
-
-    def collector(stream, count, r):
-        async def run(ctx):
-            got = 0
-            while got < count:
-                rdy = r.random() < ready_prob
-                ctx.set(stream.ready, rdy)
-                _, _, v = await ctx.tick().sample(stream.valid)
-                got += int(bool(v) and rdy)
-            ctx.set(stream.ready, 0)
-
-        return run
-
     for c in CLIENTS:
         p = getattr(dut, c)
         reads, writes = scripts[c]
-        sim.add_testbench(feeder(p.read_req, reads, lambda a: a, random.Random(rng.random())))
+        r_reads, r_writes, r_resp = (random.Random(rng.random()) for _ in range(3))
+        sim.add_testbench(gap_feeder(p.read_req, reads, lambda a: a, r_reads, valid_prob))
         sim.add_testbench(
-            feeder(
+            gap_feeder(
                 p.write_req,
                 writes,
                 lambda w: w[0] | (w[1] << 8) | (w[2] << 40),
-                random.Random(rng.random()),
+                r_writes,
+                valid_prob,
             )
         )
-        sim.add_testbench(collector(p.read_resp, len(reads), random.Random(rng.random())))
+        sim.add_testbench(random_drain(p.read_resp, len(reads), r_resp, ready_prob))
     sim.add_testbench(monitor, background=True)
     sim.add_testbench(mem.process, background=True)
 
