@@ -489,6 +489,17 @@ _SA_RE = re.compile(
 )
 _ROUTER1_RE = re.compile(r"^Info:\s+(\d+) \|\s+\d+\s+\d+ \|\s+\d+\s+\d+ \|\s+(\d+)\|")
 _ROUTER2_RE = re.compile(r"iter=(\d+) wires=(\d+) overused=(\d+) overuse=(\d+)")
+#: nextpnr lines that end one phase and begin the next: (pattern, phase, detail with the
+#: pattern's first group in ``{}``)
+_NEXTPNR_PHASE_LINES = (
+    (
+        re.compile(r"Creating initial analytic placement for (\d+) cells"),
+        "initial placement",
+        "{} cells",
+    ),
+    (re.compile(r"HeAP Placer Time: ([\d.]+)s"), "HeAP placer done", "{} s"),
+    (re.compile(r"SA placement time ([\d.]+)s"), "placement done", "SA {} s"),
+)
 _FMAX_RE = re.compile(r"Max frequency for clock '([^']+)': ([\d.]+) MHz")
 
 
@@ -556,9 +567,10 @@ class ToolProgress:
             return f"fmax estimate {self.fmax[0]:g} MHz {self.fmax[1]}"
         if "Logic utilisation before packing" in line or line.startswith("Info: Packing"):
             return self._enter("packing", line[6:].strip().rstrip(".") if "Packing" in line else "")
-        m = re.search(r"Creating initial analytic placement for (\d+) cells", line)
-        if m:
-            return self._enter("initial placement", f"{m.group(1)} cells")
+        for pattern, phase, detail in _NEXTPNR_PHASE_LINES:
+            m = pattern.search(line)
+            if m:
+                return self._enter(phase, detail.format(m.group(1)))
         if "at initial placer iter" in line:
             self.detail = line.split("Info:", 1)[-1].strip()
             return None
@@ -579,9 +591,6 @@ class ToolProgress:
                 f"(stops at 0.80), {self._stalled}/5 iterations without a better legal placement"
             )
             return None
-        m = re.search(r"HeAP Placer Time: ([\d.]+)s", line)
-        if m:
-            return self._enter("HeAP placer done", f"{m.group(1)} s")
         if "simulated annealing placer" in line:
             return self._enter("SA refinement")
         m = _SA_RE.search(line)
@@ -590,9 +599,6 @@ class ToolProgress:
                 f"iteration {m.group(1)}, timing cost {m.group(3)}, wirelength {m.group(4)}"
             )
             return None
-        m = re.search(r"SA placement time ([\d.]+)s", line)
-        if m:
-            return self._enter("placement done", f"SA {m.group(1)} s")
         if "Routing globals" in line:
             return self._enter("routing globals")
         m = re.search(r"Info: Routing (\d+) arcs", line)
