@@ -7,12 +7,16 @@ whole pipeline advances together when its last stage can hand its item on
 item per clock when the consumer keeps up, holds everything when it does not, and
 never loses, duplicates or reorders an item. ``o.valid`` comes from a register, so it
 never depends on ``o.ready`` (the stream rule).
+
+:class:`SkidBuffer` cuts a ``ready`` path between blocks: its ``i.ready`` is a register, so
+a block's shared enable never waits on the blocks downstream of it.
 """
 
 from __future__ import annotations
 
-from amaranth.hdl import Module, Signal
-from amaranth.lib import data
+from amaranth.hdl import Module, Mux, Signal
+from amaranth.lib import data, stream, wiring
+from amaranth.lib.wiring import In, Out
 
 
 class PipeCtrl:
@@ -59,3 +63,39 @@ def delay(m: Module, ctl: PipeCtrl, value, stages: int, name: str):
             m.d.sync += reg.eq(cur)
         cur = reg
     return cur
+
+
+class SkidBuffer(wiring.Component):
+    """A one-entry skid register on a stream: ``i.ready`` is a flip-flop.
+
+    Parameters: ``layout``, the payload's shape.
+
+    Ports: ``i`` (``In(stream.Signature(layout))``), ``o`` (``Out(stream.Signature(layout))``),
+    payloads unchanged.
+
+    Latency 0 (an item that is not held passes through combinationally: ``o.valid`` and
+    ``o.payload`` follow ``i``), throughput one item per clock. When ``o`` refuses an item
+    the buffer holds it and lowers ``i.ready`` from the next clock until the held item has
+    gone, so the producer stalls one clock later than it would on ``o.ready`` itself, and
+    its enable (which may fan out to thousands of clock enables) depends on this register
+    only, not on a chain of ``ready`` through the blocks downstream. Nothing is lost,
+    duplicated or reordered; one item at most is held.
+    """
+
+    def __init__(self, layout):
+        self.layout = layout
+        super().__init__({"i": In(stream.Signature(layout)), "o": Out(stream.Signature(layout))})
+
+    def elaborate(self, platform):
+        m = Module()
+        held = Signal()
+        held_item = Signal(self.layout)
+        m.d.comb += [
+            self.i.ready.eq(~held),
+            self.o.valid.eq(held | self.i.valid),
+            self.o.payload.eq(Mux(held, held_item, self.i.payload)),
+        ]
+        with m.If(~held):  # load while empty: an item that passes at once is simply unused
+            m.d.sync += held_item.eq(self.i.payload)
+        m.d.sync += held.eq(self.o.valid & ~self.o.ready)
+        return m

@@ -31,6 +31,7 @@ from .combine import ColourCombine
 from .fill import FILL_RUNS, FillUnit, fill_command_layout
 from .memport import MemPortSignature
 from .memsys import CLIENT_COUNTERS, MemoryArbiter
+from .pipe import SkidBuffer
 from .pixel import WORD_BITS, PixelEngine
 from .raster import Rasterizer, command_layout
 from .regmap import register_entries, register_name
@@ -730,10 +731,25 @@ class AcceleratorTop(wiring.Component):
         for n in ("q", "uq", "vq", "nux", "nvx", "nuy", "nvy"):
             m.d.comb += ti[n].eq(frag[n])
 
+        # Each unit of the chain hands its output on through a skid register, whose ready
+        # is a flip-flop: a unit's pipeline enable (thousands of clock enables) then
+        # depends on its own skid only, not on a chain of readies through the units and
+        # handshakes downstream, which crossed the die in the full top.
+        def skid(name, port):
+            sk = m.submodules[name] = SkidBuffer(port.payload.shape())
+            connect(m, port, sk.i)
+            return sk.o
+
+        tc_o, tmu0_o, tmu1_o = (
+            skid("tc_skid", tc.o),
+            skid("tmu0_skid", tmu0.o),
+            skid("tmu1_skid", tmu1.o),
+        )
+
         # texcoord -> tmu0 (colour texel); tmu1's coordinates go round tmu0
-        to = tc.o.payload
+        to = tc_o.payload
         t0 = tmu0.i.payload
-        _handshake(m, [tc.o], [tmu0.i], pops=[], pushes=[coord])
+        _handshake(m, [tc_o], [tmu0.i], pops=[], pushes=[coord])
         m.d.comb += [
             t0.u.eq(to.u),
             t0.v.eq(to.v),
@@ -743,18 +759,18 @@ class AcceleratorTop(wiring.Component):
         ]
         # tmu0 -> tmu1 (normal texel); the colour texel goes round tmu1 (and lighting)
         t1 = tmu1.i.payload
-        _handshake(m, [tmu0.o], [tmu1.i], pops=[coord], pushes=[texel_fifo])
+        _handshake(m, [tmu0_o], [tmu1.i], pops=[coord], pushes=[texel_fifo])
         m.d.comb += [
             t1.u.eq(coord_out.u),
             t1.v.eq(coord_out.v),
             t1.level.eq(coord_out.level),
             t1.frac.eq(coord_out.frac),
-            texel_fifo.w_data.eq(tmu0.o.payload.rgba),
+            texel_fifo.w_data.eq(tmu0_o.payload.rgba),
         ]
-        o1 = tmu1.o.payload
+        o1 = tmu1_o.payload
         if light is not None:
             li = light.i.payload
-            _handshake(m, [tmu1.o], [light.i], pops=[vec_fifo], pushes=[])
+            _handshake(m, [tmu1_o], [light.i], pops=[vec_fifo], pushes=[])
             m.d.comb += [
                 li.normal.x.eq(o1.rgba.r),
                 li.normal.y.eq(o1.rgba.g),
@@ -767,7 +783,7 @@ class AcceleratorTop(wiring.Component):
                 m.d.comb += li.view[c].eq(vec_out[f"v{c}"])
             last = light.o
         else:
-            last = tmu1.o
+            last = tmu1_o
 
         # join: the combine unit takes a fragment when the chain and the FIFOs have it
         ci = comb.i.payload

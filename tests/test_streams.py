@@ -5,8 +5,9 @@ import pytest
 from amaranth.hdl import Module, Signal, signed
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
+from amaranth.sim import Simulator
 
-from hdl.pipe import PipeCtrl, delay
+from hdl.pipe import PipeCtrl, SkidBuffer, delay
 from sim.streams import StreamTimeout, pack, run_streams, unpack
 
 Item = data.StructLayout({"a": 8, "b": signed(9)})
@@ -106,3 +107,46 @@ def test_stalled_input_fails_instead_of_hanging():
         run_streams(
             NeverReady(), {"i": pack(Item, {"a": range(5), "b": [0] * 5})}, {"o": 5}, max_cycles=300
         )
+
+
+@pytest.mark.parametrize("valid_prob, ready_prob", [(1.0, 1.0), (0.5, 0.6), (0.9, 0.3)])
+def test_skid_buffer_keeps_every_item_in_order(valid_prob, ready_prob):
+    """SkidBuffer: nothing lost, duplicated or reordered under gaps and backpressure."""
+    layout = data.StructLayout({"a": 7, "b": signed(9)})
+    rng = np.random.default_rng(5)
+    items = pack(layout, {"a": rng.integers(0, 128, 300), "b": rng.integers(-256, 256, 300)})
+    run = run_streams(
+        SkidBuffer(layout),
+        {"i": items},
+        {"o": len(items)},
+        seed=3,
+        valid_prob=valid_prob,
+        ready_prob=ready_prob,
+    )
+    assert run.outputs["o"] == items
+    if valid_prob == ready_prob == 1.0:  # latency 0, one item a clock
+        assert run.out_cycles["o"] == run.in_cycles["i"]
+
+
+def test_skid_buffer_ready_waits_one_clock_for_the_consumer():
+    """A refused item is held and ``i.ready`` drops on the next clock, not in the same one:
+    the producer never sees the consumer's ``ready`` combinationally."""
+    dut = SkidBuffer(8)
+    seen = []
+
+    async def bench(ctx):
+        ctx.set(dut.i.valid, 1)
+        item = 0
+        for o_ready in [1, 0, 0, 1, 1, 1]:
+            ctx.set(dut.i.payload, item)
+            ctx.set(dut.o.ready, o_ready)
+            seen.append((ctx.get(dut.i.ready), ctx.get(dut.o.payload)))
+            item += ctx.get(dut.i.ready)  # the producer moves on when its item is taken
+            await ctx.tick()
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-8)
+    sim.add_testbench(bench)
+    sim.run()
+    # clock 1 refuses item 1, which is taken in (ready 1) and held: ready 0 until it left
+    assert seen == [(1, 0), (1, 1), (0, 1), (0, 1), (1, 2), (1, 3)]
