@@ -13,8 +13,8 @@ from amaranth.lib.wiring import In, Out
 
 from model import lighting_int as li
 
+from .bram import BlockRAM
 from .dsp import Multiplier, multiply
-from .pipe import PipeCtrl
 
 #: an interpolated vector as the iterator delivers it, signed 2.16 per component
 Vec = data.StructLayout({"x": signed(18), "y": signed(18), "z": signed(18)})
@@ -78,14 +78,15 @@ class _Staged:
 
 
 class _Stages:
-    """Builds a globally stalled pipeline as a data-flow graph: every :meth:`reg` is one
-    register stage after the latest of its operands, and operands from earlier stages
+    """Builds a pipeline as a data-flow graph: every :meth:`reg` is one register stage
+    after the latest of its operands (loading on ``en``, or on every clock when ``en``
+    is None: the lighting unit's pipeline always runs), and operands from earlier stages
     are delayed automatically (shared delay chains), so the model's arithmetic can be
     written once per operation without counting stages by hand."""
 
-    def __init__(self, m: Module, en: Signal, built: list):
+    def __init__(self, m: Module, en: Signal | None, built: list):
         self.m = m
-        self.en = en
+        self.en = en  # None: the stages load on every clock (a free-running pipeline)
         self._chains: dict[int, tuple[_Staged, list]] = {}
         self._late: dict[tuple[int, int], tuple[_Staged, _Staged]] = {}
         self._built = built
@@ -100,8 +101,7 @@ class _Stages:
             prev = chain[-1]
             name = getattr(prev, "name", "v").split("_d")[0]
             r = Signal(prev.shape(), name=f"{name}_d{len(chain)}")
-            with self.m.If(self.en):
-                self.m.d.sync += r.eq(prev)
+            self.load(r, prev)
             chain.append(r)
         return chain[stage - x.stage]
 
@@ -112,9 +112,21 @@ class _Stages:
         stage = max((a.stage for a in args if isinstance(a, _Staged)), default=0)
         value = fn(*(self.at(a, stage) for a in args))
         sig = Signal(value.shape() if shape is None else shape, name=name)
-        with self.m.If(self.en):
-            self.m.d.sync += sig.eq(value)
+        self.load(sig, value)
         return _Staged(sig, stage + 1)
+
+    def load(self, sig, value):
+        """``sig`` loads ``value`` when the pipeline advances (every clock if free-running)."""
+        if self.en is None:
+            self.m.d.sync += sig.eq(value)
+        else:
+            with self.m.If(self.en):
+                self.m.d.sync += sig.eq(value)
+
+    @property
+    def advance(self):
+        """The pipeline's advance condition as a value (1 when free-running)."""
+        return Const(1) if self.en is None else self.en
 
     def sum(self, terms, name: str) -> _Staged:
         """Exact sum of ``terms`` as a tree of two-input adds, one level per stage."""
@@ -139,7 +151,8 @@ class _Stages:
         its length is measured, N.L while the specular term is formed): from
         :attr:`MEMORY_DELAY` clocks on, a circular buffer in a small memory (written and
         read on every pipeline advance, read ``d - 1`` entries behind the write, so it
-        stalls exactly like the register chain it replaces) and one register after it;
+        delays, and stalls, exactly like the register chain it replaces) and one register
+        after it;
         a chain of flip-flops below that. Also schedules an operation as late as its
         consumer allows, so that one narrow operand waits instead of several wide results."""
         if not isinstance(x, _Staged):
@@ -158,16 +171,15 @@ class _Stages:
             self.m.submodules[name] = mem
             self._built.append(mem)
             wp = Signal(range(depth), name=f"{name}_wp")
-            with self.m.If(self.en):
-                self.m.d.sync += wp.eq(wp + 1)
+            self.load(wp, wp + 1)
             wr = mem.write_port()
             rd = mem.read_port(domain="sync")  # not transparent: reads the old entry
             self.m.d.comb += [
                 wr.addr.eq(wp),
                 wr.data.eq(x.value),
-                wr.en.eq(self.en),
+                wr.en.eq(self.advance),
                 rd.addr.eq(wp - (lag - 1)),
-                rd.en.eq(self.en),
+                rd.en.eq(self.advance),
             ]
             data = rd.data.as_signed() if x.value.shape().signed else rd.data
             out = _Staged(self.at(_Staged(data, x.stage + lag), stage), stage)
@@ -180,7 +192,7 @@ class _Stages:
         self.m.submodules[name] = mem
         self._built.append(mem)
         port = mem.read_port(domain="sync")
-        self.m.d.comb += [port.addr.eq(addr.value), port.en.eq(self.en)]
+        self.m.d.comb += [port.addr.eq(addr.value), port.en.eq(self.advance)]
         return _Staged(port.data, addr.stage + 1)
 
 
@@ -212,7 +224,29 @@ def _shift_left(x, sel, step: int, top: int, width: int):
 
 
 def _clip(x, lo: int, hi: int):
-    return Mux(x > hi, hi, Mux(x < lo, lo, x))
+    """``min(hi, max(lo, x))``. For the unit's bounds (``hi = 2**n - 1``, ``lo`` 0 or
+    ``-hi``) by bit tests, not two compares: the value is in range when its bits from
+    ``n`` up are all equal (and, negative, not ``-2**n``), so the out-of-range flags are
+    shallow AND/OR trees instead of two carry chains in a row (the 85F's critical path,
+    a 36-bit renormalizer output clamp, was such a pair)."""
+    n = hi.bit_length()
+    signed_ = x.shape().signed
+    if hi != (1 << n) - 1 or lo not in (0, -hi) or (lo and not signed_):
+        return Mux(x > hi, hi, Mux(x < lo, lo, x))
+    width = len(x)
+    if not signed_:
+        if width <= n:
+            return x
+        return Mux(x[n:].any(), hi, x[:n])
+    sign = x[-1]
+    upper = x[n : width - 1]  # between the in-range bits and the sign bit
+    upper_any = upper.any() if len(upper) else Const(0)
+    upper_all = upper.all() if len(upper) else Const(1)
+    over = ~sign & upper_any  # x > hi
+    if lo == 0:
+        return Mux(sign, 0, Mux(over, hi, x[:n]))
+    under = sign & (~upper_all | (x[:n] == 0))  # x < -hi
+    return Mux(over, hi, Mux(under, lo, x[: n + 1].as_signed()))
 
 
 def _width(x) -> int:
@@ -314,10 +348,15 @@ class LightingUnit(wiring.Component):
     the change needs them; ``shininess`` and ``strength`` travel with each fragment. So
     the registers need only be stable from a draw's first fragment to its last.
 
-    Latency :attr:`latency` clocks, all products on DSPs, 2 lights: ``phong`` 70 (height
-    source 75), ``blinn`` 88, ``seed`` 64 (1 light: 69 / 87 / 63; 4 lights: 71 / 89 /
-    65); 1 light phong with ``dsp_budget=24``: 81. Throughput one fragment per clock
-    (:class:`hdl.pipe.PipeCtrl`, globally stalled). A DSP product is an
+    Latency :attr:`latency` clocks, all products on DSPs, 2 lights: ``phong`` 72 (height
+    source 77), ``blinn`` 90, ``seed`` 66 (1 light: 71 / 89 / 65; 4 lights: 73 / 91 /
+    67); 1 light phong with ``dsp_budget=28``: 80 (24: 83). Throughput one fragment per
+    clock. The pipeline (:attr:`pipeline_depth` stages) never stalls and has no clock
+    enable: a valid bit per stage, then an output queue of :attr:`capacity` entries (a
+    power of two above the fragments in flight: 128 for every form up to 124 stages;
+    two DP16KD) and its two read registers; ``i.ready`` is a register, high while fewer
+    than :attr:`capacity` fragments are in flight, so the queue cannot overflow and a
+    held ``o`` stops ``i`` once the queue is full. A DSP product is an
     :class:`hdl.dsp.Multiplier` (on ECP5 one MULT18X18D with its operand and product
     registers inside), at most 18x18 (signed x signed or unsigned x unsigned, an
     unsigned operand against a signed one at most 17 bits); every other stage holds at
@@ -372,7 +411,11 @@ class LightingUnit(wiring.Component):
             self._fabric = frozenset(name for name, _ in by_size[:excess])
             self._dry_elaborate()
         #: clocks from a fragment accepted on ``i`` to its colour offered on ``o``
-        self.latency = self._depth
+        self.latency = self._depth + self.QUEUE_LATENCY
+        #: pipeline stages (the unit's arithmetic; the output queue adds QUEUE_LATENCY)
+        self.pipeline_depth = self._depth
+        #: fragments the unit holds at most (its output queue's entries)
+        self.capacity = self.queue_depth(self._depth)
         #: products on 18x18 DSP multipliers (MULT18X18D on ECP5), the per-draw
         #: coefficient products' shared one included: at most ``dsp_budget``
         self.multipliers = self._mults
@@ -410,7 +453,7 @@ class LightingUnit(wiring.Component):
         # with every port registered)
         stage = max((x.stage for x in (a, b) if isinstance(x, _Staged)), default=0)
         stage = max(stage, self.MIN_DSP_STAGE)
-        p = multiply(st.m, st.at(a, stage), st.at(b, stage), en=st.en, name=name)
+        p = multiply(st.m, st.at(a, stage), st.at(b, stage), en=st.advance, name=name)
         self._built.append(st.m.submodules[name])
         out = Signal(shape, name=f"{name}_p")
         st.m.d.comb += out.eq(p)
@@ -594,7 +637,7 @@ class LightingUnit(wiring.Component):
         return st.reg(
             unsigned(18),
             lambda v, big_, xz_, hz_: Mux(
-                hz_, li.ONE, Mux(big_ | xz_, 0, Mux(v > li.UNIT_MAX, li.UNIT_MAX, v))
+                hz_, li.ONE, Mux(big_ | xz_, 0, _clip(v, 0, li.UNIT_MAX))
             ),
             rnd,
             big,
@@ -627,7 +670,7 @@ class LightingUnit(wiring.Component):
         pshape = unsigned(li.MATERIAL.width + li.LIGHT.width)
         self._products.append(("coef_p", len(op_rho) * len(op_light)))
         if "coef_p" in self._fabric:  # a free-running adder tree (never stalls)
-            free = _Stages(m, Const(1), self._built)
+            free = _Stages(m, None, self._built)
             tree = _fabric_product(free, pshape, _Staged(op_rho, 0), _Staged(op_light, 0), "coef_p")
             prod, plat = tree.value, tree.stage
         else:  # the operand registers above, then the DSP's own two
@@ -668,8 +711,8 @@ class LightingUnit(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         self._built.append(m)
-        en = Signal(name="lighting_en")
-        st = _Stages(m, en, self._built)
+        # the pipeline never stalls: no clock enable anywhere (see _output_queue)
+        st = _Stages(m, None, self._built)
         self._mults = 0
         self._products = []  # (name, operand bits a * b) of every product, in order
         frag = self.i.payload
@@ -827,7 +870,7 @@ class LightingUnit(wiring.Component):
                     m255,
                     name=f"{tag}_v",
                 )
-                return st.reg(unsigned(8), lambda x: Mux(x > 255, 255, x), v, name=tag)
+                return st.reg(unsigned(8), lambda x: _clip(x, 0, 255), v, name=tag)
 
             for key, src in (("color", acc), ("diffuse", acc_d), ("specular", acc_s)):
                 colours[key].append(colour(src, f"{key}_{ch}"))
@@ -836,12 +879,86 @@ class LightingUnit(wiring.Component):
         if self.tag_width:
             outs.append(_Staged(frag.tag, 0))
         depth = max(o.stage for o in outs)
-        ctl = PipeCtrl(m, self.i, self.o, depth=depth, name="lighting")
-        m.d.comb += en.eq(ctl.en)
         self._depth = depth
+        result = Signal(output_layout(self.tag_width), name="result")
         for key, vals in colours.items():
             for ch, val in zip(CHANNELS, vals):
-                m.d.comb += self.o.payload[key][ch].eq(st.at(val, depth))
+                m.d.comb += result[key][ch].eq(st.at(val, depth))
         if self.tag_width:
-            m.d.comb += self.o.payload.tag.eq(st.at(outs[-1], depth))
+            m.d.comb += result.tag.eq(st.at(outs[-1], depth))
+        self._output_queue(m, result, depth)
         return m
+
+    #: clocks from the pipeline's last stage to ``o``: the queue's write, its read
+    #: register and its output register
+    QUEUE_LATENCY = 3
+
+    @staticmethod
+    def queue_depth(depth: int) -> int:
+        """Entries of the output queue for a ``depth``-stage pipeline: a power of two above
+        the fragments in flight at full throughput (``depth + QUEUE_LATENCY``)."""
+        need = depth + LightingUnit.QUEUE_LATENCY + 1
+        return 1 << (need - 1).bit_length()
+
+    def _output_queue(self, m: Module, result, depth: int):
+        """A pipeline that always runs, a valid bit per stage, and a credit-counted queue at
+        the output: the unit accepts a fragment only while fewer than ``queue_depth``
+        fragments are in flight (accepted, not yet delivered), so every fragment leaving
+        the last stage finds room in the queue, whatever ``o.ready`` did meanwhile.
+        Nothing in the pipeline has a clock enable (the stalled form's enable,
+        ``~o.valid | o.ready``, reached ~13.5k flip-flops, every DSP and LUT RAM, and its
+        route congested the LFE5U-25F); ``i.ready`` is a register.
+
+        The queue is a :class:`hdl.bram.BlockRAM` (on ECP5 DP16KD blocks with their
+        output register on: a block RAM read without it, 5.8 ns clock-to-out, was the
+        critical path); its read register and output register are a two-stage stalled
+        pipeline on ``~o.valid | o.ready``, the only enable left, and the output register
+        drives ``o.payload``."""
+        n_queue = self.queue_depth(depth)
+        abits = n_queue.bit_length() - 1
+        valid = Signal(depth, name="stage_valid")  # bit k: stage k + 1 holds a fragment
+        ready = Signal(init=1, name="accept_ready")
+        inflight = Signal(range(n_queue + 1), name="inflight")
+        accept = Signal(name="accept")
+        deliver = Signal(name="deliver")
+        m.d.comb += [
+            self.i.ready.eq(ready),
+            accept.eq(self.i.valid & ready),
+            deliver.eq(self.o.valid & self.o.ready),
+        ]
+        m.d.sync += valid.eq(Cat(accept, valid[:-1]))
+        nxt = Signal(range(n_queue + 1), name="inflight_next")
+        m.d.comb += nxt.eq(inflight + accept - deliver)
+        m.d.sync += [inflight.eq(nxt), ready.eq(nxt < n_queue)]
+        # at most n_queue fragments in flight and the one being written is not yet in the
+        # queue, so it never overflows, and a read (only of a written entry: wp != rp)
+        # never hits the entry written on the same edge; pointers one bit wider than the
+        # address tell a full queue from an empty one
+        queue = BlockRAM(width=result.shape().size, depth=n_queue)
+        m.submodules.out_queue = queue
+        self._built.append(queue)
+        wp = Signal(abits + 1, name="queue_wp")
+        rp = Signal(abits + 1, name="queue_rp")
+        m.d.comb += [
+            queue.w_addr.eq(wp[:abits]),
+            queue.w_data.eq(result.as_value()),
+            queue.w_en.eq(valid[-1]),
+        ]
+        m.d.sync += wp.eq(wp + valid[-1])
+        queued = Signal(name="queued")
+        read_valid = Signal(name="queue_read_valid")  # the read register holds an entry
+        take = Signal(name="queue_take")
+        port = queue.read[0]
+        m.d.comb += [
+            queued.eq(wp != rp),
+            take.eq(~self.o.valid | self.o.ready),
+            port.addr.eq(rp[:abits]),
+            port.en.eq(take),
+            self.o.payload.eq(port.data),
+        ]
+        with m.If(take):
+            m.d.sync += [
+                read_valid.eq(queued),
+                self.o.valid.eq(read_valid),
+                rp.eq(rp + queued),
+            ]

@@ -9,8 +9,10 @@ from amaranth.lib.wiring import In, Out
 from model.setup import RasterFormat
 
 #: Look-ahead offsets of the decision: the edge values at x + c tell whether pixels
-#: x .. x+c all lie left of the span, so the walker may jump by c + 1 (1, 2, 4 or 8).
-LOOKAHEAD = (0, 1, 3, 7)
+#: x .. x+c all lie left of the span, so the walker may jump by c + 1 (1, 2 or 4). Jumps
+#: of up to 8 ((0, 1, 3, 7): 11 kept offsets per edge instead of 7) took 1.8 times the
+#: LUTs and 20 % of the fmax for 2-3 % fewer clocks on large triangles.
+LOOKAHEAD = (0, 1, 3)
 #: Offsets at which the walker keeps every edge's value: the look-ahead of the current
 #: pixel and of every pixel a step can reach (x + 2**s + c), so that the decision of the
 #: next state reads sign bits of registers, never of an adder.
@@ -118,7 +120,7 @@ class Rasterizer(wiring.Component):
     Coverage: a pixel is emitted when all three edge values are >= 0 (the sign bits), the
     top-left rule having been folded into the start values by setup. Traversal: each row
     starts at ``x0``; while the pixel is left of the span (an edge that grows with x is
-    negative) the walker jumps by the largest of 1, 2, 4, 8 pixels that its look-ahead
+    negative) the walker jumps by the largest of 1, 2, 4 pixels that its look-ahead
     values prove empty; it emits covered pixels one per clock and leaves the row at the
     span's end (an edge that falls with x is negative at the next pixel) in the same clock
     as the last fragment. The next command is loaded in the clock the current one
@@ -134,7 +136,7 @@ class Rasterizer(wiring.Component):
 
     Timing (pipelined for >= 125 MHz on an ECP5): the walker's decision for the pixel it
     is at (emit?, stay in the row?, which step) is itself a register, computed one clock
-    earlier for every state the walker can move to (a step by 1, 2, 4 or 8, the next row,
+    earlier for every state the walker can move to (a step by 1, 2 or 4, the next row,
     the buffered command) and selected by the move it makes. Every input of those
     candidate decisions is a register: the walker keeps each edge's value at all
     :data:`OFFSETS` from x (the look-ahead of x and of every pixel a step reaches), the
@@ -144,11 +146,14 @@ class Rasterizer(wiring.Component):
     flip-flops -> one LUT of one-hot move select -> fan-out -> AND-OR of candidates ->
     flip-flops, and the candidate logic is sign bits and flags -> a few LUTs -> the same
     AND-OR; adders (the edge values a step cannot take from another offset) only feed
-    registers, and every edge value of the buffer is one add of two registers. The
+    registers, and every edge value of the buffer is one add of two registers. The next
+    row's values take two adders of registers (next row + ``e_dy``, buffer + ``e_dy``) and
+    the move selects between their sums, so no decision reaches a carry chain. The
     decision registers and their selects exist once per register group (:data:`COPIES`),
     so a select drives a quarter of the walker, not all of it. The attribute
     iterators run one clock behind the walker from its registered move (one adder per
-    channel: ``P`` or ``P_row`` plus ``P_dx << s`` or ``P_dy``), so however many channels
+    channel: ``P`` or ``P_row`` plus ``P_dx << s`` or ``P_dy``, every select a flip-flop),
+    so however many channels
     a format has, the walker's decision never fans out to them. Attribute iterators are
     modulo ``2**width`` (see :mod:`model.setup`).
 
@@ -187,10 +192,10 @@ class Rasterizer(wiring.Component):
         m.d.comb += en.eq(~skid_valid)
 
         # ---- command input register: the command, its box width and last-row flag, and
-        # per edge the multiples d*e_dx that take one add (3 = 4 - 1, 5, 7, 9, 15; 11 is
-        # (E + e_dx) + 10 e_dx), so that every edge value of the buffer below takes a
-        # single add. It loads whenever the buffer is empty or it is: cmd.ready is
-        # ~a_valid | ~p_valid, registered bits only.
+        # per edge the multiples d*e_dx that take one add (3 = 4 - 1, 5, 7 = 8 - 1; with
+        # jumps of up to 8 also 9, 15 and 10 for 11 = (E + e_dx) + 10 e_dx), so that every
+        # edge value of the buffer below takes a single add. It loads whenever the buffer
+        # is empty or it is: cmd.ready is ~a_valid | ~p_valid, registered bits only.
         a_valid = Signal()
         a_cmd = Signal(command_layout(fmt))
         a_width = Signal(pb + 1)
@@ -391,8 +396,8 @@ class Rasterizer(wiring.Component):
             m.d.sync += decisions(0)
         for e in range(3):
             c = 1 + e
-            # the values past the kept offsets that a step reaches (x + 6, 10, 12, 13, 16,
-            # 17, 19, 23), one adder each from the nearest kept offset below, shared by
+            # the values past the kept offsets that a step reaches (x + 6, 8, 9, 11), one
+            # adder each from the nearest kept offset below, shared by
             # every step that needs it (modulo 2**ew, any kept offset gives the same bits)
             beyond = {}
             for p in sorted(BEYOND):
@@ -411,11 +416,12 @@ class Rasterizer(wiring.Component):
                     m.d.sync += val[e][d].eq(pick(cands))
                 m.d.sync += decisions(c)
             with m.If(row_move[c]):
-                # sel_load here means a take (a row move needs ~last_row or ~active else)
-                step_y = Mux(sel_load[c], p_cmd[f"e{e}_dy"], eb[e])
+                # sel_load here means a take (a row move needs ~last_row or ~active else).
+                # Two adders of registers and a select after them: the decision reaches
+                # only the select, not a carry chain.
                 for d in OFFSETS:
-                    base = Mux(sel_load[c], p_look[e][d], nrow[e][d])
-                    m.d.sync += nrow[e][d].eq(base + step_y)
+                    from_buffer = p_look[e][d] + p_cmd[f"e{e}_dy"]
+                    m.d.sync += nrow[e][d].eq(Mux(sel_load[c], from_buffer, nrow[e][d] + eb[e]))
         with m.If(next_row | take):
             # sel_load here means take (a row move needs ~last_row or ~active otherwise)
             m.d.sync += [
@@ -446,14 +452,16 @@ class Rasterizer(wiring.Component):
         # was at one clock ago, i.e. the pixel of the fragment in the emit register.
         op_step = [Signal(name=f"op_step{1 << k}") for k in range(nk)]
         op_row = Signal()
-        op_load = Signal()
-        op_any = Signal()  # one of them
+        op_from_row = Signal()  # a row move or a load: the move starts from P_row
+        op_any = Signal()  # any move
         e_valid = Signal()  # emit register: the walker's pixel of one clock ago
         e_x = Signal(pb)
         e_y = Signal(pb)
         with m.If(en):
             m.d.sync += [op_step[k].eq(go & d_step[0][k]) for k in range(nk)]
-            m.d.sync += [op_row.eq(next_row), op_load.eq(take), op_any.eq(move[0])]
+            # op_from_row is its own register (not op_row | op_load): the base select of
+            # every channel's adder is then a flip-flop, no LUT before the fan-out
+            m.d.sync += [op_row.eq(next_row), op_from_row.eq(next_row | take), op_any.eq(move[0])]
             m.d.sync += [e_valid.eq(active & d_inside), e_x.eq(x), e_y.eq(y)]
         chans = []
         for a in fmt.attrs:
@@ -469,7 +477,7 @@ class Rasterizer(wiring.Component):
                 pick([(op_step[k], (dx << k)[:w]) for k in range(nk)] + [(op_row, dy)])
             )
             total = Signal(signed(w), name=f"{a.name}_sum")
-            m.d.comb += total.eq(Mux(op_row | op_load, prow, p) + inc)
+            m.d.comb += total.eq(Mux(op_from_row, prow, p) + inc)
             with m.If(en & op_any):
                 m.d.sync += p.eq(total)
             with m.If(en):
@@ -496,12 +504,16 @@ class Rasterizer(wiring.Component):
                 m.d.comb += result[a.name].eq(p)
                 continue
             f = a.fmt.frac_bits
-            rounded = Signal(signed(a.fmt.width + 1), name=f"{a.name}_round")
-            m.d.comb += rounded.eq((p + (1 << (f - 1))) >> f if f else p)
+            half = (1 << (f - 1)) if f else 0
             top = (1 << a.out_bits) - 1
-            m.d.comb += result[a.name].eq(
-                Mux(rounded < 0, 0, Mux(rounded > top, top, rounded[: a.out_bits]))
-            )
+            # round(P) = (P + half) >> f, clamped to 0 .. top. The clamp compares P itself
+            # with constants, beside the rounding add rather than after it (one carry chain
+            # deep): round(P) < 0 <=> P < -half, round(P) > top <=> P >= (top+1) 2**f - half
+            rounded = Signal(a.out_bits, name=f"{a.name}_round")
+            m.d.comb += rounded.eq(((p + half) >> f)[: a.out_bits])
+            below = p < -half
+            above = p >= ((top + 1) << f) - half
+            m.d.comb += result[a.name].eq(Mux(below, 0, Mux(above, top, rounded)))
         skid = Signal(fragment_layout(fmt))
         out = self.frag
         with m.If(skid_valid):

@@ -157,8 +157,8 @@ BLOCKS: dict[str, Block] = {
             "bump",
             "hdl.lighting",
             "LightingUnit",
-            "per-pixel DOT3 bump mapping and Phong lighting (1 light, 24 DSPs + LUT multipliers)",
-            {"n_lights": 1, "dsp_budget": 24},
+            "per-pixel DOT3 bump mapping and Phong lighting (1 light, 28 DSPs + LUT multipliers)",
+            {"n_lights": 1, "dsp_budget": 28},
         ),
         Block(
             "accum",

@@ -7,7 +7,7 @@ Data flow::
       indices --> P4b wrap/clamp --> P5 line offsets, sets --> T1 tag read --> TC tag
       compare --> T2 misses; per missing line: tag written, fill queued (fills: reads back
       to back on ``mem``, words into the line store) --> lookup queue (waits for its fills)
-      --> D0 line read --> D1 --> DXT1 decode (4 lanes) / RGBA unpack --> 9 filter
+      --> D0 line read --> D1 --> D2 --> DXT1 decode (4 lanes) / RGBA unpack --> 9 filter
       stages (bilinear, then the trilinear lerp) --> o
 
 The front (P1..T2) stalls only when a miss cannot be queued or the queue is full; the
@@ -17,13 +17,14 @@ back (D0..o) only on ``o.ready``; the lookup queue between them hides memory lat
 from __future__ import annotations
 
 from amaranth.hdl import Array, Cat, Const, Module, Mux, Signal, signed, unsigned
-from amaranth.lib import data, fifo, stream, wiring
+from amaranth.lib import data, stream, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
 from model.dxt1 import DXT1_MODES
 from model.tmu_int import COORD_BITS, COORD_FRAC, MAX_LOG2, WEIGHT_BITS, TmuConfigError
 
+from .bram import BlockRAM
 from .dsp import multiply
 from .dxt1 import RGBA8888, decode_texel, decoder_latency
 from .memport import MemPortSignature
@@ -197,6 +198,18 @@ class _LevelOffset:
         return self.finish(fmt, *self.patterns(*self.prepare(k, t), t))
 
 
+def _thermometer(m, n, up, down, name):
+    """A count 0..n as a thermometer code (bit k = count > k), changed by one-bit ``up`` /
+    ``down`` (both high: unchanged). Each bit is one LUT of the events and its neighbours:
+    no adder after the late events (Yosys's ``opt_share`` merges ``+1`` / ``-1`` behind a
+    select into one adder fed by the select, which put the carry chain last)."""
+    th = Signal(n, name=name)
+    lower = Cat(Const(1, 1), th[:-1])  # th shifted up: count + 1
+    upper = Cat(th[1:], Const(0, 1))  # th shifted down: count - 1
+    m.d.sync += th.eq(Mux(up & ~down, lower, Mux(down & ~up, upper, th)))
+    return th
+
+
 class TextureUnit(wiring.Component):
     """Texture lookups through a memory port and a texture cache.
 
@@ -222,10 +235,11 @@ class TextureUnit(wiring.Component):
     Counters ``Out(32)``: :data:`TMU_COUNTERS`.
 
     Arithmetic: :mod:`model.tmu_int` (bit-exact). Latency with every line present:
-    :attr:`latency` = 21 + ``decoder_latency(dxt1_mode)`` clocks (P1 level, P2 level size,
+    :attr:`latency` = 22 + ``decoder_latency(dxt1_mode)`` clocks (P1 level, P2 level size,
     P3 scale + offset clamps, P4a texel indices + offset patterns, P4b wrap/clamp +
     offset, P5 line offsets + sets, T1 tag read, TC tag compare, T2 misses, the lookup
-    queue, D0 line read, D1 line register, the DXT1 decode (4 lanes, one per tap;
+    queue, D0 line read and D1 line (the block RAM's read and output registers), D2
+    block register, the DXT1 decode (4 lanes, one per tap;
     RGBA8888 words wait alongside), 9 filter stages). Throughput
     one lookup per clock (nearest / bilinear: one fragment per clock; trilinear: two
     lookups, one fragment per two clocks) while the cache hits.
@@ -294,7 +308,7 @@ class TextureUnit(wiring.Component):
         self.set_bits = cache_lines.bit_length() - 1
         self.alpha = alpha
         self.decode_latency = decoder_latency(dxt1_mode)
-        self.back_stages = 2 + self.decode_latency + self.FILTER_STAGES
+        self.back_stages = 3 + self.decode_latency + self.FILTER_STAGES
         #: clocks from input to output when every line is present
         self.latency = self.FRONT_STAGES + self.back_stages
         self.cfg_layout = cfg_layout(addr_bits)
@@ -364,9 +378,12 @@ class TextureUnit(wiring.Component):
             return r
 
         # ---------------------------------------------------------------- P1: the level
-        l_plus = Signal(5)
-        m.d.comb += l_plus.eq(i_p.level + Mux(cfg.mip == 1, i_p.frac[7], second))
-        lvl_now = Mux(cfg.mip == 0, 0, Mux(l_plus > cfg.max_level, cfg.max_level, l_plus))
+        # min(level + inc, max_level) with the compares on `level` itself, side by side
+        # with the increment (level + 1 > max_level is level >= max_level), not after it
+        inc = Mux(cfg.mip == 1, i_p.frac[7], second)
+        lvl_inc = Mux(i_p.level >= cfg.max_level, cfg.max_level, i_p.level + 1)
+        lvl_same = Mux(i_p.level > cfg.max_level, cfg.max_level, i_p.level)
+        lvl_now = Mux(cfg.mip == 0, 0, Mux(inc, lvl_inc, lvl_same))
         lvl1 = reg(lvl_now, "lvl1", 4)
         first1 = reg(~tri | ~second, "first1", 1)
         last1 = reg(~tri | second, "last1", 1)
@@ -488,11 +505,13 @@ class TextureUnit(wiring.Component):
 
         # ---------------------------------------------------------------- T1: tag read
         m.submodules.tags = tags = Memory(shape=ab + 1, depth=self.cache_lines, init=[])
-        # no_rw_check: a line is never read on the clock its set is written (a lookup reads
-        # only after its fills are written, and a miss never refills a set a queued lookup
-        # still needs), so Yosys need not add collision logic after the block RAM
-        m.submodules.lines = lines = Memory(
-            shape=128, depth=self.cache_lines, init=[], attrs={"no_rw_check": 1}
+        # the line store: hdl.bram (DP16KD blocks with their output register under ECP5
+        # synthesis, no collision logic). A read whose line is used never collides with a
+        # write of its set (a lookup reads only after its fills are written, and a miss
+        # never refills a set a queued lookup still needs); reads of the waiting queue head
+        # may collide, but their data is dropped (the back's valid bit is 0 for them)
+        m.submodules.lines = lines = BlockRAM(
+            width=128, depth=self.cache_lines, granularity=32, read_ports=4
         )
         # tags in LUT RAM read asynchronously by T1 (one copy per tap); the value read is
         # registered into TC, which compares it
@@ -529,6 +548,7 @@ class TextureUnit(wiring.Component):
         wr_en_r = Signal(name="tag_wr_en_r")
         wr_set_r = Signal(sb, name="tag_wr_set_r")
         wr_tag_r = Signal(ab + 1, name="tag_wr_data_r")
+        wr_addr_p1 = Signal(ab, name="fill_addr_p1_r")  # wr_tag_r's address + 1
         wr_last_r = Signal(2, name="fill_wr_last_r")
         set_1 = set_t  # the sets of the lookup in T1
         addr_c, set_c, hit_c = [], [], []
@@ -614,6 +634,7 @@ class TextureUnit(wiring.Component):
         pick_set = Signal(sb)
         m.d.comb += pick_set.eq(Array(set_t)[pick])
         q_room = Signal()
+        q_full = Signal()  # the lookup queue is full (a flip-flop: q_level's top bit)
         push = Signal()
         set_now = Cat(*set_t)  # the sets of the lookup T2 pushes
 
@@ -626,22 +647,28 @@ class TextureUnit(wiring.Component):
         def holds(sets, st):  # a lookup's 4 sets (4 * sb bits) include set st
             return Cat(*[sets[sb * t : sb * (t + 1)] == st for t in range(4)]).any()
 
+        # The write slot (wr_oh) takes the pushing lookup's sets whenever the queue is not
+        # full, pushed or not: without a push that entry stays empty (q_valid masks it) until
+        # a later push, which overwrites the bit again (a lookup moves on each push), so the
+        # match registers' selects are flip-flops (q_full), not the late push
+        slot = wr_oh & ~Cat(*[q_full] * qd)
         hazards = Signal(4)
         for k in range(4):
             match_c = Signal(qd, name=f"match{k}_c")
             match_2 = Signal(qd, name=f"match{k}_t2")
             new_c = Cat(
                 *[
-                    Mux(push & wr_oh[e], holds(set_now, set_1[k]), holds(q_sets[e], set_1[k]))
+                    Mux(slot[e], holds(set_now, set_1[k]), holds(q_sets[e], set_1[k]))
                     for e in range(qd)
                 ]
             )
             by_push = holds(set_now, set_c[k])  # the lookup T2 pushes holds TC's set k
-            new_2 = Cat(*[Mux(push & wr_oh[e], by_push, match_c[e]) for e in range(qd)])
+            new_2 = Cat(*[Mux(slot[e], by_push, match_c[e]) for e in range(qd)])
             with m.If(front_en):
                 m.d.sync += [match_c.eq(new_c), match_2.eq(new_2)]
-            # both candidates side by side: front_en (late) only picks one
-            entering = (match_c & q_valid).any() | (push & by_push)
+            # both candidates side by side: front_en (late) only picks one; with front_en
+            # high a valid lookup in T2 is pushing (front_en = ~vt2 | push)
+            entering = (match_c & q_valid).any() | (vt2 & by_push)
             staying = (match_2 & q_valid).any()
             m.d.sync += hazards[k].eq(Mux(front_en, entering, staying))
         hazard = Signal()
@@ -669,6 +696,7 @@ class TextureUnit(wiring.Component):
             wr_en_r.eq(issue),
             wr_set_r.eq(pick_set),
             wr_tag_r.eq(Cat(Array(addr_t)[pick], Const(1, 1))),
+            wr_addr_p1.eq(Array(addr_t)[pick] + 1),
             wr_last_r.eq(nwords - 1),
         ]
         m.d.comb += [tp.addr.eq(wr_set_r), tp.data.eq(wr_tag_r), tp.en.eq(wr_en_r)]
@@ -684,47 +712,65 @@ class TextureUnit(wiring.Component):
         # fill reads: every word of each queued line, back to back, in queue order
         rq, rs = self.mem.read_req, self.mem.read_resp
         req_cnt = Signal(3)
-        lines_requested = Signal(range(fd + 1))
         fi = f_issue[:fq_bits]
         # a fill decided on the last clock (wr_*) enters the fill queue on this clock's edge;
         # with the queue empty its first read goes out now, from wr_*, so reads start on the
         # clock after the decision (as early as a fill queue written by the decision itself)
         fq_empty = Signal()
+        fill_sent_s = Signal()  # a fill's last read goes out (below)
+        # fills queued whose reads are not all requested (fills_queued - f_issue) as a
+        # thermometer code: "fill queue empty" is a flip-flop, not an 8-bit compare
+        fills_pending = _thermometer(m, fd, wr_en_r, fill_sent_s, "fills_pending")
         fresh_fill = Signal()
         cur_last = Signal(2)  # index of the last word of the fill being requested
+        # req_addr: the address of the next word of fill fi, as a register (it was the
+        # 8-way select of f_addr and an adder in front of mem.read_req): counted up word
+        # by word, loaded with the next fill's address as a fill's last word goes out (from
+        # wr_tag_r when that fill enters the queue on this very edge), and with wr_tag_r's
+        # address (+ 1 if its first read went out) when a fresh fill arrives
+        req_addr = Signal(ab)
+        fi1 = Signal(fq_bits, init=1)  # fi + 1 (mod fd)
+        fw = fills_queued[:fq_bits]
         m.d.comb += [
-            fq_empty.eq(f_issue == fills_queued),
+            fq_empty.eq(~fills_pending[0]),
             fresh_fill.eq(fq_empty & wr_en_r),
             cur_last.eq(Mux(fresh_fill, wr_last_r, f_last[fi])),
             rq.valid.eq(~fq_empty | wr_en_r),
-            rq.payload.addr.eq(Mux(fresh_fill, wr_tag_r[:ab], f_addr[fi] + req_cnt)),
+            rq.payload.addr.eq(Mux(fresh_fill, wr_tag_r[:ab], req_addr)),
             self.mem.write_req.valid.eq(0),
         ]
-        with m.If(rq.valid & rq.ready):
+        accepted = rq.valid & rq.ready
+        fill_sent = accepted & (req_cnt == cur_last)
+        m.d.comb += fill_sent_s.eq(fill_sent)
+        next_fill_addr = Mux(wr_en_r & (fw == fi1), wr_tag_r[:ab], f_addr[fi1])
+        with m.If(fresh_fill):
+            m.d.sync += req_addr.eq(Mux(accepted, wr_addr_p1, wr_tag_r[:ab]))
+        with m.Elif(fill_sent):
+            m.d.sync += req_addr.eq(next_fill_addr)
+        with m.Elif(accepted):
+            m.d.sync += req_addr.eq(req_addr + 1)
+        with m.If(accepted):
             with m.If(req_cnt == cur_last):
-                m.d.sync += [req_cnt.eq(0), f_issue.eq(f_issue + 1)]
+                m.d.sync += [req_cnt.eq(0), f_issue.eq(f_issue + 1), fi1.eq(fi1 + 1)]
             with m.Else():
                 m.d.sync += req_cnt.eq(req_cnt + 1)
         # fill responses: into the line of the oldest fill not yet written
         resp_cnt = Signal(2)
         fr = fills_done[:fq_bits]
-        wp = lines.write_port(granularity=32)
         got = Signal()
         m.d.comb += [
-            rs.ready.eq(lines_requested != 0),
             got.eq(rs.valid & rs.ready),
-            wp.addr.eq(f_set[fr]),
-            wp.data.eq(Cat(*[rs.payload.data] * 4)),
+            lines.w_addr.eq(f_set[fr]),
+            lines.w_data.eq(Cat(*[rs.payload.data] * 4)),
         ]
         for lane in range(4):
-            m.d.comb += wp.en[lane].eq(got & (resp_cnt == lane))
+            m.d.comb += lines.w_en[lane].eq(got & (resp_cnt == lane))
         line_done = Signal()
         m.d.comb += line_done.eq(got & (resp_cnt == f_last[fr]))
         # fills whose reads are all requested and whose line is not yet written
-        # (= f_issue - fills_done, kept as a count so rs.ready is one LUT)
-        last_req = Signal()
-        m.d.comb += last_req.eq(rq.valid & rq.ready & (req_cnt == cur_last))
-        m.d.sync += lines_requested.eq(lines_requested + last_req - line_done)
+        # (= f_issue - fills_done) as a thermometer code: rs.ready is one of its flip-flops
+        lines_requested = _thermometer(m, fd, fill_sent_s, line_done, "lines_requested")
+        m.d.comb += rs.ready.eq(lines_requested[0])
         with m.If(got):
             m.d.sync += resp_cnt.eq(Mux(line_done, 0, resp_cnt + 1))
         with m.If(line_done):
@@ -753,22 +799,24 @@ class TextureUnit(wiring.Component):
         if tw:
             pay.append(tag_t)
         widths = [len(x) for x in pay]
-        m.submodules.lookup_queue = lq = fifo.SyncFIFO(width=sum(widths), depth=qd)
-        m.d.comb += [lq.w_data.eq(Cat(*pay)), lq.w_en.eq(push)]
+        # the queue's payload in LUT RAM at the pointers kept here (q_wr, q_rd), read
+        # asynchronously at the head; "not empty" and "full" are registers (a SyncFIFO
+        # kept a second level counter of its own, whose enable was pop: 16-way select of
+        # q_ready, then the counter's clock enables)
+        m.submodules.lookup_queue = lq = Memory(shape=sum(widths), depth=qd, init=[])
+        lq_w = lq.write_port()
+        lq_r = lq.read_port(domain="comb")
+        m.d.comb += [lq_w.addr.eq(q_wr), lq_w.data.eq(Cat(*pay)), lq_w.en.eq(push)]
+        m.d.comb += lq_r.addr.eq(q_rd)
         head_ready = Signal()
         m.d.comb += head_ready.eq(q_ready.bit_select(q_rd, 1))
         pop = Signal()
-        m.d.comb += [pop.eq(lq.r_rdy & head_ready & back_en), lq.r_en.eq(pop)]
-        # the queue's fill level kept here as well (it equals lq.level), so that "full" is a
-        # register and push (hence front_en) is two LUT levels from flip-flops
-        q_level = Signal(range(qd + 1))
-        q_full = Signal()
-        m.d.sync += q_level.eq(q_level + push - pop)
-        with m.If(push & ~pop):
-            m.d.sync += q_full.eq(q_level == qd - 1)
-        with m.Elif(pop & ~push):
-            m.d.sync += q_full.eq(0)
-        m.d.comb += q_room.eq(~q_full)
+        # the queue's fill level as a thermometer code: "not empty" and "full" are two of its
+        # flip-flops, so push (hence front_en) is two LUT levels from flip-flops
+        q_level = _thermometer(m, qd, push, pop, "q_level")
+        q_nonempty = q_level[0]
+        m.d.comb += pop.eq(q_nonempty & head_ready & back_en)
+        m.d.comb += [q_full.eq(q_level[qd - 1]), q_room.eq(~q_full)]
         q_rd1 = Signal(range(qd), init=1)  # q_rd + 1 (mod qd)
         with m.If(push):
             m.d.sync += [
@@ -791,9 +839,11 @@ class TextureUnit(wiring.Component):
             with m.Elif(pop & (q_rd == e)):
                 m.d.sync += q_valid[e].eq(0)
             # a lookup pushed now waits for the fills outstanding after this clock (its own
-            # were decided on earlier clocks: none is decided on a push); both outcomes and
-            # their "no wait" bits are computed side by side, push (late) picks
-            pushed_here = push & wr_oh[e]
+            # were decided on earlier clocks: none is decided on a push). The write slot
+            # loads these "pushed now" values whether or not the push happens (an empty
+            # entry's count is unused until the push that fills it loads it again), so the
+            # late push is not in these paths
+            pushed_here = slot[e]
             waited = q_wait[e] - (line_written & (q_wait[e] != 0))
             m.d.sync += [
                 q_wait[e].eq(Mux(pushed_here, out_next, waited)),
@@ -808,7 +858,7 @@ class TextureUnit(wiring.Component):
         fields = []
         pos = 0
         for w in widths:
-            fields.append(lq.r_data[pos : pos + w])
+            fields.append(lq_r.data[pos : pos + w])
             pos += w
         sel_q, tx_q, ty_q = fields[0:2], fields[2:4], fields[4:6]
         fu_q, fv_q, frac_q, first_q, last_q = fields[6:11]
@@ -818,7 +868,7 @@ class TextureUnit(wiring.Component):
         nb = self.back_stages
         dl = self.decode_latency
         bvalid = [Signal(name=f"back_valid{k}") for k in range(nb)]
-        tex = 1 + dl  # the stage where the 4 texels are valid
+        tex = 2 + dl  # the stage where the 4 texels are valid
         a_stage = tex + 6  # the stage holding the bilinear value A
 
         class _Ctl:
@@ -833,10 +883,10 @@ class TextureUnit(wiring.Component):
                 m.d.sync += r.eq(value)
             return r
 
-        # D0: the line reads (ports addressed by the queue head's sets)
+        # D0: the line reads (ports addressed by the queue head's sets); the line store's
+        # data is the D1 value (read register D0, output register D1, both on back_en)
         rd = []
-        for k in range(4):
-            p = lines.read_port(domain="sync")
+        for k, p in enumerate(lines.read):
             m.d.comb += [p.addr.eq(head_sets[sb * k : sb * (k + 1)]), p.en.eq(back_en)]
             rd.append(p.data)
         sel0 = [breg(s, f"sel{k}_d0") for k, s in enumerate(sel_q)]
@@ -846,19 +896,22 @@ class TextureUnit(wiring.Component):
         first0, last0 = breg(first_q, "first_d0"), breg(last_q, "last_d0")
         tag0 = breg(tag_q, "tag_d0") if tw else None
 
-        # D1: the lines registered (block RAM data is late in the clock); then per tap the
-        # block (DXT1) or word (RGBA) of its line, into the decode
+        # D1: the lines (the block RAM's output register); then per tap the block (DXT1)
+        # or word (RGBA) of its line, into the decode
         dxt_b = cfg_d[4].fmt == 0  # the back's own copy of cfg
         texels = []
         for k, (a, b) in enumerate(TAPS):
-            line = breg(rd[k], f"line{k}_d1")
+            line = rd[k]
             sel1 = breg(sel0[a], f"sel{k}_d1")
-            block = Mux(sel1[0], line[64:128], line[0:64])
+            # D2: the DXT1 block registered after its select, so that the decoder's first
+            # stage (the 16-bit c0 > c1 compare) does not start at the block RAM's output
+            # (9.0 ns on the 25F with the select in front of it)
+            block = breg(Mux(sel1[0], line[64:128], line[0:64]), f"block{k}_d2", 64)
             word = line.word_select(sel1, 32)
-            tx1 = breg(tx0[a], f"tx{k}_d1")
-            ty1 = breg(ty0[b], f"ty{k}_d1")
-            dec = decode_texel(m, bctl, block, tx1, ty1, self.dxt1_mode, self.alpha, f"tap{k}")
-            word_d = delay(m, bctl, word, dl, f"word{k}")
+            tx2 = breg(breg(tx0[a], f"tx{k}_d1"), f"tx{k}_d2")
+            ty2 = breg(breg(ty0[b], f"ty{k}_d1"), f"ty{k}_d2")
+            dec = decode_texel(m, bctl, block, tx2, ty2, self.dxt1_mode, self.alpha, f"tap{k}")
+            word_d = delay(m, bctl, word, 1 + dl, f"word{k}")
             texels.append([Mux(dxt_b, dec[c], word_d[8 * c : 8 * c + 8]) for c in range(4)])
 
         def bdelay(sig, stages, name):
@@ -917,10 +970,10 @@ class TextureUnit(wiring.Component):
         # ---------------------------------------------------------------- counters
         busy = Signal()
         front_busy = Cat(v1, v2, v3, v4, v5, vt, vtc, vt2).any()
-        busy_now = front_busy | fill_busy | lq.r_rdy | Cat(*bvalid).any()
+        busy_now = front_busy | fill_busy | q_nonempty | Cat(*bvalid).any()
         m.d.comb += busy.eq(busy_now)
         waiting = Signal()  # the queue head waits for its line fills
-        m.d.comb += waiting.eq(lq.r_rdy & ~head_ready)
+        m.d.comb += waiting.eq(q_nonempty & ~head_ready)
         fresh = Signal()  # the tag stage's lookup arrived this clock
         m.d.sync += fresh.eq(front_en & vtc)
         distinct = Cat(Const(1, 1), ~same_x, ~same_y, ~same_x & ~same_y)

@@ -10,10 +10,10 @@ adds the steps does not change an integer sum). Vectorized over all pixels of al
 boxes of a batch.
 
 :func:`walk_cycles` gives the RTL walker's clock count per command (its ``busy_cycles``
-without backpressure), in closed form per row: the left-of-span jumps (8 while at least
-8 empty pixels remain, then the binary digits of the rest), one clock per covered pixel,
-the early exits. :func:`stream_cycles` adds the pipeline latency: the clocks of a whole
-command stream offered at full rate with the consumer always ready.
+without backpressure), in closed form per row: the left-of-span jumps (``MAX_JUMP`` = 4
+while at least 4 empty pixels remain, then the binary digits of the rest), one clock per
+covered pixel, the early exits. :func:`stream_cycles` adds the pipeline latency: the
+clocks of a whole command stream offered at full rate with the consumer always ready.
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ LATENCY = 5
 _EMIT_TO_OUT = 2
 _INF = np.int64(1) << np.int64(62)
 #: The walker's largest jump (pixels) while left of a row's span (``hdl.raster.LOOKAHEAD``).
-MAX_JUMP = 8
+MAX_JUMP = 4
 
 
 def _row_cycles(cmds: RasterCommands):

@@ -8,6 +8,7 @@ import pytest
 from test_bump_model import rand_vectors, random_config
 
 from hdl.lighting import LightingUnit
+from hdl.registry import get_block
 from model import lighting_int as li
 from sim.rtl_bump import config_setup, pack_fragments, unpack_outputs
 from sim.streams import run_streams
@@ -202,13 +203,15 @@ def test_multiplier_budget_two_lights(specular):
 
 
 def test_dsp_budget_25f_form_bit_exact_at_full_throughput():
-    """The registry's LFE5U-25F form (1 light, 24 DSPs): the 18 smallest products in LUT
-    adder trees, bit-exact under random gaps and backpressure, and one fragment per
-    clock at its reported latency."""
+    """The registry's LFE5U-25F form (1 light, 28 DSPs: every one the 25F has): the 14
+    smallest products in LUT adder trees, bit-exact under random gaps and backpressure,
+    and one fragment per clock at its reported latency."""
     rng = np.random.default_rng(14)
     n = 70
-    unit = unit_for(1, "phong", "map", dsp_budget=24)
-    assert unit.multipliers == 24 and len(unit.fabric_multipliers) == 42 - 24
+    params = get_block("bump").params
+    assert params == {"n_lights": 1, "dsp_budget": 28}
+    unit = unit_for(1, "phong", "map", dsp_budget=params["dsp_budget"])
+    assert unit.multipliers == 28 and len(unit.fabric_multipliers) == 42 - 28
     assert unit.latency > unit_for(1, "phong", "map").latency  # the trees are deeper
     cfg = random_config(rng, 1, full_range=True)
     L, V = rand_vectors(rng, (n, 1), lo=0.01), rand_vectors(rng, (n,), lo=0.01)
@@ -217,6 +220,26 @@ def test_dsp_budget_25f_form_bit_exact_at_full_throughput():
     run, _, _ = run_and_check(unit, cfg, L, V, texel=tex, valid_prob=1.0, ready_prob=1.0)
     oc, ic = run.out_cycles["o"], run.in_cycles["i"]
     assert oc[-1] - oc[0] == n - 1 and oc[0] - ic[0] == unit.latency
+
+
+def test_output_queue_fills_and_loses_nothing_under_long_stalls():
+    """The pipeline never stalls: fragments go on into the output queue while ``o`` is
+    held, and the credit count stops ``i`` before the queue could overflow. With a
+    consumer that is ready one clock in seven the unit must fill to its capacity (and
+    no further), and every colour must still match the model, in order."""
+    rng = np.random.default_rng(15)
+    unit = unit_for(1, "seed", "map")
+    n = unit.capacity + 90
+    cfg = random_config(rng, 1)
+    L, V = rand_vectors(rng, (n, 1)), rand_vectors(rng, (n,))
+    tex = rng.integers(0, 256, (n, 3))
+    run, _, _ = run_and_check(unit, cfg, L, V, texel=tex, valid_prob=1.0, ready_prob=0.15, seed=5)
+    ic, oc = np.asarray(run.in_cycles["i"]), np.asarray(run.out_cycles["o"])
+    cycles = np.arange(oc[-1] + 1)
+    held = np.searchsorted(ic, cycles, side="right") - np.searchsorted(oc, cycles, side="right")
+    assert held.max() <= unit.capacity
+    assert held.max() >= unit.capacity - 1  # it did fill: the stall reached the input
+    assert unit.capacity > unit.latency  # room for every fragment in flight at full rate
 
 
 @pytest.mark.parametrize(

@@ -39,6 +39,7 @@ def _run_watching_idle(cmds, seed, valid_prob, ready_prob):
         valid_prob=valid_prob,
         ready_prob=ready_prob,
         extra_processes=[watch],
+        drain=64,  # the last command's empty rows follow its last fragment
     )
     got = unpack(fragment_layout(cmds.fmt), run.outputs["frag"])
     for k, v in want.fields().items():
