@@ -348,9 +348,9 @@ class LightingUnit(wiring.Component):
     the change needs them; ``shininess`` and ``strength`` travel with each fragment. So
     the registers need only be stable from a draw's first fragment to its last.
 
-    Latency :attr:`latency` clocks, all products on DSPs, 2 lights: ``phong`` 72 (height
-    source 77), ``blinn`` 90, ``seed`` 66 (1 light: 71 / 89 / 65; 4 lights: 73 / 91 /
-    67); 1 light phong with ``dsp_budget=28``: 80 (24: 83). Throughput one fragment per
+    Latency :attr:`latency` clocks, all products on DSPs, 2 lights: ``phong`` 73 (height
+    source 78), ``blinn`` 91, ``seed`` 67 (1 light: 72 / 90 / 66; 4 lights: 74 / 92 /
+    68); 1 light phong with ``dsp_budget=28``: 81 (24: 84). Throughput one fragment per
     clock. The pipeline (:attr:`pipeline_depth` stages) never stalls and has no clock
     enable: a valid bit per stage, then an output queue of :attr:`capacity` entries (a
     power of two above the fragments in flight: 128 for every form up to 124 stages;

@@ -15,7 +15,7 @@ from model.setup import RasterFormat
 LOOKAHEAD = (0, 1, 3)
 #: Offsets at which the walker keeps every edge's value: the look-ahead of the current
 #: pixel and of every pixel a step can reach (x + 2**s + c), so that the decision of the
-#: next state reads sign bits of registers, never of an adder.
+#: next state reads (left/right) bits of registers, never an adder.
 OFFSETS = tuple(
     sorted(set(LOOKAHEAD) | {c + (1 << s) for c in LOOKAHEAD for s in range(len(LOOKAHEAD))})
 )
@@ -49,8 +49,9 @@ BEYOND = tuple(
     sorted({d + (1 << s) for d in OFFSETS for s in range(len(LOOKAHEAD))} - set(OFFSETS))
 )
 #: Register groups with their own copy of the walker's decision registers and selects:
-#: the walker's position and flags, then each edge's values (fan-out / 4 per select).
-COPIES = ("walk", "e0", "e1", "e2")
+#: the walker's position and flags, each edge's values, the attribute iterators' increments
+#: (fan-out / 5 per select).
+COPIES = ("walk", "e0", "e1", "e2", "attr")
 #: Thresholds t of the registered flags ``remain > t``: a candidate step by 2**s asks
 #: whether x + 2**s + 2**k lies in the box, i.e. remain > 2**k + 2**s.
 THRESHOLDS = tuple(
@@ -78,6 +79,17 @@ def _offset_plan(d: int) -> tuple[int, int]:
     if _naf_digits(d - 1) <= 2:
         return 1, d - 1
     raise ValueError(f"look-ahead offset {d} needs more than two adds")
+
+
+def _side_bits(prefix: str, offsets, what: str = "at"):
+    """Per edge and offset, the registers "left of the span" and "right of the span"."""
+
+    def bits(side):
+        return [
+            {d: Signal(name=f"{prefix}{e}_{what}{d}_{side}") for d in offsets} for e in range(3)
+        ]
+
+    return bits("left"), bits("right")
 
 
 def _layout(fields) -> data.StructLayout:
@@ -144,18 +156,20 @@ class Rasterizer(wiring.Component):
     threshold a candidate asks about (:data:`THRESHOLDS`; the next flags compare the
     register ``x1 - x`` with constants, no carry chain). So the decision loop is
     flip-flops -> one LUT of one-hot move select -> fan-out -> AND-OR of candidates ->
-    flip-flops, and the candidate logic is sign bits and flags -> a few LUTs -> the same
-    AND-OR; adders (the edge values a step cannot take from another offset) only feed
-    registers, and every edge value of the buffer is one add of two registers. The next
-    row's values take two adders of registers (next row + ``e_dy``, buffer + ``e_dy``) and
-    the move selects between their sums, so no decision reaches a carry chain. The
+    flip-flops, and the candidate logic is registered left/right bits (beside every edge
+    value: its sign AND-ed with "the edge grows with x" / "falls") and flags -> a few
+    LUTs -> the same AND-OR; adders (the edge values a step cannot take from another
+    offset) only feed registers, and every edge value of the buffer is one add of two
+    registers. The next row's values take two adders of registers (next row + ``e_dy``,
+    buffer + ``e_dy``) and the move selects between their sums, so no decision reaches a
+    carry chain. The
     decision registers and their selects exist once per register group (:data:`COPIES`),
-    so a select drives a quarter of the walker, not all of it. The attribute
-    iterators run one clock behind the walker from its registered move (one adder per
-    channel: ``P`` or ``P_row`` plus ``P_dx << s`` or ``P_dy``, every select a flip-flop),
-    so however many channels
-    a format has, the walker's decision never fans out to them. Attribute iterators are
-    modulo ``2**width`` (see :mod:`model.setup`).
+    so a select drives a fifth of the walker, not all of it. The attribute iterators run
+    one clock behind the walker (one adder per channel: ``P`` or ``P_row`` plus an
+    increment register, ``P_dx << s``, ``P_dy`` or 0, which the ``attr`` copy of the
+    decision loads with the walker's move; the base select is a flip-flop), so however
+    many channels a format has, the walker's decision loop never fans out to them.
+    Attribute iterators are modulo ``2**width`` (see :mod:`model.setup`).
 
     Stream rules: ``frag.valid`` is a register; ``cmd.ready`` is a function of registers.
     The output register has a skid register behind it (a 2-entry output buffer): the whole
@@ -214,6 +228,9 @@ class Rasterizer(wiring.Component):
         p_cmd = Signal(command_layout(fmt))
         p_look = [{d: Signal(signed(ew), name=f"p_e{e}_at{d}") for d in OFFSETS} for e in range(3)]
         p_grows = [Signal(name=f"p_e{e}_grows") for e in range(3)]
+        # per edge and offset: the value is < 0 and the edge grows with x (the pixel is left
+        # of the span) / falls (right of it), registered beside each value (see below)
+        p_left, p_right = _side_bits("p_e", OFFSETS)
         p_width = Signal(pb + 1)
         p_fits = [Signal(name=f"p_fits{1 << k}") for k in range(nk)]
         p_gt = {t: Signal(name=f"p_width_gt{t}") for t in THRESHOLDS}  # width > t
@@ -246,7 +263,11 @@ class Rasterizer(wiring.Component):
                 for d in OFFSETS:
                     base, k = plan[d]
                     inc = a_mul[e][k] if k in a_mul[e] else _times(step_x, k)  # a shift
-                    m.d.sync += p_look[e][d].eq((a_start1[e] if base else start) + inc)
+                    total = Signal(signed(ew), name=f"p_e{e}_sum{d}")
+                    m.d.comb += total.eq((a_start1[e] if base else start) + inc)
+                    m.d.sync += p_look[e][d].eq(total)
+                    m.d.sync += p_left[e][d].eq(total[-1] & (step_x > 0))
+                    m.d.sync += p_right[e][d].eq(total[-1] & ~(step_x > 0))
         with m.Elif(take):
             m.d.sync += p_valid.eq(0)
 
@@ -269,6 +290,11 @@ class Rasterizer(wiring.Component):
         # edge values at x + d, and at x0 + d of the next row
         val = [{d: Signal(signed(ew), name=f"e{e}_at{d}") for d in OFFSETS} for e in range(3)]
         nrow = [{d: Signal(signed(ew), name=f"e{e}_nrow{d}") for d in OFFSETS} for e in range(3)]
+        # their sign bits gated with grows / ~grows, as registers: a decision ORs three bits
+        # per look-ahead (left: a growing edge < 0, right: a falling edge < 0) instead of
+        # combining sign and grows bits of three edges (half the LUTs, two levels fewer)
+        v_left, v_right = _side_bits("e", OFFSETS, "at")
+        n_left, n_right = _side_bits("e", OFFSETS, "nrow")
         # the decision for the current pixel, registered: computed in the previous clock
         # for every state the walker could move to, then selected by the move it made.
         # d_stay and d_step exist once per register group (COPIES: the walker's own
@@ -278,14 +304,14 @@ class Rasterizer(wiring.Component):
         d_stay = [Signal(name=f"d_stay_{g}") for g in COPIES]  # the next pixel is in this row
         d_step = [[Signal(name=f"d_step{1 << k}_{g}") for k in range(nk)] for g in COPIES]
 
-        def decide(neg, grow, fits):
-            """(inside, stay, one-hot step) of a walker state from its edges' sign bits at
-            x + c (``neg[e][k]``), the grows-with-x flags and the flags x + 2**k < x1."""
+        def decide(lbits, rbits, fits):
+            """(inside, stay, one-hot step) of a walker state from its edges' left/right
+            bits at x + c (``lbits[e][k]``: edge e grows with x and is < 0 there; ``rbits``:
+            it falls and is < 0) and the flags x + 2**k < x1."""
             left, right = [], []  # per look-ahead: a growing edge < 0, another edge < 0
             for k in range(nk):
-                n = [neg[e][k] for e in range(3)]
-                left.append((n[0] & grow[0]) | (n[1] & grow[1]) | (n[2] & grow[2]))
-                right.append((n[0] & ~grow[0]) | (n[1] & ~grow[1]) | (n[2] & ~grow[2]))
+                left.append(lbits[0][k] | lbits[1][k] | lbits[2][k])
+                right.append(rbits[0][k] | rbits[1][k] | rbits[2][k])
             # growing edges only grow: left[k] implies left[j] for j < k (a thermometer),
             # so the farthest jump proven empty is the last set left flag; falling edges
             # only fall: right[j] implies right[k], so "right at the last skipped pixel"
@@ -302,13 +328,15 @@ class Rasterizer(wiring.Component):
         # candidate decisions: after a step by 2**s (the look-ahead of x + 2**s is kept),
         # after a move to the next row, and for the buffered command
         cand_step = []
+
+        def at(bits, shift):
+            return [[bits[e][shift + c] for c in LOOKAHEAD] for e in range(3)]
+
         for s in range(nk):
-            neg = [[val[e][(1 << s) + c][-1] for c in LOOKAHEAD] for e in range(3)]
             fits = [rgt[(1 << k) + (1 << s)] for k in range(nk)]
-            cand_step.append(decide(neg, grows, fits))
-        cand_row = decide([[nrow[e][c][-1] for c in LOOKAHEAD] for e in range(3)], grows, wfits)
-        neg = [[p_look[e][c][-1] for c in LOOKAHEAD] for e in range(3)]
-        cand_load = decide(neg, p_grows, p_fits)
+            cand_step.append(decide(at(v_left, 1 << s), at(v_right, 1 << s), fits))
+        cand_row = decide(at(n_left, 0), at(n_right, 0), wfits)
+        cand_load = decide(at(p_left, 0), at(p_right, 0), p_fits)
 
         # ---- the walker's move this clock, from registered bits only. The selects are
         # one-hot without the enable (which goes to the flip-flops' clock enable), and each
@@ -407,21 +435,48 @@ class Rasterizer(wiring.Component):
                 beyond[p] = far
             with m.If(move[c]):
                 for d in OFFSETS:
-                    cands = []
+                    cands, lc, rc = [], [], []
                     for s, sl in enumerate(sel_step[c]):
                         # a step by 2**s: the value at x + 2**s + d is kept, or one add
                         there = d + (1 << s)
-                        cands.append((sl, val[e][there] if there in val[e] else beyond[there]))
+                        if there in val[e]:
+                            cands.append((sl, val[e][there]))
+                            lc.append((sl, v_left[e][there]))
+                            rc.append((sl, v_right[e][there]))
+                        else:
+                            cands.append((sl, beyond[there]))
+                            lc.append((sl, beyond[there][-1] & grows[e]))
+                            rc.append((sl, beyond[there][-1] & ~grows[e]))
                     cands += [(sel_row[c], nrow[e][d]), (sel_load[c], p_look[e][d])]
-                    m.d.sync += val[e][d].eq(pick(cands))
+                    lc += [(sel_row[c], n_left[e][d]), (sel_load[c], p_left[e][d])]
+                    rc += [(sel_row[c], n_right[e][d]), (sel_load[c], p_right[e][d])]
+                    m.d.sync += [
+                        val[e][d].eq(pick(cands)),
+                        v_left[e][d].eq(pick(lc)),
+                        v_right[e][d].eq(pick(rc)),
+                    ]
                 m.d.sync += decisions(c)
             with m.If(row_move[c]):
                 # sel_load here means a take (a row move needs ~last_row or ~active else).
                 # Two adders of registers and a select after them: the decision reaches
-                # only the select, not a carry chain.
+                # only the select, not a carry chain. The left/right bits of a take use the
+                # buffered command's grows flags.
                 for d in OFFSETS:
-                    from_buffer = p_look[e][d] + p_cmd[f"e{e}_dy"]
-                    m.d.sync += nrow[e][d].eq(Mux(sel_load[c], from_buffer, nrow[e][d] + eb[e]))
+                    from_buffer = Signal(signed(ew), name=f"e{e}_nrow{d}_load")
+                    from_row = Signal(signed(ew), name=f"e{e}_nrow{d}_next")
+                    m.d.comb += [
+                        from_buffer.eq(p_look[e][d] + p_cmd[f"e{e}_dy"]),
+                        from_row.eq(nrow[e][d] + eb[e]),
+                    ]
+                    sign = Mux(sel_load[c], from_buffer[-1], from_row[-1])
+                    grow = Mux(sel_load[c], p_grows[e], grows[e])
+                    m.d.sync += [
+                        nrow[e][d].eq(Mux(sel_load[c], from_buffer, from_row)),
+                        n_left[e][d].eq(sign & grow),
+                        n_right[e][d].eq(sign & ~grow),
+                    ]
+        with m.If(move[-1]):
+            m.d.sync += decisions(len(COPIES) - 1)
         with m.If(next_row | take):
             # sel_load here means take (a row move needs ~last_row or ~active otherwise)
             m.d.sync += [
@@ -450,15 +505,18 @@ class Rasterizer(wiring.Component):
         # walker made in the previous clock (registered), so the wide attribute datapath
         # never sees the walker's decision logic. P holds the value at the pixel the walker
         # was at one clock ago, i.e. the pixel of the fragment in the emit register.
-        op_step = [Signal(name=f"op_step{1 << k}") for k in range(nk)]
         op_row = Signal()
         op_from_row = Signal()  # a row move or a load: the move starts from P_row
         op_any = Signal()  # any move
         e_valid = Signal()  # emit register: the walker's pixel of one clock ago
         e_x = Signal(pb)
         e_y = Signal(pb)
+        # the walker took a command in the last clock (whatever the enable is now): the
+        # iterators load its start values and steps then, from a flip-flop, not from the
+        # take (a decision) fanning out to every channel's clock enables
+        take_q = Signal()
+        m.d.sync += take_q.eq(take)
         with m.If(en):
-            m.d.sync += [op_step[k].eq(go & d_step[0][k]) for k in range(nk)]
             # op_from_row is its own register (not op_row | op_load): the base select of
             # every channel's adder is then a flip-flop, no LUT before the fan-out
             m.d.sync += [op_row.eq(next_row), op_from_row.eq(next_row | take), op_any.eq(move[0])]
@@ -471,11 +529,16 @@ class Rasterizer(wiring.Component):
             dx = Signal(signed(w), name=f"{a.name}_dx")
             dy = Signal(signed(w), name=f"{a.name}_dy")
             chans.append((a, p))
-            # one adder per channel: base + increment, both chosen by registered bits
+            # one adder per channel: base + increment, both registers. The increment of the
+            # walker's move is registered with the move (its own copy of the selects, so the
+            # walker's decision loop does not drive it); in the clock after a take the steps
+            # come from the buffer, the step registers loading only then.
             inc = Signal(signed(w), name=f"{a.name}_inc")
-            m.d.comb += inc.eq(
-                pick([(op_step[k], (dx << k)[:w]) for k in range(nk)] + [(op_row, dy)])
-            )
+            dx_now = Mux(take_q, p_cmd[f"{a.name}_dx"], dx)
+            dy_now = Mux(take_q, p_cmd[f"{a.name}_dy"], dy)
+            steps_inc = [(sel_step[-1][k], (dx_now << k)[:w]) for k in range(nk)]
+            with m.If(en):
+                m.d.sync += inc.eq(pick(steps_inc + [(sel_row[-1], dy_now)]))
             total = Signal(signed(w), name=f"{a.name}_sum")
             m.d.comb += total.eq(Mux(op_from_row, prow, p) + inc)
             with m.If(en & op_any):
@@ -483,15 +546,19 @@ class Rasterizer(wiring.Component):
             with m.If(en):
                 with m.If(op_row):
                     m.d.sync += prow.eq(total)
-            # a command's start values go straight from the buffer to the row and step
-            # registers when the walker takes it (before the iterator's first move, the
-            # load, one clock later); this wins over the previous command's last row move
-            with m.If(take):
+            # a command's start values go from the buffer (which refills only at the end of
+            # this clock) to the row and step registers in the clock after the take, and
+            # to P if the iterators' load move applies in that clock (this wins over its
+            # sum). If the enable is low then, P still belongs to the fragment waiting in
+            # the emit register; the load move applies later and takes P = P_row.
+            with m.If(take_q):
                 m.d.sync += [
                     prow.eq(p_cmd[a.name]),
                     dx.eq(p_cmd[f"{a.name}_dx"]),
                     dy.eq(p_cmd[f"{a.name}_dy"]),
                 ]
+                with m.If(en):
+                    m.d.sync += p.eq(p_cmd[a.name])
 
         # ---- output register: round and clamp the iterated values of the emitted pixel,
         # with a skid register behind it: a fragment that arrives while the output is held

@@ -756,17 +756,33 @@ class TextureUnit(wiring.Component):
                 m.d.sync += req_cnt.eq(req_cnt + 1)
         # fill responses: into the line of the oldest fill not yet written
         resp_cnt = Signal(2)
-        fr = fills_done[:fq_bits]
         got = Signal()
+        # the set and last-word index of the fill being written (f_set[fr], f_last[fr]) as
+        # registers: loaded with the next fill's as a line is done, or with the registered
+        # decision's when that fill enters an empty fill queue (then fr is its entry), so
+        # the line store's write address and line_done start from flip-flops
+        resp_set = Signal(sb, name="resp_set")
+        resp_last = Signal(2, name="resp_last")
+        fr1 = Signal(fq_bits, init=1)  # fr + 1 (mod fd)
+        resp_empty = fills_queued == fills_done
         m.d.comb += [
             got.eq(rs.valid & rs.ready),
-            lines.w_addr.eq(f_set[fr]),
+            lines.w_addr.eq(resp_set),
             lines.w_data.eq(Cat(*[rs.payload.data] * 4)),
         ]
         for lane in range(4):
             m.d.comb += lines.w_en[lane].eq(got & (resp_cnt == lane))
         line_done = Signal()
-        m.d.comb += line_done.eq(got & (resp_cnt == f_last[fr]))
+        m.d.comb += line_done.eq(got & (resp_cnt == resp_last))
+        with m.If(line_done):
+            fresh_next = wr_en_r & (fw == fr1)
+            m.d.sync += [
+                resp_set.eq(Mux(fresh_next, wr_set_r, f_set[fr1])),
+                resp_last.eq(Mux(fresh_next, wr_last_r, f_last[fr1])),
+                fr1.eq(fr1 + 1),
+            ]
+        with m.Elif(wr_en_r & resp_empty):
+            m.d.sync += [resp_set.eq(wr_set_r), resp_last.eq(wr_last_r)]
         # fills whose reads are all requested and whose line is not yet written
         # (= f_issue - fills_done) as a thermometer code: rs.ready is one of its flip-flops
         lines_requested = _thermometer(m, fd, fill_sent_s, line_done, "lines_requested")
@@ -828,11 +844,15 @@ class TextureUnit(wiring.Component):
         # the head's sets (the line store's read addresses) as a register: what q_sets[q_rd]
         # holds after this clock's pop and push
         head_sets = Signal(4 * sb, name="head_sets")
-        after_pop = Mux(push & (q_wr == q_rd1), set_now, q_sets_a[q_rd1])
-        no_pop = Mux(push & (q_wr == q_rd), set_now, head_sets)
+        # (an empty queue's head_sets may take the sets of a lookup not pushed: its reads
+        # are dropped, and the push that fills the queue loads them again; so only pop,
+        # not push, is late here: "one entry" and "empty" are q_level flip-flops)
+        one_entry = q_level[0] & ~q_level[1]
+        after_pop = Mux(one_entry, set_now, q_sets_a[q_rd1])
+        no_pop = Mux(~q_nonempty, set_now, head_sets)
         m.d.sync += head_sets.eq(Mux(pop, after_pop, no_pop))
         for e in range(qd):
-            with m.If(push & wr_oh[e]):
+            with m.If(slot[e]):  # the write slot, pushed or not (see slot above)
                 m.d.sync += q_sets[e].eq(set_now)
             with m.If(push & wr_oh[e]):
                 m.d.sync += q_valid[e].eq(1)
