@@ -16,6 +16,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hdl.lighting import LightingUnit  # noqa: E402
+from hdl.registry import get_block  # noqa: E402
 from model import lighting_int as li  # noqa: E402
 from model.lighting import Material, phong_terms  # noqa: E402
 from sim.rtl_bump import config_setup, pack_config, pack_fragments, unpack_outputs  # noqa: E402
@@ -138,7 +139,8 @@ def speed(quick: bool):
         f"{'compiled frag/s':>15s}"
     )
     forms = [(2, sp, so, None) for sp in li.SPECULAR_MODELS for so in li.NORMAL_SOURCES]
-    forms.append((1, "phong", "map", 24))  # the registry's LFE5U-25F form
+    reg = get_block("bump").params  # the registry's LFE5U-25F form
+    forms.append((reg["n_lights"], "phong", "map", reg["dsp_budget"]))
     cfgs = {2: cfg, 1: config(rng, 1, 32)}
     for k, specular, source, budget in forms:
         unit = LightingUnit(k, specular, source, dsp_budget=budget)
