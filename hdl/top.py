@@ -320,7 +320,7 @@ class AcceleratorTop(wiring.Component):
     ``<stage>_busy`` / ``_stall``, ``tmu<k>_<cache counter>``, ``accum_busy``, and
     ``mem_<client>_<counter>`` per memory client, :data:`hdl.memsys.CLIENT_COUNTERS`).
 
-    Latency (Gouraud path): command to first fragment 4 clocks (rasterizer), + 4
+    Latency (Gouraud path): command to first fragment 5 clocks (rasterizer), + 4
     (combine), + memory latency + 11 (pixel engine) + 1 (arbiter) to its writes; the full
     path adds the chain's latencies (texture-coordinate unit, two texture units with
     their cache misses, lighting unit). Throughput: one fragment per clock while the
