@@ -187,6 +187,9 @@ def _yosys_row(folder: Path, block: str, target: str) -> dict:
             state = "place and route stopped while routing"
         else:
             state = "place and route not finished"
+        placed = re.findall(r"Max frequency for clock '[^']+': ([\d.]+) MHz", text)
+        if placed and not found:  # nextpnr's estimate after placement, before routing
+            state += f" (estimate after placement: {placed[-1]} MHz)"
     r["state"] = state
     return r
 

@@ -172,3 +172,23 @@ def test_ice40_and_yosys_only_rows_and_top_seeds(table):
     assert "| top_gouraud | ecp5-85k | 2 | 97.5 | 93.2 |" in seeds
     top_row = next(ln for ln in text.splitlines() if ln.startswith("| top_gouraud | ecp5-85k | n"))
     assert "93.2 (MISSED)" in top_row and "| yes (smallest: LFE5U-25F) |" in top_row
+
+
+def test_stopped_top_shows_the_estimate_after_placement(table):
+    """A top whose place-and-route was stopped while routing: its row says so, with
+    nextpnr's estimate after placement (the only timing figure such a run has)."""
+    mod, build, synth = table
+    folder = synth / "top-ecp5-85k"
+    folder.mkdir()
+    cells = {"LUT4": 30000, "CCU2C": 7000, "TRELLIS_FF": 50000, "MULT18X18D": 137}
+    (folder / "stat.json").write_text(json.dumps(_stat(cells)))
+    log = folder / "nextpnr.log"
+    log.write_text(
+        "Info: Max frequency for clock '$glbnet$clk': 35.36 MHz (FAIL at 125.00 MHz)\n"
+        "Info: Routing 325244 arcs.\n"
+    )
+    old = log.stat().st_mtime - 3600
+    os.utime(log, (old, old))  # not a running run
+    text = mod.write_page(mod.collect_results(), {})
+    row = next(ln for ln in text.splitlines() if ln.startswith("| top | ecp5-85k"))
+    assert "place and route stopped while routing (estimate after placement: 35.36 MHz)" in row
