@@ -181,6 +181,8 @@ def _yosys_row(folder: Path, block: str, target: str) -> dict:
         found = overused_resources(text)
         if found:
             state = f"does not fit the device (nextpnr): {', '.join(found)}"
+        elif (folder / "report.json").exists():  # finished, but placed only
+            state = "placed only (nextpnr --no-route)"
         elif time.time() - log.stat().st_mtime < 300 or _tool_running_in(folder):
             state = "place and route running"
         elif "Routing" in text:
@@ -209,7 +211,10 @@ def collect_results() -> dict:
                 continue
             key = "/".join(parsed)
             rep_file, stat = folder / "report.json", folder / "stat.json"
-            if rep_file.exists():
+            placed_only = rep_file.exists() and not json.loads(rep_file.read_text()).get(
+                "routed", True
+            )  # a --no-route run: no fmax, its row is Yosys's counts and the estimate
+            if rep_file.exists() and not placed_only:
                 rep = json.loads(rep_file.read_text())
                 rep.setdefault("measured_utc", _utc(rep_file.stat().st_mtime))
                 pnr = folder / "report_nextpnr.json"

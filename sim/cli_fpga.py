@@ -138,7 +138,8 @@ def add_parser(sub) -> None:
     s.add_argument(
         "--nextpnr-args",
         metavar="ARGS",
-        help="extra nextpnr options, e.g. '--router router2' or '--no-tmdriv' (large tops)",
+        help="extra nextpnr options, e.g. '--router router2', '--no-tmdriv' (large tops) "
+        "or '--no-route' (placement only: an estimate, not an fmax)",
     )
     s.add_argument(
         "--reuse-netlist",

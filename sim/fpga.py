@@ -1014,6 +1014,10 @@ def synth_block(
     fmax = rep.get("fmax", {})
     clk = next((k for k in fmax if "clk" in k), next(iter(fmax), None))
     fmax_mhz = round(float(fmax[clk]["achieved"]), 2) if clk else None
+    # with --no-route nextpnr's figure is its estimate after placement, not an fmax
+    routed = "--no-route" not in pnr_args
+    placement_mhz = None if routed else fmax_mhz
+    fmax_mhz = fmax_mhz if routed else None
     if tgt.family == "ecp5":
         luts = util.get("TRELLIS_COMB", 0)
         ffs = util.get("TRELLIS_FF", 0)
@@ -1044,6 +1048,8 @@ def synth_block(
         "part": tgt.part,
         "parameters": _jsonable({**block.defaults(), **(params or {})}),
         "fmax_mhz": fmax_mhz,
+        "routed": routed,
+        "placement_fmax_mhz": placement_mhz,
         "constraint_mhz": freq,
         "meets_constraint": fmax_mhz is not None and fmax_mhz >= freq,
         "luts": int(luts),

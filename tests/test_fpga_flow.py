@@ -68,6 +68,20 @@ def test_pnr_args_and_reused_netlist(monkeypatch, tmp_path):
     pnr = calls[0]
     assert pnr[pnr.index("--router") + 1] == "router2" and "--no-tmdriv" in pnr
     assert again["netlist_reused"] is True and again["seconds"]["yosys"] == 0.0
+    assert again["routed"] is True and again["placement_fmax_mhz"] is None
+
+    # --no-route: nextpnr's figure is the estimate after placement, never reported as fmax
+    placed = fpga.synth_block(
+        "dxt1",
+        None,
+        "ecp5-25k",
+        out,
+        progress=False,
+        pnr_args=("--no-route",),
+        reuse_netlist=True,
+    )
+    assert placed["routed"] is False and placed["fmax_mhz"] is None
+    assert placed["placement_fmax_mhz"] == 150.5 and placed["meets_constraint"] is False
     assert again["nextpnr_args"] == ["--no-tmdriv", "--router", "router2"]
 
     # a Yosys-only row loses exactly the wrapper's LUTs and port registers

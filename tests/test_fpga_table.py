@@ -192,3 +192,23 @@ def test_stopped_top_shows_the_estimate_after_placement(table):
     text = mod.write_page(mod.collect_results(), {})
     row = next(ln for ln in text.splitlines() if ln.startswith("| top | ecp5-85k"))
     assert "place and route stopped while routing (estimate after placement: 35.36 MHz)" in row
+
+
+def test_placed_only_run_is_not_an_fmax(table):
+    """A ``--no-route`` run (report.json with ``routed`` false): its row shows Yosys's
+    counts and the estimate after placement, and the block gets no fmax."""
+    mod, build, synth = table
+    folder = build / "tmu-ecp5-25k"
+    folder.mkdir()
+    rep = _report("tmu", "ecp5-25k", 140.0, 7000, dsps=16, brams=16)
+    rep.update(fmax_mhz=None, routed=False, placement_fmax_mhz=97.4)
+    (folder / "report.json").write_text(json.dumps(rep))
+    cells = {"LUT4": 5000, "CCU2C": 900, "TRELLIS_FF": 6000, "MULT18X18D": 16, "DP16KD": 16}
+    (folder / "stat.json").write_text(json.dumps(_stat(cells)))
+    (folder / "nextpnr.log").write_text(
+        "Info: Max frequency for clock '$glbnet$clk': 97.40 MHz (FAIL at 125.00 MHz)\n"
+    )
+    text = mod.write_page(mod.collect_results(), {})
+    row = next(ln for ln in text.splitlines() if ln.startswith("| tmu | ecp5-25k"))
+    assert "placed only (nextpnr --no-route) (estimate after placement: 97.40 MHz)" in row
+    assert "| - |" in row and "140.0" not in row
