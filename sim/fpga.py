@@ -31,6 +31,7 @@ from amaranth.hdl import (
     ClockSignal,
     Const,
     Elaboratable,
+    Instance,
     Module,
     ResetSignal,
     Shape,
@@ -337,13 +338,23 @@ class RegisteredWrapper(Elaboratable):
     registered tree of 4-input XORs ending at pin ``so``, so no output bit can be
     optimized away. The tree costs :attr:`overhead_luts` LUT4s, reported separately.
     ``pins="direct"`` gives every port its own pins instead.
+
+    ``reset="global"`` (ECP5 only) puts the registered reset on a global network through a
+    ``DCCA`` buffer, as a board design does with a reset that reaches every flip-flop:
+    nextpnr-ecp5 promotes only clocks by itself, and on fabric routing the full top's
+    reset (47.9k sinks) spans the die; its estimated delay (about 20 ns corner to corner)
+    was the full top's estimate after placement, and router1 spent hours on that one
+    net. ``reset="fabric"`` (the default) leaves it to general routing.
     """
 
-    def __init__(self, block, pins: str = "serial"):
+    def __init__(self, block, pins: str = "serial", reset: str = "fabric"):
         if pins not in ("serial", "direct"):
             raise AkcelError(f"RegisteredWrapper: pins={pins!r}, expected 'serial' or 'direct'")
+        if reset not in ("fabric", "global"):
+            raise AkcelError(f"RegisteredWrapper: reset={reset!r}, expected 'fabric' or 'global'")
         self.block = block
         self.pins = pins
+        self.reset = reset
         self._plan = []
         for path, member, value in block.signature.flatten(block):
             v = value.as_value() if isinstance(value, ValueCastable) else value
@@ -393,10 +404,22 @@ class RegisteredWrapper(Elaboratable):
         m.domains.pins = ClockDomain("pins", reset_less=True)
         m.domains.sync = ClockDomain("sync")
         rst_q = Signal(name="rst_reg", init=1)
+        rst_dut = rst_q
+        if self.reset == "global":
+            from hdl.dsp import dsp_family
+
+            if dsp_family(platform) != "ecp5":
+                raise AkcelError(
+                    f"RegisteredWrapper: reset='global' needs an ECP5 platform, not {platform!r}"
+                )
+            rst_dut = Signal(name="rst_global")
+            m.submodules.rst_dcca = Instance(
+                "DCCA", i_CLKI=rst_q, i_CE=Const(1), o_CLKO=rst_dut
+            )
         m.d.comb += [
             ClockSignal("pins").eq(self.clk),
             ClockSignal("sync").eq(self.clk),
-            ResetSignal("sync").eq(rst_q),
+            ResetSignal("sync").eq(rst_dut),
         ]
         m.d.pins += rst_q.eq(self.rst)
         if self.pins == "direct":
@@ -441,6 +464,7 @@ class RegisteredWrapper(Elaboratable):
 def _wrapper_figures(wrapper: RegisteredWrapper) -> dict:
     return {
         "pins": wrapper.pins,
+        "reset": wrapper.reset,
         "in_bits": wrapper.in_bits,
         "out_bits": wrapper.out_bits,
         "overhead_luts": wrapper.overhead_luts,
@@ -934,7 +958,11 @@ def synth_block(
     nextpnr = _tool(f"yowasp-nextpnr-{tgt.family}")
     out = Path(out_dir) if out_dir is not None else Path("out") / "synth" / f"{name}-{target}"
     out.mkdir(parents=True, exist_ok=True)
-    wrapper = RegisteredWrapper(block.build(params), pins=pins)
+    # ECP5: the reset on a global network (see RegisteredWrapper); iCE40's nextpnr
+    # promotes a high-fanout reset to a global buffer by itself
+    wrapper = RegisteredWrapper(
+        block.build(params), pins=pins, reset="global" if tgt.family == "ecp5" else "fabric"
+    )
     reuse = reuse_netlist and (out / "top.json").exists() and (out / "stat.json").exists()
     if reuse:  # built only for its port figures
         wrapper._MustUse__silence = wrapper.block._MustUse__silence = True
@@ -1067,7 +1095,13 @@ def synth_block(
                 "XOR tree (pin so)"
                 if pins == "serial"
                 else ""
+            )
+            + (
+                "; the reset reaches the block through a DCCA global buffer"
+                if wrapper.reset == "global"
+                else ""
             ),
+            "reset": wrapper.reset,
             "in_bits": wrapper.in_bits,
             "out_bits": wrapper.out_bits,
             "overhead_luts": wrapper.overhead_luts,
