@@ -536,7 +536,10 @@ def write_page(
         "yowasp-nextpnr, through `akcel synth BLOCK --target T`. Each block is wrapped so "
         "that every port is registered (`sim.fpga.RegisteredWrapper`: inputs load from a "
         "shift chain, outputs fold into a registered XOR tree, the reset pin is registered: "
-        "pins clk, rst, si, so); fmax is "
+        "pins clk, rst, si, so; on ECP5, runs from 2026-12-14 on carry the registered reset "
+        "to the block on a global network through a `DCCA` buffer, as a board design does, "
+        "since nextpnr-ecp5 promotes only clocks and the full top's 47.9k-sink reset on "
+        "fabric routing spanned the die); fmax is "
         "nextpnr's estimate of the block's own register-to-register paths at the "
         "default parameters, seed 1, constraint 125 MHz (ECP5) / 48 MHz (iCE40).",
         "",

@@ -348,10 +348,12 @@ class RegisteredWrapper(Elaboratable):
     """
 
     def __init__(self, block, pins: str = "serial", reset: str = "fabric"):
+        self._MustUse__silence = True  # a refused wrapper is not "created but unused"
         if pins not in ("serial", "direct"):
             raise AkcelError(f"RegisteredWrapper: pins={pins!r}, expected 'serial' or 'direct'")
         if reset not in ("fabric", "global"):
             raise AkcelError(f"RegisteredWrapper: reset={reset!r}, expected 'fabric' or 'global'")
+        self._MustUse__silence = False
         self.block = block
         self.pins = pins
         self.reset = reset
@@ -397,6 +399,12 @@ class RegisteredWrapper(Elaboratable):
         return out
 
     def elaborate(self, platform):
+        from hdl.dsp import dsp_family
+
+        if self.reset == "global" and dsp_family(platform) != "ecp5":
+            raise AkcelError(
+                f"RegisteredWrapper: reset='global' needs an ECP5 platform, not {platform!r}"
+            )
         m = Module()
         m.submodules.dut = self.block
         # the reset pin is registered too (a reset-less "pins" domain on the same clock),
@@ -406,16 +414,8 @@ class RegisteredWrapper(Elaboratable):
         rst_q = Signal(name="rst_reg", init=1)
         rst_dut = rst_q
         if self.reset == "global":
-            from hdl.dsp import dsp_family
-
-            if dsp_family(platform) != "ecp5":
-                raise AkcelError(
-                    f"RegisteredWrapper: reset='global' needs an ECP5 platform, not {platform!r}"
-                )
             rst_dut = Signal(name="rst_global")
-            m.submodules.rst_dcca = Instance(
-                "DCCA", i_CLKI=rst_q, i_CE=Const(1), o_CLKO=rst_dut
-            )
+            m.submodules.rst_dcca = Instance("DCCA", i_CLKI=rst_q, i_CE=Const(1), o_CLKO=rst_dut)
         m.d.comb += [
             ClockSignal("pins").eq(self.clk),
             ClockSignal("sync").eq(self.clk),

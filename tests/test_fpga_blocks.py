@@ -282,6 +282,8 @@ def test_synth_dxt1_for_ecp5(tmp_path):
     assert 20 < rep["fmax_mhz"] < 1000
     assert rep["luts"] > 50 and rep["ffs"] >= rep["wrapper"]["port_register_ffs"]
     assert rep["dsps"] == 0  # the decoder's constant multiplies are shift-and-add
+    # the reset rides a global network: nextpnr uses two DCCAs (clock and reset)
+    assert rep["wrapper"]["reset"] == "global" and rep["nextpnr_utilization"]["DCCA"] == 2
     cp = rep["critical_path"]
     assert cp["start"] and cp["end"] and cp["delay_ns"] > 0
     assert abs(1000 / cp["delay_ns"] - rep["fmax_mhz"]) / rep["fmax_mhz"] < 0.25

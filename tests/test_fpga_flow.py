@@ -8,7 +8,10 @@ from __future__ import annotations
 import json
 import sys
 
+import pytest
+
 import sim.fpga as fpga
+from model.errors import AkcelError
 
 FAKE = """
 import json, sys
@@ -88,6 +91,39 @@ def test_pnr_args_and_reused_netlist(monkeypatch, tmp_path):
     res = fpga.without_wrapper({"luts": 130, "ffs": 200}, out, "dxt1")
     assert res["block_luts"] == 130 - wrapper["overhead_luts"]
     assert res["block_ffs"] == 200 - 70 - wrapper["out_bits"] - wrapper["overhead_ffs"] - 1
+
+
+def test_ecp5_reset_goes_through_a_global_buffer(monkeypatch, tmp_path):
+    _fake_tools(monkeypatch, tmp_path)
+    ecp5 = fpga.synth_block("combine", None, "ecp5-25k", tmp_path / "e", progress=False)
+    il = (tmp_path / "e" / "top.il").read_text()
+    # one DCCA, its input the registered reset pin, its output the block's reset
+    assert il.count("cell \\DCCA ") == 1
+    dcca = il[il.index("cell \\DCCA ") :].split("end", 1)[0]
+    assert "connect \\CLKI \\rst_reg " in dcca and "connect \\CE 1'1" in dcca
+    reset = dcca.split("connect \\CLKO ")[1].split()[0]
+    # the DCCA's output drives the flip-flops' resets (as an $sdff's SRST or a reset mux)
+    assert il.count(reset) > 3
+    assert ecp5["wrapper"]["reset"] == "global" and "DCCA" in ecp5["wrapper"]["what"]
+    assert json.loads((tmp_path / "e" / "wrapper.json").read_text())["reset"] == "global"
+    ice40 = fpga.synth_block("combine", None, "ice40-hx8k", tmp_path / "i", progress=False)
+    assert "DCCA" not in (tmp_path / "i" / "top.il").read_text()
+    assert ice40["wrapper"]["reset"] == "fabric"
+
+
+def test_global_reset_needs_ecp5():
+    from amaranth.back import rtlil
+
+    from hdl.registry import get_block
+
+    w = fpga.RegisteredWrapper(get_block("combine").build(), reset="global")
+    w.block._MustUse__silence = True  # refused before it is elaborated
+    with pytest.raises(AkcelError, match="reset='global' needs an ECP5 platform"):
+        rtlil.convert(w, name="top", ports=w.port_map(), platform=None)
+    block = get_block("combine").build()
+    block._MustUse__silence = True
+    with pytest.raises(AkcelError, match="reset='board'"):
+        fpga.RegisteredWrapper(block, reset="board")
 
 
 def test_reuse_without_an_earlier_netlist_runs_yosys(monkeypatch, tmp_path):
