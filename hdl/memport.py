@@ -14,7 +14,11 @@ move one read and one write per clock. Ordering contract of the memory: a reques
 *accepted* on the clock edge where its stream transfers; a read accepted on a later edge
 than a write to the same word returns that write's data. (Requests accepted on the same
 edge: the write is applied first. Clients that need ordering within one edge must not
-rely on it; the accumulation blender never does.) Writes have no response.
+rely on it; the accumulation blender never does.) The converse is not promised: a read
+accepted on an earlier edge than a write to the same word may return either data (a
+client that needs the old data waits for the read's response before it writes, as every
+read-modify-write does). Writes to a word are applied in acceptance order. Writes have
+no response.
 
 The memory may take any number of cycles to accept a request (``ready`` low) and to
 answer a read (latency), and may be told to wait for a response (``read_resp.ready``

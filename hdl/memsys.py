@@ -18,9 +18,80 @@ from amaranth.lib.wiring import In, Out
 from model.errors import ConfigError
 
 from .memport import MemPortSignature
+from .pipe import late_count
 
 #: per-client event counters (``Out(32)`` ports named ``<client>_<counter>``, wrap at 2**32)
 CLIENT_COUNTERS = ("reads", "writes", "bytes_written", "read_wait_cycles", "write_wait_cycles")
+
+#: entries of each client channel's input slice
+SLICE_DEPTH = 2
+
+
+class _Slice:
+    """A two-entry register slice on one client channel (a read or a write request
+    stream), inside the arbiter: the client's ``ready`` is a flip-flop (``~full``), the
+    arbiter sees a registered head (``valid``, ``payload``). ``pop`` (from the arbiter's
+    grant) takes the head; ``push`` is the client's transfer. One item per clock passes
+    while the arbiter takes it (the second entry absorbs the clock the ``ready``
+    flip-flop lags); nothing is lost, duplicated or reordered.
+
+    Each entry keeps the write-group stamp ``stamp_now`` had when it was accepted (see
+    :class:`MemoryArbiter`); ``ok`` says whether the head may go with ``cur`` the oldest
+    write group still held: a write only while its own group is the oldest (``stamp ==
+    cur``); a read (``sticky``) once ``cur`` has reached its stamp (every write accepted
+    before it has gone), which it remembers, as ``cur`` moves on past it."""
+
+    def __init__(self, m: Module, name: str, port, stamp_now, cur, sticky: bool, accept_ok=1):
+        shape = port.payload.shape()
+        bits = len(stamp_now)
+        self.valid = Signal(name=f"{name}_v0")  # head valid
+        self.full = Signal(name=f"{name}_v1")  # second entry valid
+        self.payload = Signal(shape, name=f"{name}_e0")
+        self.ok = Signal(name=f"{name}_ok")
+        stamp = Signal(bits, name=f"{name}_s0")
+        tail = Signal(shape, name=f"{name}_e1")
+        tail_stamp = Signal(bits, name=f"{name}_s1")
+        self.pop = Signal(name=f"{name}_pop")
+        self.push = Signal(name=f"{name}_push")
+        # ``accept_ok``: registers only (a background client's yield), never a grant
+        m.d.comb += [
+            port.ready.eq(~self.full & accept_ok),
+            self.push.eq(port.valid & port.ready),
+        ]
+        v0, v1, pop, push = self.valid, self.full, self.pop, self.push
+        m.d.sync += [
+            v0.eq(v1 | push | (v0 & ~pop)),
+            v1.eq(~pop & (v1 | (v0 & push))),
+        ]
+        if sticky:
+            seen, tail_seen = Signal(name=f"{name}_c0"), Signal(name=f"{name}_c1")
+            tail_ok = Signal(name=f"{name}_ok1")
+            m.d.comb += [
+                self.ok.eq(seen | (stamp == cur)),
+                tail_ok.eq(tail_seen | (tail_stamp == cur)),
+            ]
+        else:
+            m.d.comb += self.ok.eq(stamp == cur)
+        # payload registers load unconditionally where a push would land (a load without
+        # a push is simply unused): their enables wait only for ``pop``
+        with m.If(pop & v1):
+            m.d.sync += [self.payload.eq(tail), stamp.eq(tail_stamp)]
+            if sticky:
+                m.d.sync += seen.eq(tail_ok)
+        with m.Elif(~v0 | pop):
+            m.d.sync += [self.payload.eq(port.payload), stamp.eq(stamp_now)]
+            if sticky:
+                m.d.sync += seen.eq(0)
+        if sticky:
+            with m.Else():
+                m.d.sync += seen.eq(self.ok)
+        with m.If(~v1):
+            m.d.sync += [tail.eq(port.payload), tail_stamp.eq(stamp_now)]
+            if sticky:
+                m.d.sync += tail_seen.eq(0)
+        if sticky:
+            with m.Else():
+                m.d.sync += tail_seen.eq(tail_ok)
 
 
 class MemoryArbiter(wiring.Component):
@@ -28,7 +99,8 @@ class MemoryArbiter(wiring.Component):
 
     Parameters: ``clients`` (client names, 1..8; each becomes a port), ``addr_width``,
     ``data_width`` (every port has the same words), ``max_outstanding`` (reads in flight
-    at the external memory, a power of two 2..256).
+    at the external memory, a power of two 2..256), ``background`` (names among
+    ``clients`` that yield: see below).
 
     Ports
     -----
@@ -44,20 +116,46 @@ class MemoryArbiter(wiring.Component):
     clock after its event (final whenever ``idle`` is high). Bytes read are
     ``reads * data_width / 8``. ``idle``: ``Out(1)``, no request held and no read in flight.
 
-    Behaviour: reads and writes are arbitrated separately, each round-robin (the client
-    after the last one granted goes first), into a one-entry output register per channel
-    that loads when it is empty or its request is taken (``ext`` valids are registers:
-    one clock of latency; throughput one read and one write per clock in total). The
-    client of every read sent is queued (``max_outstanding`` entries); responses, which
-    the memory returns in request order, are routed back to their clients in that order,
-    and ``ext.read_resp.ready`` is the addressed client's ``ready``.
+    Behaviour: every client channel (its read requests, its write requests) enters a
+    two-entry register slice (:data:`SLICE_DEPTH`): the client's ``read_req.ready`` /
+    ``write_req.ready`` is a flip-flop (the slice is not full), so no client's state waits
+    on the arbitration in the same clock, and the arbitration looks only at the slices'
+    registered heads, never at a client's logic. Reads and writes are then arbitrated
+    separately, each round-robin (the channel after the last one granted goes first),
+    into a one-entry output register per channel that loads when it is empty or its
+    request is taken (``ext`` valids are registers). Latency: a request accepted on edge
+    ``t`` is in the output register at the earliest on edge ``t + 1`` and offered to
+    ``ext`` from the clock after it (two clocks in all; one before the slices).
+    Throughput one read and one write per clock in total, and each client channel keeps
+    one request a clock while the arbiter serves it. The client of every read sent is
+    queued (``max_outstanding`` entries); responses, which the memory returns in request
+    order, are routed back to their clients in that order, and ``ext.read_resp.ready`` is
+    the addressed client's ``ready``.
 
-    Ordering (the port contract, kept across all clients): a read is accepted only when
-    no older write is still held in the write register, and a write only when no older
-    read is held in the read register, so requests accepted on different edges reach the
-    memory in acceptance order: a read returns exactly the writes accepted on earlier
-    edges. Writes keep their acceptance order. A read and a write accepted on the same
-    edge are unordered (the port contract tells clients not to rely on that order).
+    ``background`` clients (the top's accumulation and fill units) yield to the others: a
+    background write slice accepts a write only in clocks no other client's write slice
+    holds one (registers), and a background read is granted only in clocks no other
+    client's read is eligible, so the fragment path keeps the full rate of both channels
+    and the background units use the idle slots.
+
+    Ordering: the edges on which any write slice accepts a write are numbered (write
+    groups); every request keeps the number of its edge. A write may be granted only
+    while its group is the oldest still held, a read only once every write group before
+    its edge has left the slices; the read output register loads only when no write is
+    held in the write register (or it leaves on this edge). So, across all clients:
+
+    - a read accepted on a later edge than a write to the same word returns that write's
+      data (the port contract of :mod:`hdl.memport`);
+    - writes reach the memory in acceptance order (writes accepted on one edge, by
+      several clients, in any order among themselves);
+    - each client's reads, and each client's writes, keep their order;
+    - a write may reach the memory before a read of the same word accepted on an earlier
+      edge (the read may return the newer data). akcel's clients never depend on it:
+      each writes a word it read only after that read's response (the pixel engine's
+      and the accumulation unit's read-modify-writes), and the top starts a unit that
+      writes a buffer only after the units reading it have their responses (their
+      ``busy`` / ``idle``).
+    A read and a write accepted on the same edge are unordered.
     """
 
     def __init__(
@@ -66,8 +164,10 @@ class MemoryArbiter(wiring.Component):
         addr_width: int = 24,
         data_width: int = 32,
         max_outstanding: int = 32,
+        background: Sequence[str] = (),
     ):
         clients = tuple(clients)
+        background = tuple(background)
         self._MustUse__silence = True  # a refused component is not "created but unused"
         if not 1 <= len(clients) <= 8 or len(set(clients)) != len(clients):
             raise ConfigError(f"memory arbiter: clients {clients!r} must be 1..8 distinct names")
@@ -79,8 +179,13 @@ class MemoryArbiter(wiring.Component):
                 f"memory arbiter: max_outstanding={max_outstanding} must be a power of two "
                 "in 2..256"
             )
+        if not set(background) <= set(clients):
+            raise ConfigError(
+                f"memory arbiter: background {background!r} must name clients of {clients!r}"
+            )
         self._MustUse__silence = False
         self.clients = clients
+        self.background = background
         self.addr_width, self.data_width = addr_width, data_width
         self.max_outstanding = max_outstanding
         sig = MemPortSignature(addr_width, data_width)
@@ -92,34 +197,33 @@ class MemoryArbiter(wiring.Component):
                 ports[f"{c}_{k}"] = Out(32)
         super().__init__(ports)
 
-    def _round_robin(self, m: Module, enable, reqs, last, name: str):
-        """Grant the first valid request after ``last``; return (any valid, one-hot grant,
-        binary grant). ``reqs``: the clients' request streams; the grant is only looked at
-        under ``enable`` (the caller loads its register then).
+    def _round_robin(self, m: Module, enable, valids, last, name: str):
+        """Grant the first valid slice head after ``last``; return (any valid, one-hot
+        grant, binary grant). ``valids``: the eligible heads; the grant pops a head only
+        under ``enable`` (the caller loads its output register then).
 
-        The grant is one-hot so that the clients' ``ready`` and the payload select are
-        one AND (and an OR tree) behind it, with no binary encode/decode in between: the
-        path from a client's ``valid`` to another client's ``ready`` is the longest in the
-        memory system."""
-        n = len(reqs)
+        The grant is one-hot so that the pops and the payload select are one AND (and an
+        OR tree) behind it, with no binary encode/decode in between."""
+        n = len(valids)
         onehot = Signal(n, name=f"{name}_onehot")
         with m.Switch(last):
             for p in range(n):
                 with m.Case(p):
                     order = [(p + 1 + k) % n for k in range(n)]
                     for pos, k in enumerate(order):
-                        earlier = [reqs[j].valid for j in order[:pos]]
+                        earlier = [valids[j] for j in order[:pos]]
                         none_before = ~Cat(*earlier).any() if earlier else 1
-                        m.d.comb += onehot[k].eq(reqs[k].valid & none_before)
+                        m.d.comb += onehot[k].eq(valids[k] & none_before)
         anyv = Signal(name=f"{name}_any")
-        m.d.comb += anyv.eq(Cat(*(r.valid for r in reqs)).any())
+        m.d.comb += anyv.eq(Cat(*valids).any())
         grant = Signal(range(max(2, n)), name=f"{name}_grant")
         for b in range(len(grant)):
             bits = [onehot[k] for k in range(n) if (k >> b) & 1]
             m.d.comb += grant[b].eq(Cat(*bits).any() if bits else 0)
+        pops = [Signal(name=f"{name}_pop{k}") for k in range(n)]
         for k in range(n):
-            m.d.comb += reqs[k].ready.eq(enable & onehot[k])
-        return anyv, onehot, grant
+            m.d.comb += pops[k].eq(enable & onehot[k])
+        return anyv, onehot, grant, pops
 
     @staticmethod
     def _select(onehot, values):
@@ -135,17 +239,55 @@ class MemoryArbiter(wiring.Component):
         ports = [getattr(self, c) for c in self.clients]
         ext = self.ext
 
+        # ---- write groups: the edges on which any write slice accepts a write, numbered
+        # (``wgen`` is the next group's stamp, ``wcur`` the oldest group still held).
+        # Write groups leave strictly in turn and each held one has a write in some
+        # slice, so at most SLICE_DEPTH * n stamps are live: one more bit tells them
+        # apart. A read takes the ``wgen`` of its edge: the groups before it are the
+        # writes accepted on earlier edges.
+        stamp_bits = (SLICE_DEPTH * n).bit_length() + 1
+        wgen = Signal(stamp_bits)
+        wcur = Signal(stamp_bits)
+        bg = [c in self.background for c in self.clients]
+        slices = {"read_req": [], "write_req": []}
+        # the background writes yield at acceptance: a background write slice takes a
+        # write only while no foreground write slice holds one (registers)
+        fg_writes = [Signal(name=f"{c}_w_held") for c in self.clients]
+        fg_holds_write = Signal()
+        m.d.comb += fg_holds_write.eq(Cat(*(v for v, b in zip(fg_writes, bg) if not b)).any())
+        for kind in slices:
+            for c, p, b in zip(self.clients, ports, bg):
+                ok = ~fg_holds_write if b and kind == "write_req" else 1
+                sl = _Slice(
+                    m, f"{c}_{kind[0]}", getattr(p, kind), wgen, wcur, kind == "read_req", ok
+                )
+                slices[kind].append(sl)
+        for v, sl in zip(fg_writes, slices["write_req"]):
+            m.d.comb += v.eq(sl.valid)
+        every = slices["read_req"] + slices["write_req"]
+        with m.If(Cat(*(sl.push for sl in slices["write_req"])).any()):
+            m.d.sync += wgen.eq(wgen + 1)
+        eligible = {
+            kind: [Signal(name=f"{c}_{kind[0]}_eligible") for c in self.clients] for kind in slices
+        }
+        for kind in slices:
+            for sl, e in zip(slices[kind], eligible[kind]):
+                m.d.comb += e.eq(sl.valid & sl.ok)
+        # the background reads yield at the grant: eligible only in clocks no foreground
+        # read is (reads keep no order among themselves, so this holds nothing up)
+        fg_read = Cat(*(e for e, b in zip(eligible["read_req"], bg) if not b)).any()
+        read_cand = [e & ~fg_read if b else e for e, b in zip(eligible["read_req"], bg)]
+
         # ---- write channel: round-robin into the output register
         wq = ext.write_req
         rq = ext.read_req
         w_load = Signal()
-        no_older_read = ~rq.valid | rq.ready  # the held read (if any) leaves on this edge
-        m.d.comb += w_load.eq((~wq.valid | wq.ready) & no_older_read)
+        m.d.comb += w_load.eq(~wq.valid | wq.ready)
         w_last = Signal(range(max(2, n)))
-        w_any, w_onehot, w_grant = self._round_robin(
-            m, w_load, [p.write_req for p in ports], w_last, "w"
+        w_any, w_onehot, w_grant, w_pops = self._round_robin(
+            m, w_load, eligible["write_req"], w_last, "w"
         )
-        w_pay = self._select(w_onehot, [p.write_req.payload.as_value() for p in ports])
+        w_pay = self._select(w_onehot, [sl.payload.as_value() for sl in slices["write_req"]])
         with m.If(w_load):
             m.d.sync += wq.valid.eq(w_any)
             with m.If(w_any):
@@ -161,10 +303,8 @@ class MemoryArbiter(wiring.Component):
         no_older_write = ~wq.valid | wq.ready  # the held write (if any) leaves on this edge
         m.d.comb += r_load.eq((~rq.valid | rq.ready) & no_older_write & tags.w_rdy)
         r_last = Signal(range(max(2, n)))
-        r_any, r_onehot, r_grant = self._round_robin(
-            m, r_load, [p.read_req for p in ports], r_last, "r"
-        )
-        r_pay = self._select(r_onehot, [p.read_req.payload.as_value() for p in ports])
+        r_any, r_onehot, r_grant, r_pops = self._round_robin(m, r_load, read_cand, r_last, "r")
+        r_pay = self._select(r_onehot, [sl.payload.as_value() for sl in slices["read_req"]])
         with m.If(r_load):
             m.d.sync += rq.valid.eq(r_any)
             with m.If(r_any):
@@ -172,6 +312,15 @@ class MemoryArbiter(wiring.Component):
         with m.Elif(rq.ready):
             m.d.sync += rq.valid.eq(0)  # taken while a new load was held back
         m.d.comb += [tags.w_data.eq(r_grant), tags.w_en.eq(r_load & r_any)]
+
+        for kind, pops in (("read_req", r_pops), ("write_req", w_pops)):
+            for sl, pop in zip(slices[kind], pops):
+                m.d.comb += sl.pop.eq(pop)
+        # the oldest write group is done when every write of it leaves on this edge (each
+        # is a head: older groups are gone and slices keep their order)
+        left = [e & ~sl.pop for sl, e in zip(slices["write_req"], eligible["write_req"])]
+        with m.If((wcur != wgen) & ~Cat(*left).any()):
+            m.d.sync += wcur.eq(wcur + 1)
 
         # ---- responses, in request order, to the client at the head of the tag queue
         rs = ext.read_resp
@@ -188,42 +337,31 @@ class MemoryArbiter(wiring.Component):
         ]
 
         # ---- per-client counters
-        # Each event is registered first and counted on the next edge: a client's ready
-        # (the grant, behind the external port's ready and the ordering rule) then drives
-        # five flip-flops instead of the clock enables of 160 counter bits, which was the
-        # arbiter's critical path (r_last -> grant -> CE of a wait counter: 8.0 ns, 6.3 ns
-        # of it routing, with the full top's six clients). A counter reads one clock late;
-        # ``idle`` waits for the pending events, so counters are final when it is high.
+        # Each event is registered first and counted on the next edge, so a client's
+        # transfer drives five flip-flops instead of the clock enables of 160 counter bits
+        # (the arbiter's critical path once). A counter reads one clock late; ``idle``
+        # waits for the pending events, so counters are final when it is high.
         mask_bits = self.data_width // 8
         pending = []
         for c, p in zip(self.clients, ports):
-            reads, writes = getattr(self, f"{c}_reads"), getattr(self, f"{c}_writes")
-            nbytes = getattr(self, f"{c}_bytes_written")
-            rwait = getattr(self, f"{c}_read_wait_cycles")
-            wwait = getattr(self, f"{c}_write_wait_cycles")
-            ev_read, ev_rwait = Signal(name=f"{c}_ev_read"), Signal(name=f"{c}_ev_rwait")
-            ev_write, ev_wwait = Signal(name=f"{c}_ev_write"), Signal(name=f"{c}_ev_wwait")
-            ev_bytes = Signal(range(mask_bits + 1), name=f"{c}_ev_bytes")
             mask = p.write_req.payload.mask
             popcount = sum(mask[i] for i in range(mask_bits))
-            m.d.sync += [
-                ev_read.eq(p.read_req.valid & p.read_req.ready),
-                ev_rwait.eq(p.read_req.valid & ~p.read_req.ready),
-                ev_write.eq(p.write_req.valid & p.write_req.ready),
-                ev_wwait.eq(p.write_req.valid & ~p.write_req.ready),
-                ev_bytes.eq(popcount),
-            ]
-            with m.If(ev_read):
-                m.d.sync += reads.eq(reads + 1)
-            with m.If(ev_rwait):
-                m.d.sync += rwait.eq(rwait + 1)
-            with m.If(ev_wwait):
-                m.d.sync += wwait.eq(wwait + 1)
-            with m.If(ev_write):
-                m.d.sync += [writes.eq(writes + 1), nbytes.eq(nbytes + ev_bytes)]
-            pending += [ev_read, ev_write]
-        # (a wait event is always followed by its request's accept event, and an accepted
-        # request holds rq/wq.valid for a clock, so ``pending`` never delays ``idle`` in
-        # practice; it makes "counters final when idle" hold by construction)
-        m.d.comb += self.idle.eq(~rq.valid & ~wq.valid & ~tags.r_rdy & ~Cat(*pending).any())
+            rd, wr = p.read_req, p.write_req
+            for counter, cond, amount in (
+                ("reads", rd.valid & rd.ready, None),
+                ("read_wait_cycles", rd.valid & ~rd.ready, None),
+                ("writes", wr.valid & wr.ready, None),
+                ("write_wait_cycles", wr.valid & ~wr.ready, None),
+                ("bytes_written", wr.valid & wr.ready, popcount),
+            ):
+                _, ev = late_count(
+                    m, cond, getattr(self, f"{c}_{counter}"), name=f"{c}_{counter}", amount=amount
+                )
+                if counter in ("reads", "writes"):
+                    pending.append(ev)
+        # (an accepted request sits in its slice for at least a clock, so ``pending``
+        # never delays ``idle`` in practice; it makes "counters final when idle" hold by
+        # construction)
+        held = Cat(*(sl.valid for sl in every)).any()
+        m.d.comb += self.idle.eq(~held & ~rq.valid & ~wq.valid & ~tags.r_rdy & ~Cat(*pending).any())
         return m

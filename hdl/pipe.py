@@ -9,7 +9,9 @@ never loses, duplicates or reorders an item. ``o.valid`` comes from a register, 
 never depends on ``o.ready`` (the stream rule).
 
 :class:`SkidBuffer` cuts a ``ready`` path between blocks: its ``i.ready`` is a register, so
-a block's shared enable never waits on the blocks downstream of it.
+a block's shared enable never waits on the blocks downstream of it; :class:`SkidRegister`
+is the same register inside a block, on a dict of values. :func:`late_count` counts an
+event one clock late (registered first) so a ``ready`` does not reach a counter's enables.
 """
 
 from __future__ import annotations
@@ -65,6 +67,40 @@ def delay(m: Module, ctl: PipeCtrl, value, stages: int, name: str):
     return cur
 
 
+def _pick(sel, a, b):
+    """``Mux(sel, a, b)`` that keeps a ``data.View``'s layout."""
+    if isinstance(a, data.View):
+        return a.shape()(Mux(sel, a.as_value(), b.as_value()))
+    return Mux(sel, a, b)
+
+
+class SkidRegister:
+    """A one-entry skid register (mux form) in front of a stage that decides late: the
+    mechanism of :class:`SkidBuffer`, on a dict of values inside one module.
+
+    Create it inside ``elaborate()`` with ``src`` (name -> value, the upstream output) and
+    ``src_valid``. The upstream sees ``src_ready = ~held``, a register, so its shared enable
+    (and the fan-out of its register loads) never waits for the consumer's decision. The
+    consumer sees ``valid`` and ``cand`` (name -> the held value if there is one, else the
+    upstream's), and drives ``take`` when it consumes the candidate. ``regs`` are the
+    holding registers (a consumer may compare them, registers to registers). No latency
+    is added: with nothing held, the upstream output is the candidate directly, and one
+    item per clock still passes; nothing is lost, duplicated or reordered.
+    """
+
+    def __init__(self, m: Module, name: str, src: dict, src_valid):
+        self.held = Signal(name=f"{name}_held")
+        self.take = Signal(name=f"{name}_take")
+        self.valid = Signal(name=f"{name}_cand_valid")
+        self.regs = {k: Signal(v.shape(), name=f"{name}_skid_{k}") for k, v in src.items()}
+        self.cand = {k: _pick(self.held, self.regs[k], v) for k, v in src.items()}
+        self.src_ready = ~self.held
+        m.d.comb += self.valid.eq(self.held | src_valid)
+        with m.If(~self.held):  # load while empty: a value taken at once is simply unused
+            m.d.sync += [self.regs[k].eq(v) for k, v in src.items()]
+        m.d.sync += self.held.eq(self.valid & ~self.take)
+
+
 class SkidBuffer(wiring.Component):
     """A one-entry skid register on a stream: ``i.ready`` is a flip-flop.
 
@@ -88,14 +124,35 @@ class SkidBuffer(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        held = Signal()
-        held_item = Signal(self.layout)
+        sk = SkidRegister(m, "held", {"item": self.i.payload}, self.i.valid)
         m.d.comb += [
-            self.i.ready.eq(~held),
-            self.o.valid.eq(held | self.i.valid),
-            self.o.payload.eq(Mux(held, held_item, self.i.payload)),
+            self.i.ready.eq(sk.src_ready),
+            self.o.valid.eq(sk.valid),
+            self.o.payload.eq(sk.cand["item"]),
+            sk.take.eq(self.o.ready),
         ]
-        with m.If(~held):  # load while empty: an item that passes at once is simply unused
-            m.d.sync += held_item.eq(self.i.payload)
-        m.d.sync += held.eq(self.o.valid & ~self.o.ready)
         return m
+
+
+def late_count(m: Module, cond, counter, *, name: str, exact: bool = False, amount=None):
+    """Count into ``counter`` (a ``Signal``, wrapping) one clock late: ``cond`` (and
+    ``amount``, the value to add, default 1) is registered first and added on the next
+    edge, so the logic behind ``cond`` (often a stream's ``ready``) ends at one flip-flop
+    instead of the clock enables of every counter bit.
+
+    Returns ``(value, event)``: ``event`` is the registered ``cond`` (an addition still
+    pending); ``value`` is ``counter + event * amount`` with ``exact`` (in every clock the
+    count as if it were counted at once), else ``counter`` itself (one clock late: a
+    count is final once ``event`` is low, which a block's ``idle`` can wait for)."""
+    event = Signal(name=f"{name}_event")
+    m.d.sync += event.eq(cond)
+    if amount is None:
+        step = 1
+    else:
+        step = Signal(amount.shape(), name=f"{name}_amount")
+        m.d.sync += step.eq(amount)
+    with m.If(event):
+        m.d.sync += counter.eq(counter + step)
+    if not exact:
+        return counter, event
+    return counter + Mux(event, step, 0), event

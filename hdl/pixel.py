@@ -17,8 +17,9 @@ from amaranth.lib.wiring import In, Out
 from model.errors import ConfigError
 
 from .combine import pixel_fragment_layout
+from .dsp import multiply
 from .memport import MemPortSignature
-from .pipe import PipeCtrl, delay
+from .pipe import PipeCtrl, SkidRegister, delay, late_count
 
 WORD_BITS = 32
 STRIDE_BITS = 12
@@ -75,36 +76,6 @@ class _Handshake:
     def __init__(self, name):
         self.valid = Signal(name=f"{name}_valid")
         self.ready = Signal(name=f"{name}_ready")
-
-
-def _pick(sel, a, b):
-    """``Mux(sel, a, b)`` that keeps a ``data.View``'s layout."""
-    if isinstance(a, data.View):
-        return a.shape()(Mux(sel, a.as_value(), b.as_value()))
-    return Mux(sel, a, b)
-
-
-class _SkidRegister:
-    """A one-entry skid register (mux form) in front of a stage that decides late.
-
-    The upstream pipeline sees ``src_ready = ~held``, a register, so its shared enable
-    (and the fan-out of its register loads) never waits for the consumer's decision. The
-    consumer sees ``cand``, the held item if there is one, else the upstream output, and
-    drives ``take`` when it consumes it. No latency is added: with nothing held, the
-    upstream output is the candidate directly, and one item per clock still passes.
-    """
-
-    def __init__(self, m: Module, name: str, src: dict, src_valid):
-        self.held = Signal(name=f"{name}_held")
-        self.take = Signal(name=f"{name}_take")
-        self.valid = Signal(name=f"{name}_cand_valid")
-        self.regs = {k: Signal(v.shape(), name=f"{name}_skid_{k}") for k, v in src.items()}
-        self.cand = {k: _pick(self.held, self.regs[k], v) for k, v in src.items()}
-        self.src_ready = ~self.held
-        m.d.comb += self.valid.eq(self.held | src_valid)
-        with m.If(~self.held):  # load while empty: a value taken at once is simply unused
-            m.d.sync += [self.regs[k].eq(v) for k, v in src.items()]
-        m.d.sync += self.held.eq(self.valid & ~self.take)
 
 
 class _ResponseFifo(wiring.Component):
@@ -180,7 +151,9 @@ class PixelEngine(wiring.Component):
     ``stats``: ``Out(PixelStatsLayout)`` event counters. ``idle``: ``Out(1)``, no fragment
     anywhere inside (the top waits for it before reading the buffers).
 
-    Timing: E1 ``y*stride`` (registered multiply), E2 the pixel index ``y*stride + x``
+    Timing: E0 the fragment and ``cfg`` registered (``y`` and ``stride`` in the
+    multiplier's operand registers), E1 ``y*stride`` (the multiplier's product register,
+    :func:`hdl.dsp.multiply`), E2 the pixel index ``y*stride + x``
     and the hazard match vector, E3 word addresses ``base + index`` (halved for 16-bit
     pixels; the hazard OR also gets this clock), then issue (reads requested; the fragment
     enters an in-flight queue of ``queue_depth`` entries); once its read data is back (any
@@ -190,14 +163,15 @@ class PixelEngine(wiring.Component):
     presents the writes. Skid registers (no added latency) sit
     before the issue decision and before the write requests, so neither the late issue
     decision nor the memory's ``ready`` reaches a pipeline's shared enable; ``i.ready`` is
-    a function of registers only. With memory answering in ``L`` cycles: ``L + 11``
+    a function of registers only. With memory answering in ``L`` cycles: ``L + 12``
     clocks from a fragment's acceptance on ``i`` to its write requests. Throughput one
     fragment per clock while each port accepts a read and a write per clock and no
     fragment finds an older fragment of the same pixel in flight; up to ``queue_depth``
     reads are outstanding per port, so ``queue_depth`` >= ``L`` keeps the rate.
 
     Hazard rule: a fragment that reads (depth test or blend) waits at issue while any
-    older fragment of the same (x, y) is between issue and its write requests' acceptance;
+    older fragment of the same (x, y) is between issue and the clock after its write
+    requests' acceptance;
     its reads are therefore accepted on a later edge than the older writes, and the memory
     port contract returns the new data. The check compares the low ``hazard_bits`` (6) of
     x and of y: pixels that agree there (64 apart) also wait, which costs cycles, never
@@ -232,8 +206,8 @@ class PixelEngine(wiring.Component):
         self.addr_bits = addr_bits
         self.queue_depth = queue_depth
         #: hazard-ring slots, at least the queue + the resolve stages + the write skid
-        #: register, rounded up to a power of 2
-        self.cam_slots = 1 << (queue_depth + self.RESOLVE_STAGES - 1).bit_length()
+        #: register + the clock a slot is held after its writes, rounded up to a power of 2
+        self.cam_slots = 1 << (queue_depth + self.RESOLVE_STAGES + 1).bit_length()
         self.frag_layout = pixel_fragment_layout(x_bits, y_bits, z_bits)
         self.cfg_layout = pixel_config_layout(addr_bits)
         super().__init__(
@@ -251,13 +225,20 @@ class PixelEngine(wiring.Component):
         m = Module()
         zb, ab = self.z_bits, self.addr_bits
         flags_layout = _flag_layout()
-        cfg = self.cfg
-        frag = self.i.payload
-
-        # ---- E1, E2: pixel index and word addresses -----------------------------------
+        # ---- E0: the fragment and the registers, registered; E1, E2: pixel index and
+        # word addresses -------------------------------------------------------------
         e_out = _Handshake("issue")
-        ectl = PipeCtrl(m, self.i, e_out, depth=3, name="entry")
-        e1_prod = Signal(self.y_bits + STRIDE_BITS)
+        ectl = PipeCtrl(m, self.i, e_out, depth=4, name="entry")
+        # E0 takes the input as it is accepted, so the multiply's operands (and every
+        # other E1 input) are registers: the input is the top's skid-register mux, and
+        # routed into the DSP as well it was the Gouraud top's critical path. The
+        # multiplier keeps y and stride in its own input registers (E0) and its product
+        # in its output register (E1) under ECP5 synthesis (hdl.dsp).
+        frag = delay(m, ectl, self.i.payload, 1, "e0_frag")
+        cfg = Signal(self.cfg_layout, name="e0_cfg")
+        with m.If(ectl.en):
+            m.d.sync += cfg.eq(self.cfg)
+        e1_prod = multiply(m, self.i.payload.y, self.cfg.stride, en=ectl.en, name="ystride")
         e1_flags = Signal(flags_layout)
         e1_zbase = Signal(ab)
         e1_cbase = Signal(ab)
@@ -274,7 +255,6 @@ class PixelEngine(wiring.Component):
                 # interleaved, the one word read carries both
                 e1_need_zr.eq(needs_test | (needs_dst & interleave)),
                 e1_need_cr.eq(needs_dst & ~interleave),
-                e1_prod.eq(frag.y * cfg.stride),  # registered multiply (DSP)
                 e1_zbase.eq(cfg.depth_base),
                 e1_cbase.eq(cfg.color_base),
             ]
@@ -377,7 +357,7 @@ class PixelEngine(wiring.Component):
 
         # The issue decision is late (hazard, queue room, memory ready); a skid register
         # between E2 and issue keeps it off the entry pipeline's enable.
-        skid = _SkidRegister(
+        skid = SkidRegister(
             m,
             "issue",
             {**e3, "match": e3_match},
@@ -491,10 +471,17 @@ class PixelEngine(wiring.Component):
         with m.Elif(pop & ~issue):
             m.d.sync += [q_level.eq(q_level - 1), q_room.eq(1), q_any.eq(q_level != 1)]
 
-        # ---- hazard ring: allocate at issue, free at retire (writes accepted) ----------
+        # ---- hazard ring: allocate at issue, free a clock after retire (writes accepted)
+        # The slot is freed from the registered retire: retire (behind the arbiter's
+        # ready) then drives a handful of flip-flops next to the write requests instead of
+        # the 32-slot ring's valid bits and pointers too, whose spread placement pulled it
+        # across the die (the Gouraud top's critical path on seed 2). A hazard clears one
+        # clock later, never early.
         retire = Signal()
+        freed = Signal()
+        m.d.sync += freed.eq(retire)
         set_mask = Mux(issue, tail_hot, 0)
-        clr_mask = Mux(retire, head_hot, 0)
+        clr_mask = Mux(freed, head_hot, 0)
         m.d.sync += cam_valid.eq((cam_valid | set_mask) & ~clr_mask)
         # the tail slot is free unless the ring is full: write the candidate's (x, y) into
         # it every clock, so the slot registers' enables do not wait for the issue decision
@@ -503,11 +490,11 @@ class PixelEngine(wiring.Component):
                 m.d.sync += [cam_x[k].eq(c_frag.x[:hx]), cam_y[k].eq(c_frag.y[:hy])]
         with m.If(issue):
             m.d.sync += tail_hot.eq(tail_hot.rotate_left(1))
-        with m.If(retire):
+        with m.If(freed):
             m.d.sync += head_hot.eq(head_hot.rotate_left(1))
-        with m.If(issue & ~retire):
+        with m.If(issue & ~freed):
             m.d.sync += [cam_used.eq(cam_used + 1), cam_room.eq(cam_used != c - 1)]
-        with m.Elif(retire & ~issue):
+        with m.Elif(freed & ~issue):
             m.d.sync += [cam_used.eq(cam_used - 1), cam_room.eq(1)]
 
         # E1's fragment against every slot as it moves into E2; the slot the candidate takes
@@ -573,7 +560,7 @@ class PixelEngine(wiring.Component):
         # hazard clears one clock late, never early.
         stay_e2 = ~skid.valid
         e3_next = skid.held & e_out.valid
-        e2_valid = ectl.valid[1]
+        e2_valid = ectl.valid[2]
         # one OR over live slots per waiting stage, then pick: the picks stay out of the
         # 32-wide trees (kept, so they are not merged back into one tree behind a mux)
         live = {}
@@ -729,7 +716,7 @@ class PixelEngine(wiring.Component):
 
         # the write requests, behind a skid register: the memory's ready reaches only the
         # skid register and the sent flags, not the resolve pipeline's enable
-        wskid = _SkidRegister(
+        wskid = SkidRegister(
             m,
             "write",
             {
@@ -788,11 +775,8 @@ class PixelEngine(wiring.Component):
         def count(name, cond, late=False):
             base = Signal(32, name=f"stat_{name}")
             if late:
-                event = Signal(name=f"stat_{name}_event")
-                m.d.sync += event.eq(cond)
-                with m.If(event):
-                    m.d.sync += base.eq(base + 1)
-                m.d.comb += st[name].eq(base + event)
+                value, _ = late_count(m, cond, base, name=f"stat_{name}", exact=True)
+                m.d.comb += st[name].eq(value)
             else:
                 with m.If(cond):
                     m.d.sync += base.eq(base + 1)

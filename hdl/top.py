@@ -256,22 +256,6 @@ def _handshake(m, sources, sinks, pops, pushes):
         m.d.comb += f.w_en.eq(go)
 
 
-def _connect_yielding(m, unit, port, hold_read, hold_write):
-    """Connect a unit's memory port to an arbiter client port, its read (write) requests
-    held back, valid and ready alike, in clocks ``hold_read`` (``hold_write``) is high."""
-    m.d.comb += [
-        port.read_req.valid.eq(unit.read_req.valid & ~hold_read),
-        port.read_req.payload.eq(unit.read_req.payload),
-        unit.read_req.ready.eq(port.read_req.ready & ~hold_read),
-        unit.read_resp.valid.eq(port.read_resp.valid),
-        unit.read_resp.payload.eq(port.read_resp.payload),
-        port.read_resp.ready.eq(unit.read_resp.ready),
-        port.write_req.valid.eq(unit.write_req.valid & ~hold_write),
-        port.write_req.payload.eq(unit.write_req.payload),
-        unit.write_req.ready.eq(port.write_req.ready & ~hold_write),
-    ]
-
-
 class AcceleratorTop(wiring.Component):
     """The accelerator: command stream in, frames in external memory.
 
@@ -387,8 +371,14 @@ class AcceleratorTop(wiring.Component):
         m.submodules.pixel = pix = PixelEngine(
             xb, yb, self.z_bits, self.addr_bits, queue_depth=self.queue_depth
         )
+        # the accumulation and fill units are the arbiter's background clients (they
+        # yield to the fragment path's requests: see MemoryArbiter)
         m.submodules.memsys = mem = MemoryArbiter(
-            cfg.clients, self.addr_bits, WORD_BITS, max_outstanding=self.max_outstanding
+            cfg.clients,
+            self.addr_bits,
+            WORD_BITS,
+            max_outstanding=self.max_outstanding,
+            background=[c for c in ("accum", "fill") if c in cfg.clients],
         )
         units = {}  # block name -> its cfg port (register targets)
         units["top"] = None
@@ -473,11 +463,16 @@ class AcceleratorTop(wiring.Component):
                 & ~rast.frag.valid
             )
 
-        # fragments between the rasterizer's output and the pixel engine's input
-        comb_inflight = Signal(range(8))
+        # The combine unit hands its fragments to the pixel engine through a skid register,
+        # so the combine unit's enable (and the joins and the lighting queue behind it) wait
+        # on a flip-flop, not on the pixel engine's issue logic.
+        comb_skid = m.submodules.comb_skid = SkidBuffer(comb.o.payload.shape())
+        # fragments between the rasterizer's output and the pixel engine's input (the
+        # combine unit and its skid register)
+        comb_inflight = Signal(range(16))
         comb_in = comb.i.valid & comb.i.ready
-        comb_out = comb.o.valid & comb.o.ready
-        comb_next = Signal(range(8))
+        comb_out = comb_skid.o.valid & comb_skid.o.ready
+        comb_next = Signal(range(16))
         comb_empty = Signal(init=1)
         m.d.comb += comb_next.eq(comb_inflight + comb_in - comb_out)
         m.d.sync += [comb_inflight.eq(comb_next), comb_empty.eq(comb_next == 0)]
@@ -488,12 +483,18 @@ class AcceleratorTop(wiring.Component):
         m.d.comb += chain_next.eq(chain_inflight + frag_out - comb_in)
         m.d.sync += [chain_inflight.eq(chain_next), chain_empty.eq(chain_next == 0)]
         # the fragment path holds nothing (every write of earlier draws handed to the arbiter)
-        frags_drained = Signal()
-        m.d.comb += frags_drained.eq(rast_quiet & chain_empty & comb_empty & pix.idle)
+        frags_drained_now = Signal()
+        m.d.comb += frags_drained_now.eq(rast_quiet & chain_empty & comb_empty & pix.idle)
+        # The front end's gate is that flag one clock late: a register, so the commands'
+        # accept logic and the register-write selects (which reach every unit) do not wait
+        # on the rasterizer's and pixel engine's state logic. Only a draw fills the path,
+        # so the registered flag is cleared by the take of a draw; otherwise it trails the
+        # path's state by one clock, which only ever delays a command by a clock.
+        frags_drained = Signal(init=1)
         accum_idle = ~acc.busy if cfg.accum else 1
         fill_idle = ~fill.busy if cfg.fill else 1
         drained = Signal()  # nothing runs at all
-        m.d.comb += drained.eq(frags_drained & accum_idle & fill_idle)
+        m.d.comb += drained.eq(frags_drained_now & accum_idle & fill_idle)
 
         # ---- front end
         # - register writes wait for the fragment path to drain (state changes between
@@ -512,6 +513,8 @@ class AcceleratorTop(wiring.Component):
         # pipes, its bands: fills and accumulation commands cut at the same rows) are
         # disjoint or start together.
         cmd = self.cmd.payload
+        reg_pending = Signal()  # a register write taken last clock lands this clock
+        cmd_valid = self.cmd.valid & ~reg_pending
         is_draw = cmd.op == OP_DRAW
         is_reg = cmd.op == OP_REG
         is_acc = cmd.op == OP_ACCUM
@@ -531,14 +534,14 @@ class AcceleratorTop(wiring.Component):
         draw_ok = Signal()
         m.d.comb += draw_ok.eq(~fill_holds_draws & ~acc_reads(top_regs.color_base))
         m.d.comb += [
-            rast.cmd.valid.eq(self.cmd.valid & is_draw & draw_ok),
+            rast.cmd.valid.eq(cmd_valid & is_draw & draw_ok),
             rast.cmd.payload.eq(cmd.arg.tri),
         ]
         if cfg.accum:
             acc_go = Signal()
             m.d.comb += [
                 acc_go.eq(frags_drained & fill_idle),
-                acc.cmd.valid.eq(self.cmd.valid & is_acc & acc_go),
+                acc.cmd.valid.eq(cmd_valid & is_acc & acc_go),
                 acc.cmd.payload.eq(cmd.arg.accum),
             ]
             acc_ready = acc.cmd.ready & acc_go
@@ -550,7 +553,7 @@ class AcceleratorTop(wiring.Component):
             fill_go = Signal()
             m.d.comb += [
                 fill_go.eq((frags_drained | fc.ahead) & ~Cat(*[acc_reads(b) for b in runs]).any()),
-                fill.cmd.valid.eq(self.cmd.valid & is_fill & fill_go),
+                fill.cmd.valid.eq(cmd_valid & is_fill & fill_go),
                 fill.cmd.payload.eq(fc),
             ]
             with m.If(fill.cmd.valid & fill.cmd.ready):
@@ -558,19 +561,35 @@ class AcceleratorTop(wiring.Component):
             fill_ready = fill.cmd.ready & fill_go
         else:
             fill_ready = 1
+        # A register write is applied one clock after it is taken, from a registered
+        # one-hot select and data: each register's clock enable is then one flip-flop,
+        # whatever unit it lies in. No command is taken in that clock, so the next one
+        # sees the register written (a unit that latches its registers when it takes a
+        # command latches the new value).
+        reg = cmd.arg.reg
+        reg_sel = Signal(max(1, len(block_regs)))
+        reg_data = Signal(reg.data.shape())
         m.d.comb += self.cmd.ready.eq(
-            Mux(
+            ~reg_pending
+            & Mux(
                 is_draw,
                 rast.cmd.ready & draw_ok,
                 Mux(is_reg, frags_drained, Mux(is_acc, acc_ready, fill_ready)),
             )
         )
-        reg = cmd.arg.reg
-        with m.If(self.cmd.valid & is_reg & frags_drained):
+        reg_take = cmd_valid & is_reg & frags_drained
+        m.d.sync += [reg_sel.eq(0), reg_pending.eq(reg_take)]
+        with m.If(reg_take):
+            m.d.sync += reg_data.eq(reg.data)
             with m.Switch(reg.addr):
-                for addr, target in enumerate(block_regs):
+                for addr in range(len(block_regs)):
                     with m.Case(addr):
-                        m.d.sync += target.eq(reg.data)
+                        m.d.sync += reg_sel[addr].eq(1)
+        for addr, target in enumerate(block_regs):
+            with m.If(reg_sel[addr]):
+                m.d.sync += target.eq(reg_data)
+        draw_take = self.cmd.valid & self.cmd.ready & is_draw
+        m.d.sync += frags_drained.eq(frags_drained_now & ~draw_take)
 
         # ---- rasterizer -> (chain, side FIFO) -> combine
         frag = rast.frag.payload
@@ -591,29 +610,22 @@ class AcceleratorTop(wiring.Component):
                 m, rast, comb, tc, tmu0, tmu1, light if cfg.lights else None, ctl, stage_counts
             )
 
-        # ---- combine -> pixel engine -> memory
-        connect(m, comb.o, pix.i)
+        # ---- combine -> skid -> pixel engine -> memory
+        connect(m, comb.o, comb_skid.i)
+        connect(m, comb_skid.o, pix.i)
         connect(m, pix.depth_mem, mem.depth)
         connect(m, pix.color_mem, mem.color)
         if cfg.full:
             connect(m, tmu0.mem, mem.tex0)
             connect(m, tmu1.mem, mem.tex1)
-        # the accumulation and fill units run beside the draws in the background: they
-        # take a memory channel only in clocks the fragment path does not ask for it
-        # (the pixel engine's writes and the depth / texture reads keep their full rate;
-        # the background units use the idle slots)
-        front_reads = [pix.depth_mem.read_req.valid]
-        if cfg.full:
-            front_reads += [tmu0.mem.read_req.valid, tmu1.mem.read_req.valid]
-        hold_read, hold_write = Signal(), Signal()
-        m.d.comb += [
-            hold_read.eq(Cat(*front_reads).any()),
-            hold_write.eq(pix.depth_mem.write_req.valid | pix.color_mem.write_req.valid),
-        ]
+        # the accumulation and fill units run beside the draws in the background: the
+        # arbiter takes their requests only in clocks its slices hold none of the fragment
+        # path's of the same kind (the pixel engine's writes and the depth / texture reads
+        # keep their full rate; the background units use the idle slots)
         if cfg.accum:
-            _connect_yielding(m, acc.mem, mem.accum, hold_read, hold_write)
+            connect(m, acc.mem, mem.accum)
         if cfg.fill:
-            _connect_yielding(m, fill.mem, mem.fill, hold_read, hold_write)
+            connect(m, fill.mem, mem.fill)
         connect(m, mem.ext, wiring.flipped(self.ext))
 
         pending = []
@@ -629,7 +641,7 @@ class AcceleratorTop(wiring.Component):
             with m.If(cond):
                 m.d.sync += sig.eq(sig + 1)
 
-        count("active_cycles", ~(drained & mem.idle))
+        count("active_cycles", ~(drained & mem.idle), late=True)
         count("flush_cycles", self.cmd.valid & ~is_draw & ~self.cmd.ready, late=True)
         count("draw_wait_cycles", self.cmd.valid & is_draw & ~draw_ok, late=True)
         count("fragments", frag_out, late=True)
@@ -640,7 +652,7 @@ class AcceleratorTop(wiring.Component):
             count(f"{st}_stall", stall, late=True)
         idle = Signal()
         m.d.comb += [
-            idle.eq(drained & mem.idle & ~self.cmd.valid & ~Cat(*pending).any()),
+            idle.eq(drained & mem.idle & ~self.cmd.valid & ~reg_pending & ~Cat(*pending).any()),
             self.idle.eq(idle),
         ]
         if cfg.accum:
@@ -723,22 +735,36 @@ class AcceleratorTop(wiring.Component):
                     m.d.comb += vec_in[f"{v}{c}"].eq(frag[f"{v}{c}"][10:])
             m.d.comb += vec_fifo.w_data.eq(vec_in)
 
-        # fork: the fragment leaves the rasterizer when the chain and every FIFO take it
-        ti = tc.i.payload
-        _handshake(
-            m, [rast.frag], [tc.i], pops=[], pushes=[side] + ([vec_fifo] if vec_fifo else [])
-        )
-        for n in ("q", "uq", "vq", "nux", "nvx", "nuy", "nvy"):
-            m.d.comb += ti[n].eq(frag[n])
-
         # Each unit of the chain hands its output on through a skid register, whose ready
         # is a flip-flop: a unit's pipeline enable (thousands of clock enables) then
         # depends on its own skid only, not on a chain of readies through the units and
-        # handshakes downstream, which crossed the die in the full top.
+        # handshakes downstream, which crossed the die in the full top. The texture
+        # units and the texture-coordinate unit take their input through one too, so a
+        # fork or join (and the FIFOs and units on its other side) waits on a flip-flop
+        # instead of the unit's own input ready (tmu1's came from its cache-hit logic).
         def skid(name, port):
             sk = m.submodules[name] = SkidBuffer(port.payload.shape())
             connect(m, port, sk.i)
             return sk.o
+
+        def skid_in(name, port):
+            sk = m.submodules[name] = SkidBuffer(port.payload.shape())
+            connect(m, sk.o, port)
+            return sk.i
+
+        tc_i, tmu0_i, tmu1_i = (
+            skid_in("tc_in_skid", tc.i),
+            skid_in("tmu0_in_skid", tmu0.i),
+            skid_in("tmu1_in_skid", tmu1.i),
+        )
+
+        # fork: the fragment leaves the rasterizer when the chain and every FIFO take it
+        ti = tc_i.payload
+        _handshake(
+            m, [rast.frag], [tc_i], pops=[], pushes=[side] + ([vec_fifo] if vec_fifo else [])
+        )
+        for n in ("q", "uq", "vq", "nux", "nvx", "nuy", "nvy"):
+            m.d.comb += ti[n].eq(frag[n])
 
         tc_o, tmu0_o, tmu1_o = (
             skid("tc_skid", tc.o),
@@ -748,8 +774,8 @@ class AcceleratorTop(wiring.Component):
 
         # texcoord -> tmu0 (colour texel); tmu1's coordinates go round tmu0
         to = tc_o.payload
-        t0 = tmu0.i.payload
-        _handshake(m, [tc_o], [tmu0.i], pops=[], pushes=[coord])
+        t0 = tmu0_i.payload
+        _handshake(m, [tc_o], [tmu0_i], pops=[], pushes=[coord])
         m.d.comb += [
             t0.u.eq(to.u),
             t0.v.eq(to.v),
@@ -758,8 +784,8 @@ class AcceleratorTop(wiring.Component):
             coord.w_data.eq(Cat(to.u, to.v, to.lod[1].level, to.lod[1].frac)),
         ]
         # tmu0 -> tmu1 (normal texel); the colour texel goes round tmu1 (and lighting)
-        t1 = tmu1.i.payload
-        _handshake(m, [tmu0_o], [tmu1.i], pops=[coord], pushes=[texel_fifo])
+        t1 = tmu1_i.payload
+        _handshake(m, [tmu0_o], [tmu1_i], pops=[coord], pushes=[texel_fifo])
         m.d.comb += [
             t1.u.eq(coord_out.u),
             t1.v.eq(coord_out.v),

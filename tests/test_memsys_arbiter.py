@@ -35,15 +35,32 @@ def _scripts(rng: random.Random, n_ops: int, words: int):
     return out
 
 
-def _run(mem_factory, seed: int, n_ops: int = 60, valid_prob=0.6, ready_prob=0.6, words=WORDS):
+def _run(
+    mem_factory,
+    seed: int,
+    n_ops: int = 60,
+    valid_prob=0.6,
+    ready_prob=0.6,
+    words=WORDS,
+    background=(),
+    read_valid_prob=None,
+):
     rng = random.Random(seed)
     scripts = _scripts(rng, n_ops, words)
-    dut = MemoryArbiter(CLIENTS, addr_width=8, data_width=32, max_outstanding=8)
+    dut = MemoryArbiter(
+        CLIENTS, addr_width=8, data_width=32, max_outstanding=8, background=background
+    )
     init = np.array([rng.getrandbits(32) for _ in range(WORDS)], dtype=np.uint64)
     mem = mem_factory(dut.ext, init)
     sim = Simulator(dut)
     sim.add_clock(1e-8)
-    log = {"w": [], "r": {c: [] for c in CLIENTS}, "resp": {c: [] for c in CLIENTS}}
+    log = {
+        "w": [],
+        "wc": {c: [] for c in CLIENTS},
+        "ext_w": [],
+        "r": {c: [] for c in CLIENTS},
+        "resp": {c: [] for c in CLIENTS},
+    }
     state = {"cycle": 0}
 
     async def monitor(ctx):
@@ -53,6 +70,8 @@ def _run(mem_factory, seed: int, n_ops: int = 60, valid_prob=0.6, ready_prob=0.6
             probes += [p.read_req.valid, p.read_req.ready, p.read_req.payload.addr]
             probes += [p.write_req.valid, p.write_req.ready, p.write_req.payload.as_value()]
             probes += [p.read_resp.valid, p.read_resp.ready, p.read_resp.payload.data]
+        ew = dut.ext.write_req
+        probes += [ew.valid, ew.ready, ew.payload.as_value()]
         while True:
             vals = (await ctx.tick().sample(*probes))[-len(probes) :]
             cyc = state["cycle"]
@@ -64,14 +83,20 @@ def _run(mem_factory, seed: int, n_ops: int = 60, valid_prob=0.6, ready_prob=0.6
                 if wv and wr:
                     wp = int(wp)
                     log["w"].append((cyc, wp & 0xFF, (wp >> 8) & 0xFFFFFFFF, wp >> 40))
+                    log["wc"][c].append((wp & 0xFF, (wp >> 8) & 0xFFFFFFFF, wp >> 40))
                 if sv and sr:
                     log["resp"][c].append(int(sd))
+            ev, er, ep = vals[-3:]
+            if ev and er:
+                ep = int(ep)
+                log["ext_w"].append((ep & 0xFF, (ep >> 8) & 0xFFFFFFFF, ep >> 40))
 
     for c in CLIENTS:
         p = getattr(dut, c)
         reads, writes = scripts[c]
         r_reads, r_writes, r_resp = (random.Random(rng.random()) for _ in range(3))
-        sim.add_testbench(gap_feeder(p.read_req, reads, lambda a: a, r_reads, valid_prob))
+        rv = valid_prob if read_valid_prob is None else read_valid_prob
+        sim.add_testbench(gap_feeder(p.read_req, reads, lambda a: a, r_reads, rv))
         sim.add_testbench(
             gap_feeder(
                 p.write_req,
@@ -109,14 +134,23 @@ def _mask_bits(mask):
 
 
 def _check(scripts, init, mem, log, state):
-    # replay the acceptance log: writes in edge order (one per edge at most); a read
-    # returns the contents after every write accepted on an earlier edge (same edge:
-    # either value, the port contract leaves that order open)
-    w_cycles = [w[0] for w in log["w"]]
-    assert w_cycles == sorted(w_cycles) and len(set(w_cycles)) == len(w_cycles)
+    # The writes as the memory received them, each matched to its acceptance edge: their
+    # acceptance edges never decrease (writes accepted on one edge, by several clients,
+    # may go in any order). A read returns the contents after every write accepted on
+    # an earlier edge (the port contract), possibly with later writes applied too.
+    accepted = {}
+    for cyc, addr, data, mask in log["w"]:
+        accepted.setdefault((addr, data, mask), []).append(cyc)
+    w_cycles = []
+    for w in log["ext_w"]:
+        w_cycles.append(accepted[w].pop(0))
+    assert len(w_cycles) == len(log["w"])
+    assert w_cycles == sorted(w_cycles)
+    for c in CLIENTS:
+        assert log["wc"][c] == scripts[c][1]  # each client's writes in program order
     store = [int(v) for v in init]
     history = {a: [(-1, store[a])] for a in range(WORDS)}
-    for cyc, addr, data, mask in log["w"]:
+    for cyc, (addr, data, mask) in zip(w_cycles, log["ext_w"]):
         keep = _mask_bits(mask)
         store[addr] = (store[addr] & ~keep) | (data & keep)
         history[addr].append((cyc, store[addr]))
@@ -125,9 +159,11 @@ def _check(scripts, init, mem, log, state):
         assert [a for _, a in log["r"][c]] == reads  # accepted in program order
         assert len(log["resp"][c]) == len(reads)
         for (cyc, addr), got in zip(log["r"][c], log["resp"][c]):
-            before = [v for t, v in history[addr] if t < cyc][-1]
-            same = [v for t, v in history[addr] if t == cyc]
-            assert got == before or got in same, (c, cyc, addr, got, before)
+            # the word after every write accepted before the read, or after later ones
+            # (the arbiter keeps reads behind older writes, not writes behind older reads)
+            first = max(k for k, (t, _) in enumerate(history[addr]) if t < cyc)
+            allowed = [v for _, v in history[addr][first:]]
+            assert got in allowed, (c, cyc, addr, got, allowed[0])
         cnt = state["counters"][c]
         assert cnt["reads"] == len(reads)
         assert cnt["writes"] == len(writes)

@@ -270,7 +270,7 @@ def test_one_fragment_per_clock_when_memory_keeps_up(latency):
     )
     got, _ = check_against_model([(frags, cfg)], **mem)
     assert got.in_cycles[-1] - got.in_cycles[0] == n - 1
-    assert got.first_write_delay == latency + 11  # documented: L + 11
+    assert got.first_write_delay == latency + 12  # documented: L + 12
     assert got.stats["hazard_stall_cycles"] == 0
 
 
