@@ -63,13 +63,20 @@ class FillUnit(wiring.Component):
         ptr = [Signal(A, name=f"ptr{k}") for k in range(R)]
         left = [Signal(A, name=f"left{k}") for k in range(R)]  # words still to write
         value = [Signal(WORD_BITS, name=f"value{k}") for k in range(R)]
+        # ``left == 0`` and ``left == 1`` of every run as registers of their own, updated
+        # with the counts: the write's valid and the end-of-run decision (the clock
+        # enables of every pointer and count) are then one or two LUTs behind registers
+        # and the memory's ready, not behind 24-bit compares (the Gouraud top's critical
+        # path on seed 2: left0 -> compares -> CE of left0, 8.54 ns, 6 levels)
+        empty = [Signal(name=f"empty{k}", init=1) for k in range(R)]
+        one = [Signal(name=f"one{k}") for k in range(R)]
         busy = Signal()
         wr = self.mem.write_req
         p = self.cmd.payload
         m.d.comb += [
             self.cmd.ready.eq(~busy),
             self.busy.eq(busy),
-            wr.valid.eq(busy & (left[0] != 0)),
+            wr.valid.eq(busy & ~empty[0]),
             wr.payload.addr.eq(ptr[0]),
             wr.payload.data.eq(value[0]),
             wr.payload.mask.eq(0b1111),
@@ -77,23 +84,28 @@ class FillUnit(wiring.Component):
             self.mem.read_resp.ready.eq(1),
         ]
         any_words = Cat(*[p[f"words{k}"] != 0 for k in range(R)]).any()
-        later = Cat(*[left[k] != 0 for k in range(1, R)]).any()
+        later = ~Cat(*empty[1:]).all()
         with m.If(self.cmd.valid & ~busy):
             for k in range(R):
+                words = p[f"words{k}"]
                 m.d.sync += [
                     ptr[k].eq(p[f"base{k}"]),
-                    left[k].eq(p[f"words{k}"]),
+                    left[k].eq(words),
                     value[k].eq(p[f"value{k}"]),
+                    empty[k].eq(words == 0),
+                    one[k].eq(words == 1),
                 ]
             m.d.sync += busy.eq(any_words)
-        with m.Elif(busy & ((wr.valid & wr.ready & (left[0] == 1)) | (left[0] == 0))):
+        with m.Elif(busy & ((wr.valid & wr.ready & one[0]) | empty[0])):
             # the current run ends (or is empty): the next one moves up
             for k in range(R - 1):
                 m.d.sync += [ptr[k].eq(ptr[k + 1]), left[k].eq(left[k + 1])]
-                m.d.sync += value[k].eq(value[k + 1])
-            m.d.sync += left[R - 1].eq(0)
+                m.d.sync += [value[k].eq(value[k + 1]), empty[k].eq(empty[k + 1])]
+                m.d.sync += one[k].eq(one[k + 1])
+            m.d.sync += [left[R - 1].eq(0), empty[R - 1].eq(1), one[R - 1].eq(0)]
             with m.If(~later):
                 m.d.sync += busy.eq(0)
         with m.Elif(wr.valid & wr.ready):
             m.d.sync += [ptr[0].eq(ptr[0] + 1), left[0].eq(left[0] - 1)]
+            m.d.sync += [empty[0].eq(one[0]), one[0].eq(left[0] == 2)]
         return m

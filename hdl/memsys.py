@@ -36,12 +36,17 @@ class _Slice:
     flip-flop lags); nothing is lost, duplicated or reordered.
 
     Each entry keeps the write-group stamp ``stamp_now`` had when it was accepted (see
-    :class:`MemoryArbiter`); ``ok`` says whether the head may go with ``cur`` the oldest
-    write group still held: a write only while its own group is the oldest (``stamp ==
-    cur``); a read (``sticky``) once ``cur`` has reached its stamp (every write accepted
-    before it has gone), which it remembers, as ``cur`` moves on past it."""
+    :class:`MemoryArbiter`). ``ok`` (a register) says whether the head may go: a write
+    only while its own group is the oldest still held (``stamp == cur``); a read
+    (``sticky``) once ``cur`` has reached its stamp (every write accepted before it has
+    gone), which it remembers as ``cur`` moves on past it. ``ok`` is loaded for the head
+    of the next clock against the oldest group of the next clock (``cur + adv``; ``cur1``
+    is ``cur + 1``, ``now_ok`` the incoming stamp's compare), so the grant behind it
+    waits on no compare."""
 
-    def __init__(self, m: Module, name: str, port, stamp_now, cur, sticky: bool, accept_ok=1):
+    def __init__(
+        self, m: Module, name: str, port, stamp_now, cur, cur1, adv, now_ok, sticky, accept_ok=1
+    ):
         shape = port.payload.shape()
         bits = len(stamp_now)
         self.valid = Signal(name=f"{name}_v0")  # head valid
@@ -63,35 +68,32 @@ class _Slice:
             v0.eq(v1 | push | (v0 & ~pop)),
             v1.eq(~pop & (v1 | (v0 & push))),
         ]
+
+        def at_next(x):  # the stamp ``x`` is the oldest group of the next clock
+            return Mux(adv, x == cur1, x == cur)
+
         if sticky:
-            seen, tail_seen = Signal(name=f"{name}_c0"), Signal(name=f"{name}_c1")
             tail_ok = Signal(name=f"{name}_ok1")
-            m.d.comb += [
-                self.ok.eq(seen | (stamp == cur)),
-                tail_ok.eq(tail_seen | (tail_stamp == cur)),
-            ]
+            head_stays = self.ok | at_next(stamp)
+            tail_next = tail_ok | at_next(tail_stamp)
         else:
-            m.d.comb += self.ok.eq(stamp == cur)
+            head_stays = at_next(stamp)
+            tail_next = at_next(tail_stamp)
         # payload registers load unconditionally where a push would land (a load without
         # a push is simply unused): their enables wait only for ``pop``
         with m.If(pop & v1):
-            m.d.sync += [self.payload.eq(tail), stamp.eq(tail_stamp)]
-            if sticky:
-                m.d.sync += seen.eq(tail_ok)
+            m.d.sync += [self.payload.eq(tail), stamp.eq(tail_stamp), self.ok.eq(tail_next)]
         with m.Elif(~v0 | pop):
-            m.d.sync += [self.payload.eq(port.payload), stamp.eq(stamp_now)]
-            if sticky:
-                m.d.sync += seen.eq(0)
-        if sticky:
-            with m.Else():
-                m.d.sync += seen.eq(self.ok)
+            m.d.sync += [self.payload.eq(port.payload), stamp.eq(stamp_now), self.ok.eq(now_ok)]
+        with m.Else():
+            m.d.sync += self.ok.eq(head_stays)
         with m.If(~v1):
             m.d.sync += [tail.eq(port.payload), tail_stamp.eq(stamp_now)]
             if sticky:
-                m.d.sync += tail_seen.eq(0)
+                m.d.sync += tail_ok.eq(now_ok)
         if sticky:
             with m.Else():
-                m.d.sync += tail_seen.eq(tail_ok)
+                m.d.sync += tail_ok.eq(tail_next)
 
 
 class MemoryArbiter(wiring.Component):
@@ -248,6 +250,10 @@ class MemoryArbiter(wiring.Component):
         stamp_bits = (SLICE_DEPTH * n).bit_length() + 1
         wgen = Signal(stamp_bits)
         wcur = Signal(stamp_bits)
+        wcur1 = Signal(stamp_bits, init=1)  # wcur + 1, a register
+        w_adv = Signal()  # the oldest write group leaves on this edge
+        now_ok = Signal()  # a request accepted on this edge is in the next clock's oldest
+        m.d.comb += now_ok.eq(Mux(w_adv, wgen == wcur1, wgen == wcur))
         bg = [c in self.background for c in self.clients]
         slices = {"read_req": [], "write_req": []}
         # the background writes yield at acceptance: a background write slice takes a
@@ -259,7 +265,16 @@ class MemoryArbiter(wiring.Component):
             for c, p, b in zip(self.clients, ports, bg):
                 ok = ~fg_holds_write if b and kind == "write_req" else 1
                 sl = _Slice(
-                    m, f"{c}_{kind[0]}", getattr(p, kind), wgen, wcur, kind == "read_req", ok
+                    m,
+                    f"{c}_{kind[0]}",
+                    getattr(p, kind),
+                    wgen,
+                    wcur,
+                    wcur1,
+                    w_adv,
+                    now_ok,
+                    kind == "read_req",
+                    ok,
                 )
                 slices[kind].append(sl)
         for v, sl in zip(fg_writes, slices["write_req"]):
@@ -317,10 +332,14 @@ class MemoryArbiter(wiring.Component):
             for sl, pop in zip(slices[kind], pops):
                 m.d.comb += sl.pop.eq(pop)
         # the oldest write group is done when every write of it leaves on this edge (each
-        # is a head: older groups are gone and slices keep their order)
-        left = [e & ~sl.pop for sl, e in zip(slices["write_req"], eligible["write_req"])]
-        with m.If((wcur != wgen) & ~Cat(*left).any()):
-            m.d.sync += wcur.eq(wcur + 1)
+        # is an eligible head: older groups are gone and slices keep their order). One
+        # write leaves a clock, so: exactly one eligible and the output register loads
+        # (the grant itself is not needed, which keeps the ``ok`` loads off it)
+        ew = eligible["write_req"]
+        one_w = Cat(*(e & ~Cat(*(f for f in ew if f is not e)).any() for e in ew)).any()
+        m.d.comb += w_adv.eq((wcur != wgen) & one_w & w_load)
+        with m.If(w_adv):
+            m.d.sync += [wcur.eq(wcur1), wcur1.eq(wcur1 + 1)]
 
         # ---- responses, in request order, to the client at the head of the tag queue
         rs = ext.read_resp
