@@ -16,6 +16,7 @@ and ``specular`` inputs, held at zero here.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 from amaranth.hdl import Cat, Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, stream, wiring
@@ -125,6 +126,9 @@ class TopConfig:
             raise ConfigError(f"top config: lights={self.lights}: allowed 0..4")
         if self.lights and not self.tmus:
             raise ConfigError("top config: the lighting unit needs tmus=2 (its normal map)")
+        if not 8 <= self.side_depth <= 4096:
+            # the forks' registered room flags give up two entries of every FIFO
+            raise ConfigError(f"top config: side_depth={self.side_depth}: allowed 8..4096")
 
     @property
     def full(self) -> bool:
@@ -692,7 +696,14 @@ class AcceleratorTop(wiring.Component):
         passing everything down the units' own pipelines, for a fraction of the
         flip-flops (the vectors alone were ~8k of the top's FFs as tags)."""
         cfg = self.config
-        frag = rast.frag.payload
+        # The rasterizer hands its fragments to the fork through a skid register: its
+        # output register's enable (thousands of clock enables) then waits on the skid's
+        # flip-flop, not on the fork's AND of the FIFOs' room and the chain's ready (the
+        # full top's critical path without it: vec_fifo level -> fork -> rasterizer
+        # output CE, 15.8 ns, 14.4 of it routing).
+        frag_skid = m.submodules.frag_skid = SkidBuffer(rast.frag.payload.shape())
+        connect(m, rast.frag, frag_skid.i)
+        frag = frag_skid.o.payload
         rgba = data.StructLayout({c: 8 for c in "rgba"})
         vecs = _vec_fields(cfg.lights)
         vec_layout = data.StructLayout({f"{v}{c}": signed(18) for v in vecs for c in "xyz"})
@@ -714,6 +725,16 @@ class AcceleratorTop(wiring.Component):
             fifo = SyncFIFOBuffered(width=layout.size, depth=cfg.side_depth)
             m.submodules[name] = fifo
             return fifo, data.View(layout, fifo.r_data)
+
+        def room(name, fifo):
+            """``fifo``'s write side for a fork or join, its ``w_rdy`` a register: "at most
+            ``depth - 3`` entries last clock", so the inner queue (``depth - 1`` entries
+            behind the output register) has room this clock whatever was pushed then. The
+            handshake's AND then waits on a flip-flop, not on the FIFO's level compare;
+            two entries of ``side_depth`` are given up for it."""
+            flag = Signal(name=f"{name}_room")
+            m.d.sync += flag.eq(fifo.level < cfg.side_depth - 2)
+            return SimpleNamespace(w_rdy=flag, w_en=fifo.w_en)
 
         side, side_out = beside("side", side_layout)
         coord, coord_out = beside("coord_fifo", coord_layout)
@@ -761,7 +782,11 @@ class AcceleratorTop(wiring.Component):
         # fork: the fragment leaves the rasterizer when the chain and every FIFO take it
         ti = tc_i.payload
         _handshake(
-            m, [rast.frag], [tc_i], pops=[], pushes=[side] + ([vec_fifo] if vec_fifo else [])
+            m,
+            [frag_skid.o],
+            [tc_i],
+            pops=[],
+            pushes=[room("side", side)] + ([room("vec_fifo", vec_fifo)] if vec_fifo else []),
         )
         for n in ("q", "uq", "vq", "nux", "nvx", "nuy", "nvy"):
             m.d.comb += ti[n].eq(frag[n])
@@ -775,7 +800,7 @@ class AcceleratorTop(wiring.Component):
         # texcoord -> tmu0 (colour texel); tmu1's coordinates go round tmu0
         to = tc_o.payload
         t0 = tmu0_i.payload
-        _handshake(m, [tc_o], [tmu0_i], pops=[], pushes=[coord])
+        _handshake(m, [tc_o], [tmu0_i], pops=[], pushes=[room("coord_fifo", coord)])
         m.d.comb += [
             t0.u.eq(to.u),
             t0.v.eq(to.v),
@@ -785,7 +810,7 @@ class AcceleratorTop(wiring.Component):
         ]
         # tmu0 -> tmu1 (normal texel); the colour texel goes round tmu1 (and lighting)
         t1 = tmu1_i.payload
-        _handshake(m, [tmu0_o], [tmu1_i], pops=[coord], pushes=[texel_fifo])
+        _handshake(m, [tmu0_o], [tmu1_i], pops=[coord], pushes=[room("texel_fifo", texel_fifo)])
         m.d.comb += [
             t1.u.eq(coord_out.u),
             t1.v.eq(coord_out.v),

@@ -64,6 +64,8 @@ def test_top_params_and_recorded_config():
         parse_params("top", "config=gouraud")
     with pytest.raises(ConfigError, match="pipes=3"):
         get_block("top4").build("pipes=3")
+    with pytest.raises(ConfigError, match="side_depth=4: allowed 8..4096"):
+        TopConfig(tmus=2, side_depth=4)
 
 
 def test_cli_top_config_error(tmp_path, capsys):
