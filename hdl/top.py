@@ -32,7 +32,7 @@ from .combine import ColourCombine
 from .fill import FILL_RUNS, FillUnit, fill_command_layout
 from .memport import MemPortSignature
 from .memsys import CLIENT_COUNTERS, MemoryArbiter
-from .pipe import SkidBuffer
+from .pipe import SkidBuffer, late_count
 from .pixel import WORD_BITS, PixelEngine
 from .raster import Rasterizer, command_layout
 from .regmap import register_entries, register_name
@@ -637,11 +637,10 @@ class AcceleratorTop(wiring.Component):
         # ---- counters
         def count(name, cond, late=False):
             sig = getattr(self, name)
-            if late:
-                ev = Signal(name=f"ev_{name}")
-                m.d.sync += ev.eq(cond)
+            if late:  # final once its event has gone: ``idle`` waits for ``pending``
+                _, ev = late_count(m, cond, sig, name=f"ev_{name}")
                 pending.append(ev)
-                cond = ev
+                return
             with m.If(cond):
                 m.d.sync += sig.eq(sig + 1)
 
