@@ -260,6 +260,20 @@ def _handshake(m, sources, sinks, pops, pushes):
         m.d.comb += f.w_en.eq(go)
 
 
+def _skid_after(m, name, producer):
+    """A :class:`SkidBuffer` fed by the ``producer`` stream; returns the skid's output."""
+    sk = m.submodules[name] = SkidBuffer(producer.payload.shape())
+    connect(m, producer, sk.i)
+    return sk.o
+
+
+def _skid_before(m, name, consumer):
+    """A :class:`SkidBuffer` feeding the ``consumer`` stream; returns the skid's input."""
+    sk = m.submodules[name] = SkidBuffer(consumer.payload.shape())
+    connect(m, sk.o, consumer)
+    return sk.i
+
+
 class AcceleratorTop(wiring.Component):
     """The accelerator: command stream in, frames in external memory.
 
@@ -470,12 +484,12 @@ class AcceleratorTop(wiring.Component):
         # The combine unit hands its fragments to the pixel engine through a skid register,
         # so the combine unit's enable (and the joins and the lighting queue behind it) wait
         # on a flip-flop, not on the pixel engine's issue logic.
-        comb_skid = m.submodules.comb_skid = SkidBuffer(comb.o.payload.shape())
+        comb_o = _skid_after(m, "comb_skid", comb.o)
         # fragments between the rasterizer's output and the pixel engine's input (the
         # combine unit and its skid register)
         comb_inflight = Signal(range(16))
         comb_in = comb.i.valid & comb.i.ready
-        comb_out = comb_skid.o.valid & comb_skid.o.ready
+        comb_out = comb_o.valid & comb_o.ready
         comb_next = Signal(range(16))
         comb_empty = Signal(init=1)
         m.d.comb += comb_next.eq(comb_inflight + comb_in - comb_out)
@@ -615,8 +629,7 @@ class AcceleratorTop(wiring.Component):
             )
 
         # ---- combine -> skid -> pixel engine -> memory
-        connect(m, comb.o, comb_skid.i)
-        connect(m, comb_skid.o, pix.i)
+        connect(m, comb_o, pix.i)
         connect(m, pix.depth_mem, mem.depth)
         connect(m, pix.color_mem, mem.color)
         if cfg.full:
@@ -700,9 +713,8 @@ class AcceleratorTop(wiring.Component):
         # flip-flop, not on the fork's AND of the FIFOs' room and the chain's ready (the
         # full top's critical path without it: vec_fifo level -> fork -> rasterizer
         # output CE, 15.8 ns, 14.4 of it routing).
-        frag_skid = m.submodules.frag_skid = SkidBuffer(rast.frag.payload.shape())
-        connect(m, rast.frag, frag_skid.i)
-        frag = frag_skid.o.payload
+        frag_o = _skid_after(m, "frag_skid", rast.frag)
+        frag = frag_o.payload
         rgba = data.StructLayout({c: 8 for c in "rgba"})
         vecs = _vec_fields(cfg.lights)
         vec_layout = data.StructLayout({f"{v}{c}": signed(18) for v in vecs for c in "xyz"})
@@ -762,27 +774,17 @@ class AcceleratorTop(wiring.Component):
         # units and the texture-coordinate unit take their input through one too, so a
         # fork or join (and the FIFOs and units on its other side) waits on a flip-flop
         # instead of the unit's own input ready (tmu1's came from its cache-hit logic).
-        def skid(name, port):
-            sk = m.submodules[name] = SkidBuffer(port.payload.shape())
-            connect(m, port, sk.i)
-            return sk.o
-
-        def skid_in(name, port):
-            sk = m.submodules[name] = SkidBuffer(port.payload.shape())
-            connect(m, sk.o, port)
-            return sk.i
-
         tc_i, tmu0_i, tmu1_i = (
-            skid_in("tc_in_skid", tc.i),
-            skid_in("tmu0_in_skid", tmu0.i),
-            skid_in("tmu1_in_skid", tmu1.i),
+            _skid_before(m, "tc_in_skid", tc.i),
+            _skid_before(m, "tmu0_in_skid", tmu0.i),
+            _skid_before(m, "tmu1_in_skid", tmu1.i),
         )
 
         # fork: the fragment leaves the rasterizer when the chain and every FIFO take it
         ti = tc_i.payload
         _handshake(
             m,
-            [frag_skid.o],
+            [frag_o],
             [tc_i],
             pops=[],
             pushes=[room("side", side)] + ([room("vec_fifo", vec_fifo)] if vec_fifo else []),
@@ -791,9 +793,9 @@ class AcceleratorTop(wiring.Component):
             m.d.comb += ti[n].eq(frag[n])
 
         tc_o, tmu0_o, tmu1_o = (
-            skid("tc_skid", tc.o),
-            skid("tmu0_skid", tmu0.o),
-            skid("tmu1_skid", tmu1.o),
+            _skid_after(m, "tc_skid", tc.o),
+            _skid_after(m, "tmu0_skid", tmu0.o),
+            _skid_after(m, "tmu1_skid", tmu1.o),
         )
 
         # texcoord -> tmu0 (colour texel); tmu1's coordinates go round tmu0
