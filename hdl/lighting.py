@@ -13,8 +13,8 @@ from amaranth.lib.wiring import In, Out
 
 from model import lighting_int as li
 
-from .bram import BlockRAM
 from .dsp import Multiplier, multiply
+from .pipe import CreditQueue
 
 #: an interpolated vector as the iterator delivers it, signed 2.16 per component
 Vec = data.StructLayout({"x": signed(18), "y": signed(18), "z": signed(18)})
@@ -889,76 +889,25 @@ class LightingUnit(wiring.Component):
         self._output_queue(m, result, depth)
         return m
 
-    #: clocks from the pipeline's last stage to ``o``: the queue's write, its read
-    #: register and its output register
-    QUEUE_LATENCY = 3
+    #: clocks from the pipeline's last stage to ``o`` (:attr:`hdl.pipe.CreditQueue.LATENCY`)
+    QUEUE_LATENCY = CreditQueue.LATENCY
 
     @staticmethod
     def queue_depth(depth: int) -> int:
-        """Entries of the output queue for a ``depth``-stage pipeline: a power of two above
-        the fragments in flight at full throughput (``depth + QUEUE_LATENCY``)."""
-        need = depth + LightingUnit.QUEUE_LATENCY + 1
-        return 1 << (need - 1).bit_length()
+        """Entries of the output queue for a ``depth``-stage pipeline (see
+        :meth:`hdl.pipe.CreditQueue.depth_for`)."""
+        return CreditQueue.depth_for(depth)
 
     def _output_queue(self, m: Module, result, depth: int):
         """A pipeline that always runs, a valid bit per stage, and a credit-counted queue at
-        the output: the unit accepts a fragment only while fewer than ``queue_depth``
-        fragments are in flight (accepted, not yet delivered), so every fragment leaving
-        the last stage finds room in the queue, whatever ``o.ready`` did meanwhile.
-        Nothing in the pipeline has a clock enable (the stalled form's enable,
-        ``~o.valid | o.ready``, reached ~13.5k flip-flops, every DSP and LUT RAM, and its
-        route congested the LFE5U-25F); ``i.ready`` is a register.
-
-        The queue is a :class:`hdl.bram.BlockRAM` (on ECP5 DP16KD blocks with their
-        output register on: a block RAM read without it, 5.8 ns clock-to-out, was the
-        critical path); its read register and output register are a two-stage stalled
-        pipeline on ``~o.valid | o.ready``, the only enable left, and the output register
-        drives ``o.payload``."""
-        n_queue = self.queue_depth(depth)
-        abits = n_queue.bit_length() - 1
+        the output (:class:`hdl.pipe.CreditQueue`): the unit accepts a fragment only while
+        fewer than ``queue_depth`` fragments are in flight. Nothing in the pipeline has a
+        clock enable (the stalled form's enable, ``~o.valid | o.ready``, reached ~13.5k
+        flip-flops, every DSP and LUT RAM, and its route congested the LFE5U-25F);
+        ``i.ready`` is a register."""
         valid = Signal(depth, name="stage_valid")  # bit k: stage k + 1 holds a fragment
-        ready = Signal(init=1, name="accept_ready")
-        inflight = Signal(range(n_queue + 1), name="inflight")
         accept = Signal(name="accept")
-        deliver = Signal(name="deliver")
-        m.d.comb += [
-            self.i.ready.eq(ready),
-            accept.eq(self.i.valid & ready),
-            deliver.eq(self.o.valid & self.o.ready),
-        ]
+        queue = CreditQueue(m, self.o, result, valid[-1], accept, stages=depth, name="out_queue")
+        self._built.append(queue.ram)
+        m.d.comb += [self.i.ready.eq(queue.ready), accept.eq(self.i.valid & queue.ready)]
         m.d.sync += valid.eq(Cat(accept, valid[:-1]))
-        nxt = Signal(range(n_queue + 1), name="inflight_next")
-        m.d.comb += nxt.eq(inflight + accept - deliver)
-        m.d.sync += [inflight.eq(nxt), ready.eq(nxt < n_queue)]
-        # at most n_queue fragments in flight and the one being written is not yet in the
-        # queue, so it never overflows, and a read (only of a written entry: wp != rp)
-        # never hits the entry written on the same edge; pointers one bit wider than the
-        # address tell a full queue from an empty one
-        queue = BlockRAM(width=result.shape().size, depth=n_queue)
-        m.submodules.out_queue = queue
-        self._built.append(queue)
-        wp = Signal(abits + 1, name="queue_wp")
-        rp = Signal(abits + 1, name="queue_rp")
-        m.d.comb += [
-            queue.w_addr.eq(wp[:abits]),
-            queue.w_data.eq(result.as_value()),
-            queue.w_en.eq(valid[-1]),
-        ]
-        m.d.sync += wp.eq(wp + valid[-1])
-        queued = Signal(name="queued")
-        read_valid = Signal(name="queue_read_valid")  # the read register holds an entry
-        take = Signal(name="queue_take")
-        port = queue.read[0]
-        m.d.comb += [
-            queued.eq(wp != rp),
-            take.eq(~self.o.valid | self.o.ready),
-            port.addr.eq(rp[:abits]),
-            port.en.eq(take),
-            self.o.payload.eq(port.data),
-        ]
-        with m.If(take):
-            m.d.sync += [
-                read_valid.eq(queued),
-                self.o.valid.eq(read_valid),
-                rp.eq(rp + queued),
-            ]

@@ -12,13 +12,17 @@ never depends on ``o.ready`` (the stream rule).
 a block's shared enable never waits on the blocks downstream of it; :class:`SkidRegister`
 is the same register inside a block, on a dict of values. :func:`late_count` counts an
 event one clock late (registered first) so a ``ready`` does not reach a counter's enables.
+:class:`CreditQueue` is the output of a free-running pipeline (no clock enable at all): a
+credit-counted block RAM queue that always has room for what the last stage delivers.
 """
 
 from __future__ import annotations
 
-from amaranth.hdl import Module, Mux, Signal
+from amaranth.hdl import Const, Module, Mux, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
+
+from .bram import BlockRAM
 
 
 class PipeCtrl:
@@ -50,6 +54,41 @@ class PipeCtrl:
             m.d.sync += self.valid[0].eq(i_stream.valid)
             for k in range(1, depth):
                 m.d.sync += self.valid[k].eq(self.valid[k - 1])
+
+
+class FreeRunningPipe:
+    """:class:`PipeCtrl`'s free-running form: the same ``en`` / ``valid`` interface for an
+    N-stage pipeline whose stages load on every clock, and a :class:`CreditQueue` at the
+    output, so the only clock enable left is the queue's own two-register read pipeline.
+
+    Create it inside ``elaborate()`` in place of :class:`PipeCtrl`; drive :attr:`result`
+    (``o``'s payload shape) from the last stage instead of ``o.payload``. ``en`` is a
+    constant 1 (``with m.If(ctl.en)`` and ``delay()`` work unchanged and synthesize to no
+    enable); ``i.ready`` is the queue's credit flag, a register. Latency ``depth`` +
+    :attr:`CreditQueue.LATENCY` clocks, throughput one item per clock; the pipeline holds
+    at most :attr:`capacity` items.
+    """
+
+    def __init__(self, m: Module, i_stream, o_stream, depth: int, name: str = "pipe"):
+        if depth < 1:
+            raise ValueError(f"pipeline depth must be at least 1, not {depth}")
+        self.depth = depth
+        self.en = Const(1, 1)
+        self.valid = [Signal(name=f"{name}_valid{k + 1}") for k in range(depth)]
+        #: the last stage's value (the block drives it; the queue carries it to ``o``)
+        self.result = Signal(o_stream.payload.shape(), name=f"{name}_result")
+        accept = Signal(name=f"{name}_accept")
+        self.queue = CreditQueue(
+            m, o_stream, self.result, self.valid[-1], accept, stages=depth, name=f"{name}_queue"
+        )
+        self.capacity = self.queue.depth
+        m.d.comb += [
+            i_stream.ready.eq(self.queue.ready),
+            accept.eq(i_stream.valid & self.queue.ready),
+        ]
+        m.d.sync += self.valid[0].eq(accept)
+        for k in range(1, depth):
+            m.d.sync += self.valid[k].eq(self.valid[k - 1])
 
 
 def delay(m: Module, ctl: PipeCtrl, value, stages: int, name: str):
@@ -156,3 +195,96 @@ def late_count(m: Module, cond, counter, *, name: str, exact: bool = False, amou
     if not exact:
         return counter, event
     return counter + Mux(event, step, 0), event
+
+
+class CreditQueue:
+    """The output queue of a free-running pipeline, built inside ``elaborate()``.
+
+    A pipeline whose stages load on every clock (no clock enable: a stalled pipeline's
+    shared enable, ``~o.valid | o.ready``, reaches every register, DSP and block RAM of
+    the pipeline, and on a large die that one net spans the unit's block RAM and DSP
+    columns) delivers its results into this queue. The producer starts an item only when
+    :attr:`ready` (a flip-flop) is high: at most :attr:`depth` items are in flight
+    (started and not yet delivered on ``o`` nor dropped), so every item the last stage
+    delivers finds room, whatever ``o.ready`` did meanwhile.
+
+    Parameters: ``o`` (the stream the queue drives; its payload is ``result``'s shape),
+    ``result`` (the last stage's value), ``result_valid`` (it holds an item), ``start``
+    (an item enters the pipeline this clock: the producer's ``valid & ready``), ``drop``
+    (an item started earlier leaves the pipeline without reaching the queue this clock;
+    default none), ``stages`` (clocks from ``start`` to ``result_valid``).
+
+    The queue is a :class:`hdl.bram.BlockRAM` (on ECP5 DP16KD blocks with their output
+    register on: a block RAM read without it, 5.8 ns clock-to-out, was a critical path);
+    its read register and output register form a two-stage stalled pipeline on
+    ``~o.valid | o.ready``, the only enable left, and the output register drives
+    ``o.payload``. Latency :attr:`LATENCY` clocks from ``result_valid`` to ``o.valid``;
+    one item per clock; nothing lost, duplicated or reordered.
+    """
+
+    #: clocks from the pipeline's last stage to ``o``: the queue's write, its read
+    #: register and its output register
+    LATENCY = 3
+
+    @staticmethod
+    def depth_for(stages: int) -> int:
+        """Entries for a ``stages``-deep pipeline: a power of two above the items in flight
+        at full throughput (``stages + LATENCY``)."""
+        need = stages + CreditQueue.LATENCY + 1
+        return 1 << (need - 1).bit_length()
+
+    def __init__(
+        self,
+        m: Module,
+        o,
+        result,
+        result_valid,
+        start,
+        *,
+        stages: int,
+        drop=None,
+        name: str = "queue",
+    ):
+        self.depth = n_queue = self.depth_for(stages)
+        abits = n_queue.bit_length() - 1
+        #: high while fewer than ``depth`` items are in flight (a register)
+        self.ready = ready = Signal(init=1, name=f"{name}_ready")
+        inflight = Signal(range(n_queue + 1), name=f"{name}_inflight")
+        deliver = Signal(name=f"{name}_deliver")
+        m.d.comb += deliver.eq(o.valid & o.ready)
+        nxt = Signal(range(n_queue + 1), name=f"{name}_inflight_next")
+        left = deliver if drop is None else deliver + drop
+        m.d.comb += nxt.eq(inflight + start - left)
+        m.d.sync += [inflight.eq(nxt), ready.eq(nxt < n_queue)]
+        #: an item is in the pipeline, the queue or ``o`` (a compare of a register)
+        self.busy = Signal(name=f"{name}_busy")
+        m.d.comb += self.busy.eq(inflight != 0)
+        # at most n_queue items in flight and the one being written is not yet in the
+        # queue, so it never overflows, and a read (only of a written entry: wp != rp)
+        # never hits the entry written on the same edge; pointers one bit wider than the
+        # address tell a full queue from an empty one
+        width = len(result.as_value()) if isinstance(result, data.View) else len(result)
+        #: the BlockRAM (a submodule named ``name``)
+        self.ram = queue = BlockRAM(width=width, depth=n_queue)
+        m.submodules[name] = queue
+        wp = Signal(abits + 1, name=f"{name}_wp")
+        rp = Signal(abits + 1, name=f"{name}_rp")
+        m.d.comb += [
+            queue.w_addr.eq(wp[:abits]),
+            queue.w_data.eq(result.as_value() if isinstance(result, data.View) else result),
+            queue.w_en.eq(result_valid),
+        ]
+        m.d.sync += wp.eq(wp + result_valid)
+        queued = Signal(name=f"{name}_queued")
+        read_valid = Signal(name=f"{name}_read_valid")  # the read register holds an entry
+        take = Signal(name=f"{name}_take")
+        port = queue.read[0]
+        m.d.comb += [
+            queued.eq(wp != rp),
+            take.eq(~o.valid | o.ready),
+            port.addr.eq(rp[:abits]),
+            port.en.eq(take),
+            o.payload.eq(port.data),
+        ]
+        with m.If(take):
+            m.d.sync += [read_valid.eq(queued), o.valid.eq(read_valid), rp.eq(rp + queued)]

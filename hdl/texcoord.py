@@ -14,7 +14,7 @@ from amaranth.lib.wiring import In, Out
 from model import texcoord_int as ti
 
 from .dsp import multiply
-from .pipe import PipeCtrl, delay
+from .pipe import CreditQueue, FreeRunningPipe, delay
 
 #: one TMU's per-draw LOD registers (see :class:`model.texcoord_int.TmuLodConfig`)
 TmuCfgLayout = data.StructLayout({"lw": 4, "lh": 4, "max_level": 4, "mip": 1})
@@ -99,8 +99,10 @@ class TexCoordUnit(wiring.Component):
     ``busy_cycles``, ``stall_cycles``, ``idle_cycles`` (``Out(32)``): clocks with items
     inside and moving, with ``o.valid`` high and ``o.ready`` low, with no item inside.
 
-    Latency 11 clocks, throughput one fragment per clock (:class:`hdl.pipe.PipeCtrl`,
-    globally stalled). Stages: 1 leading-zero counts (q, the redundant sign bits of uq /
+    Latency 14 clocks, throughput one fragment per clock: 11 stages that run on every clock
+    without a clock enable (:class:`hdl.pipe.FreeRunningPipe`; ``i.ready`` is the credit
+    flag of the 16-entry block RAM output queue, :class:`hdl.pipe.CreditQueue`, whose 3
+    clocks follow stage 11). Stages: 1 leading-zero counts (q, the redundant sign bits of uq /
     vq, the four derivative magnitudes); 2 normalizing shifts (q's mantissa, the
     ``(uq << s) >> 8`` windows, 12-bit derivative mantissas); 3 the coefficient ROM
     (512 x 77 bits) and log2(m) ROM (1024 x 12) reads from stage 2's registers, the
@@ -118,7 +120,10 @@ class TexCoordUnit(wiring.Component):
     MULT18X18D with its operand and product registers inside the DSP block.
     """
 
-    LATENCY = 11
+    #: pipeline stages (the arithmetic; the output queue adds CreditQueue.LATENCY)
+    STAGES = 11
+    #: clocks from a fragment accepted on ``i`` to its result offered on ``o``
+    LATENCY = STAGES + CreditQueue.LATENCY
 
     def __init__(self, n_tmus: int = 2, tag_width: int = 0):
         try:
@@ -143,7 +148,7 @@ class TexCoordUnit(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        ctl = PipeCtrl(m, self.i, self.o, depth=self.LATENCY, name="texcoord")
+        ctl = FreeRunningPipe(m, self.i, self.o, depth=self.STAGES, name="texcoord")
         p = self.i.payload
 
         class _Load:
@@ -457,16 +462,16 @@ class TexCoordUnit(wiring.Component):
             load += out.eq(Mux(~s10_ok, 0, sat))
             out_uv[c] = out
 
-        o = self.o.payload
+        o = ctl.result
         m.d.comb += [o.u.eq(out_uv["u"]), o.v.eq(out_uv["v"])]
         for t in tmus:
             lod = s11_lod[t]
             m.d.comb += [o.lod[t].level.eq(lod[8:12]), o.lod[t].frac.eq(lod[:8])]
         if self.tag_width:
-            m.d.comb += o.tag.eq(delay(m, ctl, p.tag, self.LATENCY, "tag"))
+            m.d.comb += o.tag.eq(delay(m, ctl, p.tag, self.STAGES, "tag"))
 
         # ---- counters
-        occupied = Cat(*ctl.valid).any()
+        occupied = ctl.queue.busy
         stalled = self.o.valid & ~self.o.ready
         with m.If(occupied & ~stalled):
             m.d.sync += self.busy_cycles.eq(self.busy_cycles + 1)

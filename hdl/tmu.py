@@ -8,10 +8,12 @@ Data flow::
       compare --> T2 misses; per missing line: tag written, fill queued (fills: reads back
       to back on ``mem``, words into the line store) --> lookup queue (waits for its fills)
       --> D0 line read --> D1 --> D2 --> DXT1 decode (4 lanes) / RGBA unpack --> 9 filter
-      stages (bilinear, then the trilinear lerp) --> o
+      stages (bilinear, then the trilinear lerp) --> output queue --> o
 
 The front (P1..T2) stalls only when a miss cannot be queued or the queue is full; the
-back (D0..o) only on ``o.ready``; the lookup queue between them hides memory latency.
+back (D0..filter) never stalls: the lookup queue's head leaves only with room for it in
+the output queue, which alone waits on ``o.ready``; the lookup queue between them hides
+memory latency.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from .bram import BlockRAM
 from .dsp import multiply
 from .dxt1 import RGBA8888, decode_texel, decoder_latency
 from .memport import MemPortSignature
-from .pipe import delay
+from .pipe import CreditQueue, delay
 
 #: the counters, each an ``Out(32)`` port (wrap at 2**32)
 TMU_COUNTERS = (
@@ -235,12 +237,16 @@ class TextureUnit(wiring.Component):
     Counters ``Out(32)``: :data:`TMU_COUNTERS`.
 
     Arithmetic: :mod:`model.tmu_int` (bit-exact). Latency with every line present:
-    :attr:`latency` = 22 + ``decoder_latency(dxt1_mode)`` clocks (P1 level, P2 level size,
+    :attr:`latency` = 25 + ``decoder_latency(dxt1_mode)`` clocks (P1 level, P2 level size,
     P3 scale + offset clamps, P4a texel indices + offset patterns, P4b wrap/clamp +
     offset, P5 line offsets + sets, T1 tag read, TC tag compare, T2 misses, the lookup
     queue, D0 line read and D1 line (the block RAM's read and output registers), D2
     block register, the DXT1 decode (4 lanes, one per tap;
-    RGBA8888 words wait alongside), 9 filter stages). Throughput
+    RGBA8888 words wait alongside), 9 filter stages, and the output queue's 3 clocks).
+    The back (D0 on) runs on every clock, without a clock enable: the lookup queue's head
+    leaves only while the output queue (:class:`hdl.pipe.CreditQueue`, a block RAM of
+    32 entries) has room for every lookup in the back, so nothing in the back waits on
+    ``o.ready``. Throughput
     one lookup per clock (nearest / bilinear: one fragment per clock; trilinear: two
     lookups, one fragment per two clocks) while the cache hits.
 
@@ -310,7 +316,7 @@ class TextureUnit(wiring.Component):
         self.decode_latency = decoder_latency(dxt1_mode)
         self.back_stages = 3 + self.decode_latency + self.FILTER_STAGES
         #: clocks from input to output when every line is present
-        self.latency = self.FRONT_STAGES + self.back_stages
+        self.latency = self.FRONT_STAGES + self.back_stages + CreditQueue.LATENCY
         self.cfg_layout = cfg_layout(addr_bits)
         self.request_layout = request_layout(tag_width)
         self.response_layout = response_layout(tag_width)
@@ -346,7 +352,8 @@ class TextureUnit(wiring.Component):
 
         # ---------------------------------------------------------------- front control
         front_en = Signal()
-        back_en = Signal()
+        back_en = Const(1, 1)  # the back has no clock enable (see the output queue)
+        back_room = Signal()  # the output queue has room for one more lookup (a register)
         all_hit = Signal()
         v1, v2, v3, v4, v4b, v5, vt, vtc, vt2 = (
             Signal(name=f"front_valid{k}") for k in range(1, 10)
@@ -831,7 +838,7 @@ class TextureUnit(wiring.Component):
         # flip-flops, so push (hence front_en) is two LUT levels from flip-flops
         q_level = _thermometer(m, qd, push, pop, "q_level")
         q_nonempty = q_level[0]
-        m.d.comb += pop.eq(q_nonempty & head_ready & back_en)
+        m.d.comb += pop.eq(q_nonempty & head_ready & back_room)
         m.d.comb += [q_full.eq(q_level[qd - 1]), q_room.eq(~q_full)]
         q_rd1 = Signal(range(qd), init=1)  # q_rd + 1 (mod qd)
         with m.If(push):
@@ -891,20 +898,18 @@ class TextureUnit(wiring.Component):
         tex = 2 + dl  # the stage where the 4 texels are valid
         a_stage = tex + 6  # the stage holding the bilinear value A
 
-        class _Ctl:
+        class _Ctl:  # the back runs on every clock: no clock enable (see the output queue)
             en = back_en
 
         bctl = _Ctl
-        m.d.comb += [back_en.eq(~self.o.valid | self.o.ready), self.o.valid.eq(bvalid[-1])]
 
         def breg(value, name, shape=None):
             r = Signal(shape if shape is not None else value.shape(), name=name)
-            with m.If(back_en):
-                m.d.sync += r.eq(value)
+            m.d.sync += r.eq(value)
             return r
 
         # D0: the line reads (ports addressed by the queue head's sets); the line store's
-        # data is the D1 value (read register D0, output register D1, both on back_en)
+        # data is the D1 value (read register D0, output register D1, on every clock)
         rd = []
         for k, p in enumerate(lines.read):
             m.d.comb += [p.addr.eq(head_sets[sb * k : sb * (k + 1)]), p.en.eq(back_en)]
@@ -966,7 +971,7 @@ class TextureUnit(wiring.Component):
             av = breg((((h0_5 << wb) + pv + (1 << (wb - 1))) >> wb)[:16], f"a{c}", 16)
             # F7: trilinear: P = the first level's A (kept in acc), Q = this A
             acc = Signal(16, name=f"acc{c}")
-            with m.If(back_en & bvalid[a_stage] & first_6 & ~last_6):
+            with m.If(bvalid[a_stage] & first_6 & ~last_6):
                 m.d.sync += acc.eq(av)
             pp = Mux(first_6, av, acc)
             p7 = breg(pp, f"p{c}_f7", 16)
@@ -976,21 +981,35 @@ class TextureUnit(wiring.Component):
             # F9: the output
             out = breg((((p8 << 8) + pq + (1 << 15)) >> 16)[:8], f"out{c}", 8)
             outs.append(out)
-        m.d.comb += self.o.payload.rgba.as_value().eq(Cat(*outs))
+        result = Signal(self.response_layout, name="result")
+        m.d.comb += result.rgba.as_value().eq(Cat(*outs))
         if tw:
-            m.d.comb += self.o.payload.tag.eq(bdelay(tag0, nb - 1, "tag"))
-        with m.If(back_en):
-            m.d.sync += bvalid[0].eq(pop)
-            for k in range(1, nb):
-                if k == a_stage + 1:  # a trilinear first lookup ends here (kept in acc)
-                    m.d.sync += bvalid[k].eq(bvalid[k - 1] & last_6)
-                else:
-                    m.d.sync += bvalid[k].eq(bvalid[k - 1])
+            m.d.comb += result.tag.eq(bdelay(tag0, nb - 1, "tag"))
+        m.d.sync += bvalid[0].eq(pop)
+        for k in range(1, nb):
+            if k == a_stage + 1:  # a trilinear first lookup ends here (kept in acc)
+                m.d.sync += bvalid[k].eq(bvalid[k - 1] & last_6)
+            else:
+                m.d.sync += bvalid[k].eq(bvalid[k - 1])
+        # the output queue: the head pops only with room for it (back_room, a register),
+        # so the back never stalls (a stalled back's enable reached every register, DSP
+        # and line-store port of the back, across the die's DSP and block RAM rows)
+        out_q = CreditQueue(
+            m,
+            self.o,
+            result,
+            bvalid[-1],
+            pop,
+            stages=nb,
+            drop=bvalid[a_stage] & ~last_6,
+            name="out_queue",
+        )
+        m.d.comb += back_room.eq(out_q.ready)
 
         # ---------------------------------------------------------------- counters
         busy = Signal()
         front_busy = Cat(v1, v2, v3, v4, v5, vt, vtc, vt2).any()
-        busy_now = front_busy | fill_busy | q_nonempty | Cat(*bvalid).any()
+        busy_now = front_busy | fill_busy | q_nonempty | out_q.busy
         m.d.comb += busy.eq(busy_now)
         waiting = Signal()  # the queue head waits for its line fills
         m.d.comb += waiting.eq(q_nonempty & ~head_ready)
