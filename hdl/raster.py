@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 from amaranth.hdl import Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
@@ -50,8 +52,33 @@ BEYOND = tuple(
 )
 #: Register groups with their own copy of the walker's decision registers and selects:
 #: the walker's position and flags, each edge's values, the attribute iterators' increments
-#: (fan-out / 5 per select).
+#: (fan-out / 5 per select). Formats whose attributes exceed :data:`ATTR_GROUP_BITS` have
+#: one attribute copy per group of :func:`attr_groups` (``attr0``, ``attr1``, ...).
 COPIES = ("walk", "e0", "e1", "e2", "attr")
+#: Iterator bits per attribute group. Each group beyond the first has its own copies of the
+#: control flip-flops its registers load on (the input register's and the buffer's valid
+#: bits, the skid register's valid bit, the iterators' move flags): the full top's 24
+#: channels (764 bits) put ~3.3k clock enables on the buffer's valid bit and ~2.8k on
+#: ``cmd.ready`` with a single set, nets that spanned the rasterizer's whole area.
+ATTR_GROUP_BITS = 200
+
+
+def attr_groups(attrs, limit: int = ATTR_GROUP_BITS) -> list[list]:
+    """``attrs`` in order, split into runs of at most ``limit`` iterator bits (a channel
+    wider than ``limit`` is a group of its own)."""
+    groups, cur, bits = [], [], 0
+    for a in attrs:
+        w = a.fmt.width
+        if cur and bits + w > limit:
+            groups.append(cur)
+            cur, bits = [], 0
+        cur.append(a)
+        bits += w
+    if cur:
+        groups.append(cur)
+    return groups
+
+
 #: Thresholds t of the registered flags ``remain > t``: a candidate step by 2**s asks
 #: whether x + 2**s + 2**k lies in the box, i.e. remain > 2**k + 2**s.
 THRESHOLDS = tuple(
@@ -204,6 +231,20 @@ class Rasterizer(wiring.Component):
         en = Signal()
         skid_valid = Signal()
         m.d.comb += en.eq(~skid_valid)
+        groups = attr_groups(fmt.attrs) if fmt.attrs else [[]]
+        copies = (
+            COPIES
+            if len(groups) == 1
+            else COPIES[:-1] + tuple(f"attr{g}" for g in range(len(groups)))
+        )
+        n_walk = len(COPIES) - 1  # the walker's and the edges' copies come first
+        # fields loaded under group g's own control copies (group 0: the originals)
+        cmd_fields = {
+            g: [n for a in grp for n in (a.name, f"{a.name}_dx", f"{a.name}_dy")]
+            for g, grp in enumerate(groups)
+        }
+        own_cmd = [n for g in range(1, len(groups)) for n in cmd_fields[g]]
+        base_cmd = [n for n, _s, _w in fmt.command_fields() if n not in own_cmd]
 
         # ---- command input register: the command, its box width and last-row flag, and
         # per edge the multiples d*e_dx that take one add (3 = 4 - 1, 5, 7 = 8 - 1; with
@@ -240,7 +281,7 @@ class Rasterizer(wiring.Component):
         with m.If(self.cmd.ready):
             m.d.sync += [
                 a_valid.eq(self.cmd.valid),
-                a_cmd.eq(cmd),
+                *[a_cmd[n].eq(cmd[n]) for n in base_cmd],
                 a_width.eq(cmd.x1 - cmd.x0),
                 a_last_row.eq(cmd.y0 + 1 == cmd.y1),
             ]
@@ -251,7 +292,7 @@ class Rasterizer(wiring.Component):
         with m.If(~p_valid):
             m.d.sync += [
                 p_valid.eq(a_valid),
-                p_cmd.eq(a_cmd),
+                *[p_cmd[n].eq(a_cmd[n]) for n in base_cmd],
                 p_width.eq(a_width),
                 p_last_row.eq(a_last_row),
             ]
@@ -270,6 +311,26 @@ class Rasterizer(wiring.Component):
                     m.d.sync += p_right[e][d].eq(total[-1] & ~(step_x > 0))
         with m.Elif(take):
             m.d.sync += p_valid.eq(0)
+        # groups 1..: their own input-register and buffer valid bits and skid valid bit,
+        # equal to the originals in every clock (same start, same updates), each updated
+        # from its own value so that no two are identical cells for Yosys to merge
+        grp_ctl = [SimpleNamespace(p_valid=p_valid, skid_valid=skid_valid, en=en)]
+        for g in range(1, len(groups)):
+            a_valid_g = Signal(name=f"a_valid_g{g}")
+            ready_g = Signal(name=f"cmd_ready_g{g}")
+            p_valid_g = Signal(name=f"p_valid_g{g}")
+            skid_valid_g = Signal(name=f"skid_valid_g{g}")
+            en_g = Signal(name=f"en_g{g}")
+            m.d.comb += [ready_g.eq(~a_valid_g | ~p_valid_g), en_g.eq(~skid_valid_g)]
+            with m.If(ready_g):
+                m.d.sync += [a_valid_g.eq(self.cmd.valid)]
+                m.d.sync += [a_cmd[n].eq(cmd[n]) for n in cmd_fields[g]]
+            with m.If(~p_valid_g):
+                m.d.sync += [p_valid_g.eq(a_valid_g)]
+                m.d.sync += [p_cmd[n].eq(a_cmd[n]) for n in cmd_fields[g]]
+            with m.Elif(take):
+                m.d.sync += p_valid_g.eq(0)
+            grp_ctl.append(SimpleNamespace(p_valid=p_valid_g, skid_valid=skid_valid_g, en=en_g))
 
         # ---- walker state
         active = Signal()
@@ -301,8 +362,8 @@ class Rasterizer(wiring.Component):
         # registers, then each edge's values): the same bits, each copy's selects driving
         # only its group, so no select fans out to the whole walker.
         d_inside = Signal()  # the pixel at x is covered: emit it
-        d_stay = [Signal(name=f"d_stay_{g}") for g in COPIES]  # the next pixel is in this row
-        d_step = [[Signal(name=f"d_step{1 << k}_{g}") for k in range(nk)] for g in COPIES]
+        d_stay = [Signal(name=f"d_stay_{g}") for g in copies]  # the next pixel is in this row
+        d_step = [[Signal(name=f"d_step{1 << k}_{g}") for k in range(nk)] for g in copies]
 
         def decide(lbits, rbits, fits):
             """(inside, stay, one-hot step) of a walker state from its edges' left/right
@@ -342,13 +403,13 @@ class Rasterizer(wiring.Component):
         # one-hot without the enable (which goes to the flip-flops' clock enable), and each
         # next value is an AND-OR of its candidates: two LUT levels, not a priority chain.
         # One set of selects and enables per copy of the decision registers.
-        sel_step = [[Signal(name=f"sel_step{1 << k}_{g}") for k in range(nk)] for g in COPIES]
-        sel_row = [Signal(name=f"sel_row_{g}") for g in COPIES]
+        sel_step = [[Signal(name=f"sel_step{1 << k}_{g}") for k in range(nk)] for g in copies]
+        sel_row = [Signal(name=f"sel_row_{g}") for g in copies]
         # inactive, or the command's last clock: load the next one
-        sel_load = [Signal(name=f"sel_load_{g}") for g in COPIES]
-        move = [Signal(name=f"move_{g}") for g in COPIES]  # the group's registers load
-        row_move = [Signal(name=f"row_move_{g}") for g in COPIES]  # next row or next command
-        for c in range(len(COPIES)):
+        sel_load = [Signal(name=f"sel_load_{g}") for g in copies]
+        move = [Signal(name=f"move_{g}") for g in copies]  # the group's registers load
+        row_move = [Signal(name=f"row_move_{g}") for g in copies]  # next row or next command
+        for c in range(len(copies)):
             m.d.comb += [sel_step[c][k].eq(active & d_stay[c] & d_step[c][k]) for k in range(nk)]
             m.d.comb += [
                 sel_row[c].eq(active & ~d_stay[c] & ~last_row),
@@ -475,8 +536,9 @@ class Rasterizer(wiring.Component):
                         n_left[e][d].eq(sign & grow),
                         n_right[e][d].eq(sign & ~grow),
                     ]
-        with m.If(move[-1]):
-            m.d.sync += decisions(len(COPIES) - 1)
+        for c in range(n_walk, len(copies)):  # the attribute groups' copies
+            with m.If(move[c]):
+                m.d.sync += decisions(c)
         with m.If(next_row | take):
             # sel_load here means take (a row move needs ~last_row or ~active otherwise)
             m.d.sync += [
@@ -505,60 +567,74 @@ class Rasterizer(wiring.Component):
         # walker made in the previous clock (registered), so the wide attribute datapath
         # never sees the walker's decision logic. P holds the value at the pixel the walker
         # was at one clock ago, i.e. the pixel of the fragment in the emit register.
-        op_row = Signal()
-        op_from_row = Signal()  # a row move or a load: the move starts from P_row
-        op_any = Signal()  # any move
         e_valid = Signal()  # emit register: the walker's pixel of one clock ago
         e_x = Signal(pb)
         e_y = Signal(pb)
-        # the walker took a command in the last clock (whatever the enable is now): the
-        # iterators load its start values and steps then, from a flip-flop, not from the
-        # take (a decision) fanning out to every channel's clock enables
-        take_q = Signal()
-        m.d.sync += take_q.eq(take)
         with m.If(en):
-            # op_from_row is its own register (not op_row | op_load): the base select of
-            # every channel's adder is then a flip-flop, no LUT before the fan-out
-            m.d.sync += [op_row.eq(next_row), op_from_row.eq(next_row | take), op_any.eq(move[0])]
             m.d.sync += [e_valid.eq(active & d_inside), e_x.eq(x), e_y.eq(y)]
         chans = []
-        for a in fmt.attrs:
-            w = a.fmt.width
-            p = Signal(signed(w), name=f"{a.name}_p")
-            prow = Signal(signed(w), name=f"{a.name}_row")
-            dx = Signal(signed(w), name=f"{a.name}_dx")
-            dy = Signal(signed(w), name=f"{a.name}_dy")
-            chans.append((a, p))
-            # one adder per channel: base + increment, both registers. The increment of the
-            # walker's move is registered with the move (its own copy of the selects, so the
-            # walker's decision loop does not drive it); in the clock after a take the steps
-            # come from the buffer, the step registers loading only then.
-            inc = Signal(signed(w), name=f"{a.name}_inc")
-            dx_now = Mux(take_q, p_cmd[f"{a.name}_dx"], dx)
-            dy_now = Mux(take_q, p_cmd[f"{a.name}_dy"], dy)
-            steps_inc = [(sel_step[-1][k], (dx_now << k)[:w]) for k in range(nk)]
-            with m.If(en):
-                m.d.sync += inc.eq(pick(steps_inc + [(sel_row[-1], dy_now)]))
-            total = Signal(signed(w), name=f"{a.name}_sum")
-            m.d.comb += total.eq(Mux(op_from_row, prow, p) + inc)
-            with m.If(en & op_any):
-                m.d.sync += p.eq(total)
-            with m.If(en):
-                with m.If(op_row):
-                    m.d.sync += prow.eq(total)
-            # a command's start values go from the buffer (which refills only at the end of
-            # this clock) to the row and step registers in the clock after the take, and
-            # to P if the iterators' load move applies in that clock (this wins over its
-            # sum). If the enable is low then, P still belongs to the fragment waiting in
-            # the emit register; the load move applies later and takes P = P_row.
-            with m.If(take_q):
+        for g, grp in enumerate(groups):
+            sfx = "" if g == 0 else f"_g{g}"
+            ctl = grp_ctl[g]
+            c = n_walk + g  # the group's copy of the decision registers and selects
+            op_row = Signal(name=f"op_row{sfx}")
+            op_from_row = Signal(name=f"op_from_row{sfx}")  # a row move or a load: from P_row
+            op_any = Signal(name=f"op_any{sfx}")  # any move
+            # the walker took a command in the last clock (whatever the enable is now): the
+            # iterators load its start values and steps then, from a flip-flop, not from the
+            # take (a decision) fanning out to every channel's clock enables
+            take_q = Signal(name=f"take_q{sfx}")
+            if g == 0:
+                g_take, g_next_row, g_move = take, next_row, move[0]
+            else:  # the group's own copies (equal values, distinct cells)
+                g_take = ctl.p_valid & ctl.en & sel_load[c]
+                g_next_row, g_move = ctl.en & sel_row[c], move[c]
+            m.d.sync += take_q.eq(g_take)
+            with m.If(ctl.en):
+                # op_from_row is its own register (not op_row | op_load): the base select
+                # of every channel's adder is then a flip-flop, no LUT before the fan-out
                 m.d.sync += [
-                    prow.eq(p_cmd[a.name]),
-                    dx.eq(p_cmd[f"{a.name}_dx"]),
-                    dy.eq(p_cmd[f"{a.name}_dy"]),
+                    op_row.eq(g_next_row),
+                    op_from_row.eq(g_next_row | g_take),
+                    op_any.eq(g_move),
                 ]
-                with m.If(en):
-                    m.d.sync += p.eq(p_cmd[a.name])
+            for a in grp:
+                w = a.fmt.width
+                p = Signal(signed(w), name=f"{a.name}_p")
+                prow = Signal(signed(w), name=f"{a.name}_row")
+                dx = Signal(signed(w), name=f"{a.name}_dx")
+                dy = Signal(signed(w), name=f"{a.name}_dy")
+                chans.append((a, p))
+                # one adder per channel: base + increment, both registers. The increment of the
+                # walker's move is registered with the move (its own copy of the selects, so the
+                # walker's decision loop does not drive it); in the clock after a take the steps
+                # come from the buffer, the step registers loading only then.
+                inc = Signal(signed(w), name=f"{a.name}_inc")
+                dx_now = Mux(take_q, p_cmd[f"{a.name}_dx"], dx)
+                dy_now = Mux(take_q, p_cmd[f"{a.name}_dy"], dy)
+                steps_inc = [(sel_step[c][k], (dx_now << k)[:w]) for k in range(nk)]
+                with m.If(ctl.en):
+                    m.d.sync += inc.eq(pick(steps_inc + [(sel_row[c], dy_now)]))
+                total = Signal(signed(w), name=f"{a.name}_sum")
+                m.d.comb += total.eq(Mux(op_from_row, prow, p) + inc)
+                with m.If(ctl.en & op_any):
+                    m.d.sync += p.eq(total)
+                with m.If(ctl.en):
+                    with m.If(op_row):
+                        m.d.sync += prow.eq(total)
+                # a command's start values go from the buffer (which refills only at the end of
+                # this clock) to the row and step registers in the clock after the take, and
+                # to P if the iterators' load move applies in that clock (this wins over its
+                # sum). If the enable is low then, P still belongs to the fragment waiting in
+                # the emit register; the load move applies later and takes P = P_row.
+                with m.If(take_q):
+                    m.d.sync += [
+                        prow.eq(p_cmd[a.name]),
+                        dx.eq(p_cmd[f"{a.name}_dx"]),
+                        dy.eq(p_cmd[f"{a.name}_dy"]),
+                    ]
+                    with m.If(ctl.en):
+                        m.d.sync += p.eq(p_cmd[a.name])
 
         # ---- output register: round and clamp the iterated values of the emitted pixel,
         # with a skid register behind it: a fragment that arrives while the output is held
@@ -583,13 +659,25 @@ class Rasterizer(wiring.Component):
             m.d.comb += result[a.name].eq(Mux(below, 0, Mux(above, top, rounded)))
         skid = Signal(fragment_layout(fmt))
         out = self.frag
-        with m.If(skid_valid):
-            with m.If(out.ready):
-                m.d.sync += [out.payload.eq(skid), skid_valid.eq(0)]
-        with m.Elif(~out.valid | out.ready):
-            m.d.sync += [out.valid.eq(e_valid), out.payload.eq(result)]
-        with m.Else():
-            m.d.sync += [skid_valid.eq(e_valid), skid.eq(result)]
+        # the output and skid registers of group g's channels load under group g's copy of
+        # skid_valid (group 0: x, y and its channels, with the original and out.valid)
+        own_frag = {g: [a.name for a in groups[g]] for g in range(1, len(groups))}
+        taken = {n for names in own_frag.values() for n in names}
+        own_frag[0] = [n for n, _s, _w in fmt.fragment_fields() if n not in taken]
+        for g in range(len(groups)):
+            sv = grp_ctl[g].skid_valid
+            names = own_frag[g]
+            with m.If(sv):
+                with m.If(out.ready):
+                    m.d.sync += [out.payload[n].eq(skid[n]) for n in names]
+                    m.d.sync += sv.eq(0)
+            with m.Elif(~out.valid | out.ready):
+                m.d.sync += [out.payload[n].eq(result[n]) for n in names]
+                if g == 0:
+                    m.d.sync += out.valid.eq(e_valid)
+            with m.Else():
+                m.d.sync += [skid[n].eq(result[n]) for n in names]
+                m.d.sync += sv.eq(e_valid)
 
         # idle: nothing buffered, walked or offered (registers only)
         m.d.comb += self.idle.eq(
