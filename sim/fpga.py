@@ -923,6 +923,61 @@ def _critical_path(report: dict) -> dict | None:
     }
 
 
+def largest_nets(netlist: dict, count: int = 12) -> list[dict]:
+    """The ``count`` nets with the most sinks in a Yosys JSON netlist's top module (its
+    ``top`` attribute, else the module with the most cells), most first: ``net`` (a public
+    name of the net, the shortest; Yosys's generated names only when there is none),
+    ``driver`` (the driving cell's type, or ``"port"``), ``sinks`` and ``by_pin`` (sink
+    counts per ``CELLTYPE.PIN``, the four largest). Control nets that reach thousands of
+    clock enables (``TRELLIS_FF.CE``) are what spreads a large design's handshakes over
+    the die; this is how to find them without a place-and-route."""
+    import collections
+
+    mods = netlist.get("modules", {})
+    if not mods:
+        return []
+    tops = [m for m in mods.values() if "top" in m.get("attributes", {})]
+    mod = tops[0] if tops else max(mods.values(), key=lambda m: len(m.get("cells", {})))
+    names: dict[int, str] = {}
+    for n, v in mod.get("netnames", {}).items():
+        for b in v.get("bits", ()):
+            if not isinstance(b, int):
+                continue
+            old = names.get(b)
+            better = old is None or (old.startswith("$") and not n.startswith("$"))
+            if not better and not n.startswith("$") and len(n) < len(old):
+                better = True
+            if better:
+                names[b] = n
+    sinks: dict[int, collections.Counter] = collections.defaultdict(collections.Counter)
+    driver: dict[int, str] = {}
+    for port in mod.get("ports", {}).values():
+        if port.get("direction") == "input":
+            for b in port.get("bits", ()):
+                if isinstance(b, int):
+                    driver[b] = "port"
+    for cell in mod.get("cells", {}).values():
+        dirs = cell.get("port_directions", {})
+        for pin, bits in cell.get("connections", {}).items():
+            for b in bits:
+                if not isinstance(b, int):
+                    continue
+                if dirs.get(pin) == "output":
+                    driver[b] = cell["type"]
+                else:
+                    sinks[b][f"{cell['type']}.{pin}"] += 1
+    ranked = sorted(sinks.items(), key=lambda kv: (-sum(kv[1].values()), kv[0]))[:count]
+    return [
+        {
+            "net": names.get(b, str(b)),
+            "driver": driver.get(b, "?"),
+            "sinks": sum(c.values()),
+            "by_pin": dict(c.most_common(4)),
+        }
+        for b, c in ranked
+    ]
+
+
 def synth_block(
     name: str,
     params: dict | str | None = None,
@@ -1036,6 +1091,10 @@ def synth_block(
     )
     rep = json.loads((out / "report_nextpnr.json").read_text())
     stat = json.loads((out / "stat.json").read_text() or "{}")
+    try:  # the netlist's largest nets (the clock and the reset first, then control nets)
+        fanout = largest_nets(json.loads((out / "top.json").read_text()))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):  # a foreign netlist
+        fanout = []
     cells = _cell_counts(stat)
     util = {k: v.get("used", 0) for k, v in rep.get("utilization", {}).items()}
     avail = {k: v.get("available", 0) for k, v in rep.get("utilization", {}).items()}
@@ -1086,6 +1145,7 @@ def synth_block(
         "brams": int(brams),
         "available": {k: avail.get(v) for k, v in pair.items()},
         "critical_path": _critical_path(rep),
+        "largest_nets": fanout,
         "wrapper": {
             "pins": pins,
             "what": "every port registered (input regs -> block -> output regs); the port "

@@ -287,6 +287,10 @@ def test_synth_dxt1_for_ecp5(tmp_path):
     cp = rep["critical_path"]
     assert cp["start"] and cp["end"] and cp["delay_ns"] > 0
     assert abs(1000 / cp["delay_ns"] - rep["fmax_mhz"]) / rep["fmax_mhz"] < 0.25
+    # the netlist's largest nets: the clock reaches every flip-flop, and leads
+    nets = rep["largest_nets"]
+    assert nets[0]["net"] == "clk" and nets[0]["by_pin"]["TRELLIS_FF.CLK"] >= rep["ffs"] - 2
+    assert [n["sinks"] for n in nets] == sorted((n["sinks"] for n in nets), reverse=True)
 
 
 @pytest.mark.slow
