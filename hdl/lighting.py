@@ -14,7 +14,7 @@ from amaranth.lib.wiring import In, Out
 from model import lighting_int as li
 
 from .dsp import Multiplier, multiply
-from .pipe import CreditQueue
+from .pipe import CreditQueue, FreeRunningPipe
 
 #: an interpolated vector as the iterator delivers it, signed 2.16 per component
 Vec = data.StructLayout({"x": signed(18), "y": signed(18), "z": signed(18)})
@@ -900,14 +900,11 @@ class LightingUnit(wiring.Component):
 
     def _output_queue(self, m: Module, result, depth: int):
         """A pipeline that always runs, a valid bit per stage, and a credit-counted queue at
-        the output (:class:`hdl.pipe.CreditQueue`): the unit accepts a fragment only while
-        fewer than ``queue_depth`` fragments are in flight. Nothing in the pipeline has a
-        clock enable (the stalled form's enable, ``~o.valid | o.ready``, reached ~13.5k
-        flip-flops, every DSP and LUT RAM, and its route congested the LFE5U-25F);
+        the output (:class:`hdl.pipe.FreeRunningPipe`): the unit accepts a fragment only
+        while fewer than ``queue_depth`` fragments are in flight. Nothing in the pipeline
+        has a clock enable (the stalled form's enable, ``~o.valid | o.ready``, reached
+        ~13.5k flip-flops, every DSP and LUT RAM, and its route congested the LFE5U-25F);
         ``i.ready`` is a register."""
-        valid = Signal(depth, name="stage_valid")  # bit k: stage k + 1 holds a fragment
-        accept = Signal(name="accept")
-        queue = CreditQueue(m, self.o, result, valid[-1], accept, stages=depth, name="out_queue")
-        self._built.append(queue.ram)
-        m.d.comb += [self.i.ready.eq(queue.ready), accept.eq(self.i.valid & queue.ready)]
-        m.d.sync += valid.eq(Cat(accept, valid[:-1]))
+        ctl = FreeRunningPipe(m, self.i, self.o, depth=depth, name="out")
+        self._built.append(ctl.queue.ram)
+        m.d.comb += ctl.result.eq(result)

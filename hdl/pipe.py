@@ -18,7 +18,7 @@ credit-counted block RAM queue that always has room for what the last stage deli
 
 from __future__ import annotations
 
-from amaranth.hdl import Const, Module, Mux, Signal
+from amaranth.hdl import Const, Module, Mux, Signal, Value
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -263,7 +263,7 @@ class CreditQueue:
         # queue, so it never overflows, and a read (only of a written entry: wp != rp)
         # never hits the entry written on the same edge; pointers one bit wider than the
         # address tell a full queue from an empty one
-        width = len(result.as_value()) if isinstance(result, data.View) else len(result)
+        width = len(Value.cast(result))
         #: the BlockRAM (a submodule named ``name``)
         self.ram = queue = BlockRAM(width=width, depth=n_queue)
         m.submodules[name] = queue
@@ -271,7 +271,7 @@ class CreditQueue:
         rp = Signal(abits + 1, name=f"{name}_rp")
         m.d.comb += [
             queue.w_addr.eq(wp[:abits]),
-            queue.w_data.eq(result.as_value() if isinstance(result, data.View) else result),
+            queue.w_data.eq(result),
             queue.w_en.eq(result_valid),
         ]
         m.d.sync += wp.eq(wp + result_valid)

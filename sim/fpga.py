@@ -943,11 +943,8 @@ def largest_nets(netlist: dict, count: int = 12) -> list[dict]:
         for b in v.get("bits", ()):
             if not isinstance(b, int):
                 continue
-            old = names.get(b)
-            better = old is None or (old.startswith("$") and not n.startswith("$"))
-            if not better and not n.startswith("$") and len(n) < len(old):
-                better = True
-            if better:
+            old = names.get(b)  # public names before Yosys's ($...), then the shortest
+            if old is None or (n.startswith("$"), len(n)) < (old.startswith("$"), len(old)):
                 names[b] = n
     sinks: dict[int, collections.Counter] = collections.defaultdict(collections.Counter)
     driver: dict[int, str] = {}
